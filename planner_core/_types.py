@@ -1,0 +1,481 @@
+"""Typed, frozen request objects, and their strict parsing from the JSON contract.
+
+Frames and units (NOTES.md §1): SI throughout; the world frame is z up with yaw
+counter-clockwise about +z and *unwrapped* (4π is two full turns). The flat outputs are
+S1, S2 (metres, world frame: the base position shifted by λ·lean along the lean direction)
+and S3 (yaw, radians).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from ._errors import FieldError, RequestError
+
+AXES = ("S1", "S2", "S3")
+"""Names of the three flat outputs, in array order."""
+
+MAX_WAYPOINTS = 64
+"""Largest accepted waypoint count (the planner is tuned and benchmarked up to this)."""
+
+
+class VelocityConstraint(str, enum.Enum):
+    """How velocity limits are enforced (``options.velocity_constraint``)."""
+
+    MONOTONE = "monotone"
+    """The paper's method (§V): each nonic's acceleration is sign-definite (SOS), so its
+    velocity is monotone and bounding the piece-end velocities bounds the whole piece."""
+    BOX = "box"
+    """Beyond the paper: ``v_max ∓ v(t) ≥ 0`` certified directly on every piece by SOS."""
+    SDSOS = "sdsos"
+    """Like ``box``, with scaled-diagonally-dominant Gram matrices (second-order cones
+    instead of PSD cones): conservative, faster, still certified afterwards."""
+    DSOS = "dsos"
+    """Like ``box``, with diagonally-dominant Gram matrices (linear inequalities only)."""
+    NONE = "none"
+    """The unconstrained minimum-crackle QP (paper §III), one nonic per segment, in
+    closed form; durations from eq. (13). Limits are reported, not enforced."""
+
+
+class SpeedLimit(str, enum.Enum):
+    """Which norm ``limits.speed`` bounds (``options.speed_limit``)."""
+
+    PER_AXIS = "per_axis"
+    """|Ṡ1| ≤ speed and |Ṡ2| ≤ speed separately (the paper)."""
+    ISOTROPIC = "isotropic"
+    """‖(Ṡ1, Ṡ2)‖ ≤ speed, certified through an inscribed polygon of K directions."""
+
+
+class AccelLimit(str, enum.Enum):
+    """What ``limits.accel`` means (``options.accel_limit``)."""
+
+    ALLOCATION = "allocation"
+    """Only a time-allocation knob (the paper): the smooth plan's true peak exceeds it."""
+    GUARANTEED = "guaranteed"
+    """|S̈| ≤ accel (and yaw_accel) certified in continuous time; durations grow if needed."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Waypoint:
+    """A pose the flat outputs pass through, at the start of its segment."""
+
+    x: float
+    """S1 at the waypoint, world frame, metres."""
+    y: float
+    """S2 at the waypoint, world frame, metres."""
+    yaw: float | None = None
+    """S3 (yaw) at the waypoint, radians, unwrapped; ``None`` leaves it free."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Limits:
+    """Kinematic limits of the flat outputs."""
+
+    speed: float = 1.0
+    """Speed limit of S1 and S2, m/s (per axis, or the norm with ``speed_limit=isotropic``)."""
+    yaw_rate: float = 6.0
+    """Limit on |Ṡ3|, rad/s. Must stay below the robot's flatness singularity."""
+    accel: float = 1.1
+    """Acceleration of S1, S2 in the time allocation, m/s² (a limit only when guaranteed)."""
+    yaw_accel: float = 5.4
+    """Yaw acceleration in the time allocation, rad/s² (a limit only when guaranteed)."""
+
+    def velocity_vector(self) -> np.ndarray:
+        """Per-axis velocity limits [speed, speed, yaw_rate]."""
+        return np.array([self.speed, self.speed, self.yaw_rate])
+
+    def accel_vector(self) -> np.ndarray:
+        """Per-axis acceleration limits [accel, accel, yaw_accel]."""
+        return np.array([self.accel, self.accel, self.yaw_accel])
+
+
+@dataclasses.dataclass(frozen=True)
+class BoundaryState:
+    """World-frame derivatives 1 to 4 of the flat outputs at the start or end of a plan."""
+
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """[Ṡ1, Ṡ2, Ṡ3]: m/s, m/s, rad/s."""
+    acceleration: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """[S̈1, S̈2, S̈3]: m/s², m/s², rad/s²."""
+    jerk: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Third derivatives: m/s³, m/s³, rad/s³."""
+    snap: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Fourth derivatives: m/s⁴, m/s⁴, rad/s⁴."""
+
+    FIELDS = ("velocity", "acceleration", "jerk", "snap")
+
+    def derivatives(self) -> np.ndarray:
+        """A (4, 3) array: row k-1 is the k-th derivative of [S1, S2, S3]."""
+        return np.array([self.velocity, self.acceleration, self.jerk, self.snap], dtype=float)
+
+    @property
+    def is_rest(self) -> bool:
+        return not np.any(self.derivatives())
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanOptions:
+    """How to plan."""
+
+    velocity_constraint: VelocityConstraint = VelocityConstraint.MONOTONE
+    """Velocity-constraint method; see :class:`VelocityConstraint`."""
+    sample_rate: float = 100.0
+    """Rate of ``samples`` in the response, Hz."""
+    durations: tuple[float, ...] | None = None
+    """Fixed duration per waypoint segment, s; skips the time allocation."""
+    time_weight: float | None = None
+    """K_t of eq. (13) for ``velocity_constraint=none``, per second of duration. ``None``
+    picks the K_t whose plan just meets the velocity limits (uniform time scaling)."""
+    accel_weight: float = 1e-3
+    """K_a of eq. (15): the small acceleration regulariser of the time allocation."""
+    continuity_order: int = 4
+    """Derivatives 0..order are continuous at junctions and fixed at both ends (NOTES §3)."""
+    speed_limit: SpeedLimit = SpeedLimit.PER_AXIS
+    """Which norm ``limits.speed`` bounds."""
+    isotropic_directions: int = 8
+    """K, the number of directions of the inscribed polygon for an isotropic speed limit."""
+    accel_limit: AccelLimit = AccelLimit.ALLOCATION
+    """Whether ``limits.accel`` is only a time-allocation knob or a guaranteed bound."""
+    solver: str = "clarabel"
+    """SDP backend: ``clarabel`` (direct conic assembly, fast) or ``cvxpy`` (reference)."""
+    timeout_ms: float | None = None
+    """Time budget of the whole plan, ms (``None``: no budget)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanRequest:
+    """Everything :func:`planner_core.plan` needs. Build it directly or with :meth:`from_dict`."""
+
+    waypoints: tuple[Waypoint, ...]
+    """At least two; the first is the start pose and must give a yaw."""
+    limits: Limits = Limits()
+    """Kinematic limits."""
+    start: BoundaryState = BoundaryState()
+    """Flat-output derivatives at the start; default rest."""
+    end: BoundaryState = BoundaryState()
+    """Flat-output derivatives at the end; default rest."""
+    options: PlanOptions = PlanOptions()
+    """How to plan."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "waypoints", tuple(self.waypoints))
+        _check_request(self)
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.waypoints) - 1
+
+    def positions(self) -> np.ndarray:
+        """(n_waypoints, 3) waypoint flat positions, NaN where the yaw is free."""
+        return np.array(
+            [[w.x, w.y, np.nan if w.yaw is None else w.yaw] for w in self.waypoints], dtype=float
+        )
+
+    @classmethod
+    def from_dict(cls, data: Any) -> PlanRequest:
+        """Parse the JSON contract (NOTES.md §9). Accepts a scenario file's ``request``.
+
+        Raises :class:`RequestError` listing every bad field by JSON pointer.
+        """
+        return _parse_request(data)
+
+    def to_dict(self) -> dict:
+        """This request in the JSON contract's form."""
+
+        def bs(b: BoundaryState) -> dict:
+            return {f: list(getattr(b, f)) for f in BoundaryState.FIELDS}
+
+        opts = dataclasses.asdict(self.options)
+        for k, v in list(opts.items()):
+            if isinstance(v, enum.Enum):
+                opts[k] = v.value
+            elif isinstance(v, tuple):
+                opts[k] = list(v)
+        return {
+            "waypoints": [
+                {"x": w.x, "y": w.y, **({"yaw": w.yaw} if w.yaw is not None else {})}
+                for w in self.waypoints
+            ],
+            "limits": dataclasses.asdict(self.limits),
+            "start": bs(self.start),
+            "end": bs(self.end),
+            "options": {k: v for k, v in opts.items() if v is not None},
+        }
+
+
+# ---------------------------------------------------------------------------------------
+# Parsing and checking
+
+
+class _Collector:
+    def __init__(self) -> None:
+        self.errors: list[FieldError] = []
+
+    def add(self, pointer: str, message: str) -> None:
+        self.errors.append(FieldError(pointer, message))
+
+    def number(
+        self,
+        obj: Mapping,
+        key: str,
+        ptr: str,
+        *,
+        default: Any = dataclasses.MISSING,
+        positive: bool = False,
+        nullable: bool = False,
+    ) -> Any:
+        p = f"{ptr}/{key}"
+        if key not in obj or (obj[key] is None and not nullable and default is not dataclasses.MISSING):
+            if default is dataclasses.MISSING:
+                self.add(p, "is required")
+                return None
+            return default
+        v = obj[key]
+        if v is None:
+            if nullable:
+                return None
+            self.add(p, "must be a number, not null")
+            return None
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            self.add(p, f"must be a number, got {type(v).__name__}")
+            return None
+        fv = float(v)
+        if not math.isfinite(fv):
+            self.add(p, "must be finite")
+            return None
+        if positive and fv <= 0:
+            self.add(p, f"must be positive, got {fv:g}")
+            return None
+        return fv
+
+    def vector3(self, obj: Mapping, key: str, ptr: str) -> tuple[float, float, float] | None:
+        p = f"{ptr}/{key}"
+        if key not in obj or obj[key] is None:
+            return (0.0, 0.0, 0.0)
+        v = obj[key]
+        if not isinstance(v, (list, tuple)) or len(v) != 3:
+            self.add(p, "must be an array of 3 numbers [S1, S2, S3]")
+            return None
+        out = []
+        for i, x in enumerate(v):
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                self.add(f"{p}/{i}", f"must be a number, got {type(x).__name__}")
+                return None
+            if not math.isfinite(float(x)):
+                self.add(f"{p}/{i}", "must be finite")
+                return None
+            out.append(float(x))
+        return (out[0], out[1], out[2])
+
+    def unknown(self, obj: Mapping, allowed: set[str], ptr: str) -> None:
+        for k in obj:
+            if k not in allowed:
+                self.add(f"{ptr}/{k}", f"unknown field (expected one of {sorted(allowed)})")
+
+
+def _enum(c: _Collector, obj: Mapping, key: str, ptr: str, enum_cls: type[enum.Enum], default):
+    if key not in obj or obj[key] is None:
+        return default
+    v = obj[key]
+    try:
+        return enum_cls(v)
+    except ValueError:
+        c.add(f"{ptr}/{key}", f"must be one of {[e.value for e in enum_cls]}, got {v!r}")
+        return default
+
+
+def _parse_boundary(c: _Collector, data: Any, ptr: str) -> BoundaryState:
+    if data is None:
+        return BoundaryState()
+    if not isinstance(data, Mapping):
+        c.add(ptr, "must be an object or null")
+        return BoundaryState()
+    c.unknown(data, set(BoundaryState.FIELDS), ptr)
+    vals = {f: c.vector3(data, f, ptr) for f in BoundaryState.FIELDS}
+    if any(v is None for v in vals.values()):
+        return BoundaryState()
+    return BoundaryState(**vals)
+
+
+def _parse_request(data: Any) -> PlanRequest:
+    c = _Collector()
+    if isinstance(data, Mapping) and "request" in data and "waypoints" not in data:
+        data = data["request"]  # a scenario file
+    if not isinstance(data, Mapping):
+        raise RequestError("the request must be a JSON object", [FieldError("", "must be an object")])
+    c.unknown(data, {"waypoints", "limits", "start", "end", "options", "previous", "timeout_ms"}, "")
+
+    # waypoints
+    wps: list[Waypoint] = []
+    raw = data.get("waypoints")
+    if not isinstance(raw, list):
+        c.add("/waypoints", "is required: an array of at least 2 waypoints")
+    elif len(raw) < 2:
+        c.add("/waypoints", f"needs at least 2 waypoints, got {len(raw)}")
+    elif len(raw) > MAX_WAYPOINTS:
+        c.add("/waypoints", f"accepts at most {MAX_WAYPOINTS} waypoints, got {len(raw)}")
+    else:
+        for i, w in enumerate(raw):
+            p = f"/waypoints/{i}"
+            if not isinstance(w, Mapping):
+                c.add(p, "must be an object {x, y, yaw?}")
+                continue
+            c.unknown(w, {"x", "y", "yaw"}, p)
+            x = c.number(w, "x", p)
+            y = c.number(w, "y", p)
+            yaw = c.number(w, "yaw", p, nullable=True, default=None)
+            if i == 0 and yaw is None and "yaw" not in c_fields(c, p):
+                c.add(f"{p}/yaw", "is required at the first waypoint (the start pose)")
+            if x is not None and y is not None:
+                wps.append(Waypoint(x, y, yaw))
+
+    # limits
+    limits = Limits()
+    lraw = data.get("limits")
+    if lraw is not None:
+        if not isinstance(lraw, Mapping):
+            c.add("/limits", "must be an object")
+        else:
+            c.unknown(lraw, {"speed", "yaw_rate", "accel", "yaw_accel"}, "/limits")
+            d = Limits()
+            vals = {
+                f.name: c.number(lraw, f.name, "/limits", default=getattr(d, f.name), positive=True)
+                for f in dataclasses.fields(Limits)
+            }
+            if all(v is not None for v in vals.values()):
+                limits = Limits(**vals)
+
+    start = _parse_boundary(c, data.get("start"), "/start")
+    end = _parse_boundary(c, data.get("end"), "/end")
+
+    # options
+    options = PlanOptions()
+    oraw = data.get("options")
+    if oraw is not None:
+        if not isinstance(oraw, Mapping):
+            c.add("/options", "must be an object")
+        else:
+            allowed = {f.name for f in dataclasses.fields(PlanOptions)}
+            c.unknown(oraw, allowed, "/options")
+            d = PlanOptions()
+            kw: dict[str, Any] = {}
+            kw["velocity_constraint"] = _enum(
+                c, oraw, "velocity_constraint", "/options", VelocityConstraint, d.velocity_constraint
+            )
+            kw["speed_limit"] = _enum(c, oraw, "speed_limit", "/options", SpeedLimit, d.speed_limit)
+            kw["accel_limit"] = _enum(c, oraw, "accel_limit", "/options", AccelLimit, d.accel_limit)
+            kw["sample_rate"] = c.number(oraw, "sample_rate", "/options", default=d.sample_rate, positive=True)
+            kw["time_weight"] = c.number(oraw, "time_weight", "/options", default=None, positive=True, nullable=True)
+            kw["accel_weight"] = c.number(oraw, "accel_weight", "/options", default=d.accel_weight, positive=True)
+            kw["timeout_ms"] = c.number(oraw, "timeout_ms", "/options", default=None, positive=True, nullable=True)
+            for key in ("continuity_order", "isotropic_directions"):
+                v = oraw.get(key, getattr(d, key))
+                if isinstance(v, bool) or not isinstance(v, int):
+                    c.add(f"/options/{key}", "must be an integer")
+                    v = getattr(d, key)
+                kw[key] = v
+            solver = oraw.get("solver", d.solver)
+            if solver not in ("clarabel", "cvxpy"):
+                c.add("/options/solver", f"must be 'clarabel' or 'cvxpy', got {solver!r}")
+                solver = d.solver
+            kw["solver"] = solver
+            dur = oraw.get("durations")
+            if dur is not None:
+                if not isinstance(dur, list):
+                    c.add("/options/durations", "must be an array of segment durations (s)")
+                else:
+                    ok = []
+                    for i, v in enumerate(dur):
+                        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                            c.add(f"/options/durations/{i}", "must be a positive finite number of seconds")
+                        else:
+                            ok.append(float(v))
+                    if len(ok) == len(dur):
+                        kw["durations"] = tuple(ok)
+            if any(v is None for k, v in kw.items() if k in ("sample_rate", "accel_weight")):
+                kw = {k: v for k, v in kw.items() if v is not None}
+            options = PlanOptions(**kw)
+    if c.errors:
+        raise RequestError(_summary(c.errors), c.errors)
+    return PlanRequest(tuple(wps), limits, start, end, options)
+
+
+def c_fields(c: _Collector, prefix: str) -> set[str]:
+    """Keys already reported under ``prefix`` (so one field gets one message)."""
+    return {e.pointer[len(prefix) + 1 :] for e in c.errors if e.pointer.startswith(prefix + "/")}
+
+
+def _summary(errors: Sequence[FieldError]) -> str:
+    first = errors[0]
+    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+    where = first.pointer or "the request"
+    return f"{where} {first.message}{more}"
+
+
+def _check_request(r: PlanRequest) -> None:
+    """Semantic checks that do not need a solver. Raises RequestError naming the field."""
+    errs: list[FieldError] = []
+    wps = r.waypoints
+    if len(wps) < 2:
+        errs.append(FieldError("/waypoints", f"needs at least 2 waypoints, got {len(wps)}"))
+    elif len(wps) > MAX_WAYPOINTS:
+        errs.append(FieldError("/waypoints", f"accepts at most {MAX_WAYPOINTS} waypoints, got {len(wps)}"))
+    for i, w in enumerate(wps):
+        for name in ("x", "y", "yaw"):
+            v = getattr(w, name)
+            if v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                errs.append(FieldError(f"/waypoints/{i}/{name}", "must be a finite number"))
+            elif abs(v) > 1e4:
+                errs.append(FieldError(f"/waypoints/{i}/{name}", "must be within ±10000"))
+    if wps and wps[0].yaw is None:
+        errs.append(FieldError("/waypoints/0/yaw", "is required at the first waypoint (the start pose)"))
+    for i in range(1, len(wps)):
+        a, b = wps[i - 1], wps[i]
+        same_xy = abs(a.x - b.x) < 1e-9 and abs(a.y - b.y) < 1e-9
+        same_yaw = b.yaw is None or (a.yaw is not None and abs(a.yaw - b.yaw) < 1e-9)
+        if same_xy and same_yaw:
+            errs.append(
+                FieldError(f"/waypoints/{i}", f"duplicates waypoint {i - 1}: consecutive waypoints must differ")
+            )
+    for f in dataclasses.fields(Limits):
+        v = getattr(r.limits, f.name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            errs.append(FieldError(f"/limits/{f.name}", "must be a positive finite number"))
+    for side, b in (("start", r.start), ("end", r.end)):
+        d = b.derivatives()
+        if d.shape != (4, 3) or not np.all(np.isfinite(d)):
+            errs.append(FieldError(f"/{side}", "derivatives must be finite arrays of 3 numbers"))
+    o = r.options
+    if not (0 < o.sample_rate <= 1000):
+        errs.append(FieldError("/options/sample_rate", "must be in (0, 1000] Hz"))
+    if o.durations is not None:
+        if len(o.durations) != len(wps) - 1:
+            errs.append(
+                FieldError(
+                    "/options/durations",
+                    f"needs one duration per segment ({len(wps) - 1}), got {len(o.durations)}",
+                )
+            )
+        for i, d in enumerate(o.durations):
+            if not (math.isfinite(d) and 1e-3 <= d <= 1e4):
+                errs.append(FieldError(f"/options/durations/{i}", "must be between 0.001 and 10000 s"))
+    if not (1 <= o.continuity_order <= 4):
+        errs.append(FieldError("/options/continuity_order", "must be 1, 2, 3 or 4"))
+    if not (4 <= o.isotropic_directions <= 64):
+        errs.append(FieldError("/options/isotropic_directions", "must be between 4 and 64"))
+    if o.time_weight is not None and not (o.time_weight > 0 and math.isfinite(o.time_weight)):
+        errs.append(FieldError("/options/time_weight", "must be positive"))
+    if not (o.accel_weight > 0 and math.isfinite(o.accel_weight)):
+        errs.append(FieldError("/options/accel_weight", "must be positive"))
+    if o.timeout_ms is not None and not (0 < o.timeout_ms <= 600_000):
+        errs.append(FieldError("/options/timeout_ms", "must be in (0, 600000] ms"))
+    if errs:
+        raise RequestError(_summary(errs), errs)
