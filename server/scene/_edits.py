@@ -1,0 +1,218 @@
+"""The operator's work: the waypoint set, limits and constraint mode, with undo/redo, JSON
+import/export in the contract's request form, and an atomic autosave.
+
+No viser here. The scene holds one :class:`EditHistory` behind its lock.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+MODES = ("monotone", "box", "none")
+"""Velocity-constraint modes offered in the GUI (``options.velocity_constraint``)."""
+
+LIMIT_NAMES = ("speed", "yaw_rate", "accel", "yaw_accel")
+"""The four limits of the contract, in GUI order."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EditWaypoint:
+    """A waypoint as the operator edits it."""
+
+    x_m: float
+    """S1, world frame, metres."""
+    y_m: float
+    """S2, world frame, metres."""
+    yaw_rad: float | None
+    """S3, radians, unwrapped; None = free yaw."""
+
+    def to_json(self) -> dict:
+        d: dict[str, Any] = {"x": self.x_m, "y": self.y_m}
+        if self.yaw_rad is not None:
+            d["yaw"] = self.yaw_rad
+        return d
+
+
+@dataclasses.dataclass(frozen=True)
+class EditState:
+    """One immutable snapshot of everything the operator can edit."""
+
+    waypoints: tuple[EditWaypoint, ...]
+    """The waypoint set, in order. The first one's yaw is always fixed."""
+    limits: tuple[tuple[str, float], ...]
+    """(name, value) for speed (m/s), yaw_rate (rad/s), accel (m/s²), yaw_accel (rad/s²)."""
+    mode: str = "monotone"
+    """The velocity-constraint mode, one of :data:`MODES`."""
+    extra_options: tuple[tuple[str, Any], ...] = ()
+    """Other ``options`` of an imported request, passed through unchanged (JSON values)."""
+
+    @property
+    def limits_dict(self) -> dict[str, float]:
+        return dict(self.limits)
+
+    def to_request(self, *, sample_rate_hz: float | None = None) -> dict:
+        """This state as a request in the JSON contract (NOTES.md §9)."""
+        options: dict[str, Any] = dict(self.extra_options)
+        options["velocity_constraint"] = self.mode
+        if sample_rate_hz is not None:
+            options["sample_rate"] = sample_rate_hz
+        return {
+            "waypoints": [w.to_json() for w in self.waypoints],
+            "limits": self.limits_dict,
+            "options": options,
+        }
+
+    @classmethod
+    def from_json(cls, data: Any) -> EditState:
+        """Parse a request, a scenario file (``{"request": ...}``), an exported plan
+        (``{"request": ..., "status": ...}``) or an autosave. Raises ValueError naming
+        the field (JSON pointer) for bad input; the planner does the deeper checks."""
+        if (
+            isinstance(data, Mapping)
+            and "waypoints" not in data
+            and isinstance(data.get("request"), Mapping)
+        ):
+            data = data["request"]
+        if not isinstance(data, Mapping):
+            raise ValueError("/: must be a JSON object with 'waypoints'")
+        raw = data.get("waypoints")
+        if not isinstance(raw, list) or len(raw) < 2:
+            raise ValueError("/waypoints: needs an array of at least 2 waypoints")
+        wps = []
+        for i, w in enumerate(raw):
+            if not isinstance(w, Mapping):
+                raise ValueError(f"/waypoints/{i}: must be an object {{x, y, yaw?}}")
+            vals = []
+            for k in ("x", "y", "yaw"):
+                v = w.get(k)
+                if v is None and k == "yaw":
+                    vals.append(None)
+                    continue
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                    raise ValueError(f"/waypoints/{i}/{k}: must be a finite number")
+                vals.append(float(v))
+            if i == 0 and vals[2] is None:
+                raise ValueError(
+                    "/waypoints/0/yaw: is required at the first waypoint (the start pose)"
+                )
+            wps.append(EditWaypoint(vals[0], vals[1], vals[2]))
+        limits = dict(DEFAULT_LIMITS)
+        lraw = data.get("limits") or {}
+        if not isinstance(lraw, Mapping):
+            raise ValueError("/limits: must be an object")
+        for k in LIMIT_NAMES:
+            if k in lraw and lraw[k] is not None:
+                v = lraw[k]
+                if (
+                    isinstance(v, bool)
+                    or not isinstance(v, (int, float))
+                    or not math.isfinite(v)
+                    or v <= 0
+                ):
+                    raise ValueError(f"/limits/{k}: must be a positive finite number")
+                limits[k] = float(v)
+        oraw = data.get("options") or {}
+        if not isinstance(oraw, Mapping):
+            raise ValueError("/options: must be an object")
+        mode = oraw.get("velocity_constraint", "monotone")
+        if mode not in MODES:
+            mode = str(mode) if isinstance(mode, str) else "monotone"
+        extra = tuple(
+            sorted(
+                (k, v) for k, v in oraw.items() if k not in ("velocity_constraint", "sample_rate")
+            )
+        )
+        return cls(tuple(wps), tuple((k, limits[k]) for k in LIMIT_NAMES), mode, extra)
+
+    def replace(self, **kw: Any) -> EditState:
+        return dataclasses.replace(self, **kw)
+
+
+DEFAULT_LIMITS = {"speed": 1.0, "yaw_rate": 6.0, "accel": 1.1, "yaw_accel": 5.4}
+"""The paper's limits (NOTES.md §7)."""
+
+
+class EditHistory:
+    """The current :class:`EditState` with undo and redo stacks. Not thread-safe by
+    itself: the scene calls it under its lock."""
+
+    def __init__(self, initial: EditState, max_depth: int = 200) -> None:
+        self.current = initial
+        self._undo: list[EditState] = []
+        self._redo: list[EditState] = []
+        self._max = max_depth
+
+    def push(self, new: EditState) -> bool:
+        """Make ``new`` current (undoable). Returns False if nothing changed."""
+        if new == self.current:
+            return False
+        self._undo.append(self.current)
+        del self._undo[: -self._max]
+        self._redo.clear()
+        self.current = new
+        return True
+
+    def undo(self) -> bool:
+        if not self._undo:
+            return False
+        self._redo.append(self.current)
+        self.current = self._undo.pop()
+        return True
+
+    def redo(self) -> bool:
+        if not self._redo:
+            return False
+        self._undo.append(self.current)
+        self.current = self._redo.pop()
+        return True
+
+    @property
+    def can_undo(self) -> bool:
+        return bool(self._undo)
+
+    @property
+    def can_redo(self) -> bool:
+        return bool(self._redo)
+
+
+def atomic_write_json(path: Path, data: Any) -> None:
+    """Write ``data`` as JSON to ``path`` atomically: a temporary file in the same
+    directory, flushed and fsynced, then renamed over the target (and the directory
+    fsynced), so a crash leaves either the old file or the new one, never a torn one."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(data, f, indent=1)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    with contextlib.suppress(OSError):
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+
+
+def load_autosave(path: Path | None) -> EditState | None:
+    """The autosaved state, or None if there is none or it is unreadable."""
+    if path is None:
+        return None
+    try:
+        return EditState.from_json(json.loads(Path(path).read_text(encoding="utf-8")))
+    except (OSError, ValueError):
+        return None
