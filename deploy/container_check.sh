@@ -1,0 +1,128 @@
+#!/usr/bin/env bash
+# Build the image from the unchanged Dockerfile with Podman, run it, query /healthz and
+# /v1/plan from the host, stop it with SIGTERM and check that it exits 0.
+#
+# Follows ../shared/design/CONTAINER.md: runc runtime, cgroupfs, a Debian bookworm base made
+# with debootstrap (cached), the host's CA bundle for pip. Run as root on a Debian host:
+#
+#   deploy/container_check.sh            # whole flow; about 3-10 minutes the first time
+#
+# Environment:
+#   CACHE_DIR   where the debootstrap tarball is cached   (default /var/cache/cmd-planner)
+#   PORT        host port of the API for the check          (default 18000)
+#   LOCK_FILE   a requirements.lock to use if the repo has none (default: none, then fail)
+#   KEEP_IMAGE  1 keeps the built image                     (default 1)
+set -euo pipefail
+
+REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+CACHE_DIR="${CACHE_DIR:-/var/cache/cmd-planner}"
+PORT="${PORT:-18000}"
+IMAGE="${IMAGE:-localhost/cmd-planner:check}"
+BASE_MIN="localhost/bookworm-min"
+BASE_PY="localhost/bookworm-min-py"
+RUNTIME=(--runtime /usr/bin/runc)
+CA=/etc/ssl/certs/ca-certificates.crt
+NAME="cmd-planner-check-$$"
+
+log() { printf '[container_check %s] %s\n' "$(date +%H:%M:%S)" "$*"; }
+fail() { log "FAIL: $*"; exit 1; }
+
+# 1. Tools and Podman configuration for this kernel.
+for tool in podman runc debootstrap; do
+  command -v "$tool" >/dev/null || fail "$tool is missing: apt-get install -y podman runc debootstrap"
+done
+if [ ! -f /etc/containers/containers.conf ]; then
+  log "writing /etc/containers/containers.conf (cgroupfs, no default ulimits)"
+  mkdir -p /etc/containers
+  printf '[containers]\ndefault_ulimits = []\n[engine]\ncgroup_manager = "cgroupfs"\n' \
+    > /etc/containers/containers.conf
+fi
+
+# 2. Base image: debootstrap minbase bookworm (cached tarball), plus python3 + venv.
+mkdir -p "$CACHE_DIR"
+TARBALL="$CACHE_DIR/bookworm-min.tar"
+if ! podman image exists "$BASE_MIN"; then
+  if [ ! -s "$TARBALL" ]; then
+    MIRROR="$(awk '/^URIs:/ {print $2; exit}' /etc/apt/sources.list.d/debian.sources 2>/dev/null || true)"
+    MIRROR="${MIRROR:-http://deb.debian.org/debian}"
+    ROOTFS="$(mktemp -d)"
+    log "debootstrap bookworm from $MIRROR (2-4 minutes)"
+    debootstrap --variant=minbase bookworm "$ROOTFS" "$MIRROR" >"$CACHE_DIR/debootstrap.log" 2>&1 \
+      || fail "debootstrap failed, see $CACHE_DIR/debootstrap.log"
+    tar -C "$ROOTFS" -c . >"$TARBALL.tmp" && mv "$TARBALL.tmp" "$TARBALL"
+    rm -rf "$ROOTFS"
+  fi
+  log "importing $TARBALL as $BASE_MIN"
+  podman import "$TARBALL" "$BASE_MIN" >/dev/null
+fi
+if ! podman image exists "$BASE_PY"; then
+  log "building $BASE_PY (python3, python3-venv)"
+  BASECTX="$(mktemp -d)"
+  cat >"$BASECTX/Containerfile" <<EOF
+FROM $BASE_MIN
+RUN apt-get update && apt-get install -y --no-install-recommends python3 python3-venv ca-certificates \\
+    && rm -rf /var/lib/apt/lists/*
+EOF
+  podman "${RUNTIME[@]}" build --network=host -t "$BASE_PY" "$BASECTX" || fail "base image build failed"
+  rm -rf "$BASECTX"
+fi
+
+# 3. Build context: the repository's tracked and untracked-but-not-ignored files.
+CTX="$(mktemp -d)"
+cleanup() {
+  podman "${RUNTIME[@]}" rm -f "$NAME" >/dev/null 2>&1 || true
+  rm -rf "$CTX"
+  if [ "${KEEP_IMAGE:-1}" != 1 ]; then podman rmi -f "$IMAGE" >/dev/null 2>&1 || true; fi
+}
+trap cleanup EXIT
+(cd "$REPO" && git ls-files -co --exclude-standard -z | tar --null -T - -c) | tar -C "$CTX" -x
+if [ ! -f "$CTX/requirements.lock" ]; then
+  [ -n "${LOCK_FILE:-}" ] && [ -f "$LOCK_FILE" ] || fail "requirements.lock is missing (set LOCK_FILE=...)"
+  log "using LOCK_FILE=$LOCK_FILE as requirements.lock"
+  cp "$LOCK_FILE" "$CTX/requirements.lock"
+fi
+
+log "building $IMAGE from the unchanged Dockerfile (--build-arg BASE=$BASE_PY)"
+t0=$(date +%s)
+podman "${RUNTIME[@]}" build --format docker --network=host \
+  -v "$CA:/run/host-ca.crt:ro" --env PIP_CERT=/run/host-ca.crt \
+  --build-arg BASE="$BASE_PY" -t "$IMAGE" -f "$CTX/Dockerfile" "$CTX" || fail "image build failed"
+log "image built in $(( $(date +%s) - t0 )) s; size $(podman image inspect "$IMAGE" --format '{{.Size}}') bytes"
+log "image user: $(podman image inspect "$IMAGE" --format '{{.Config.User}}'); cmd: $(podman image inspect "$IMAGE" --format '{{.Config.Cmd}}')"
+
+# 4. Run it (host network; the port is moved off 8000 so it cannot collide with a dev server).
+log "running $IMAGE on 127.0.0.1:$PORT"
+podman "${RUNTIME[@]}" run -d --name "$NAME" --network=host "$IMAGE" \
+  cmd-planner serve --host 0.0.0.0 --port "$PORT" --viser-port 0 --workers 2 >/dev/null
+BASEURL="http://127.0.0.1:$PORT"
+ready=0
+for _ in $(seq 1 120); do
+  if curl -fsS "$BASEURL/readyz" >/dev/null 2>&1; then ready=1; break; fi
+  sleep 1
+done
+[ "$ready" = 1 ] || { podman logs "$NAME" | tail -20; fail "not ready after 120 s"; }
+log "GET /healthz -> $(curl -fsS "$BASEURL/healthz")"
+log "GET /readyz  -> $(curl -fsS "$BASEURL/readyz")"
+REQ='{"waypoints":[{"x":0,"y":0,"yaw":0},{"x":0.8,"y":0,"yaw":1.5707963267948966},{"x":1.2,"y":0,"yaw":1.5707963267948966},{"x":2,"y":0,"yaw":3.141592653589793}],"limits":{"speed":1,"yaw_rate":6,"accel":1.1,"yaw_accel":5.4}}'
+code=$(curl -sS -o "$CTX/plan.json" -w '%{http_code}' -H 'Content-Type: application/json' \
+  --data "$REQ" "$BASEURL/v1/plan")
+summary=$(python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print({k: d.get(k) for k in ('status','duration','waypoint_times','type','detail')})" "$CTX/plan.json" 2>&1 || true)
+log "POST /v1/plan (narrow gap) -> HTTP $code $summary"
+[ "$code" = 200 ] || fail "POST /v1/plan returned $code"
+
+# 5. A solve in flight while SIGTERM arrives must complete; the container must exit 0.
+curl -sS -o "$CTX/inflight.json" -w '%{http_code}' -H 'Content-Type: application/json' \
+  --data "$REQ" "$BASEURL/v1/plan" >"$CTX/inflight.code" &
+CURL_PID=$!
+sleep 0.05
+log "podman stop (SIGTERM)"
+t1=$(date +%s.%N)
+podman "${RUNTIME[@]}" stop -t 30 "$NAME" >/dev/null
+wait "$CURL_PID" || true
+t2=$(date +%s.%N)
+exit_code=$(podman inspect "$NAME" --format '{{.State.ExitCode}}')
+log "request in flight at SIGTERM -> HTTP $(cat "$CTX/inflight.code")"
+log "stopped in $(python3 -c "print(round($t2 - $t1, 2))") s; exit code $exit_code"
+podman logs "$NAME" 2>&1 | grep -E '"event":"(listening|draining|stopped)"' | sed 's/^/    log: /' || true
+[ "$exit_code" = 0 ] || fail "exit code $exit_code after SIGTERM"
+log "PASS"

@@ -1,0 +1,139 @@
+"""``cmd-planner serve``: the HTTP API and (when available) the viser 3D view, one process.
+
+SIGTERM or SIGINT: stop accepting, let in-flight requests finish within
+``--drain-timeout``, stop the workers and the scene, exit 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import json
+import os
+import signal
+import sys
+import threading
+import time
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # one core per solver worker; set before numpy loads
+
+
+def _positive_float(s: str) -> float:
+    v = float(s)
+    if not v > 0:
+        raise argparse.ArgumentTypeError("must be > 0")
+    return v
+
+
+def _nonneg_int(s: str) -> int:
+    v = int(s)
+    if v < 0:
+        raise argparse.ArgumentTypeError("must be >= 0")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cmd-planner", description="CMD trajectory planning service")
+    sub = parser.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("serve", help="run the HTTP API (and the 3D view)")
+    s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    s.add_argument("--port", type=_nonneg_int, default=8000, help="HTTP port (0: any free port)")
+    s.add_argument("--workers", type=_nonneg_int, default=0, help="solver processes (default: one per core)")
+    s.add_argument("--viser-port", type=_nonneg_int, default=8080, help="3D view port (0: no 3D view)")
+    s.add_argument("--queue", type=_nonneg_int, default=0, help="queued jobs beyond busy workers (default 4 per worker)")
+    s.add_argument("--max-connections", type=_nonneg_int, default=64)
+    s.add_argument("--request-timeout", type=_positive_float, default=10.0,
+                   help="total time for a request's headers and body, s")
+    s.add_argument("--idle-timeout", type=_positive_float, default=5.0, help="keep-alive idle limit, s")
+    s.add_argument("--max-body-bytes", type=_nonneg_int, default=1 << 20)
+    s.add_argument("--default-timeout-ms", type=_positive_float, default=10_000.0,
+                   help="solve deadline when a request gives none, ms")
+    s.add_argument("--max-timeout-ms", type=_positive_float, default=60_000.0)
+    s.add_argument("--drain-timeout", type=_positive_float, default=20.0,
+                   help="on SIGTERM, time allowed for in-flight requests, s")
+    s.add_argument("--no-warm", action="store_true", help="skip the warm-up plan in each worker")
+    return parser
+
+
+def _start_scene(host: str, port: int):
+    """Start ``server.scene`` if it exists; a missing or failing scene never stops the API."""
+    if port == 0:
+        return None
+    try:
+        if importlib.util.find_spec("server.scene") is None:
+            return None
+        scene = importlib.import_module("server.scene")
+        start = getattr(scene, "start_scene", None)
+        if start is None:
+            return None
+        return start(host, port)
+    except Exception as exc:
+        print(json.dumps({"ts": round(time.time(), 3), "event": "scene_failed", "error": repr(exc)[:300]}),
+              file=sys.stderr, flush=True)
+        return None
+
+
+def serve(args: argparse.Namespace) -> int:
+    from server.api import FAULT_ENV, ApiServer, HttpLimits, ServerConfig
+
+    viser_url = None
+    if args.viser_port:
+        shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
+        viser_url = f"http://{shown}:{args.viser_port}/"
+    config = ServerConfig(
+        host=args.host,
+        port=args.port,
+        workers=args.workers,
+        queue_size=args.queue,
+        http=HttpLimits(
+            max_connections=max(1, args.max_connections),
+            request_timeout_s=args.request_timeout,
+            idle_timeout_s=args.idle_timeout,
+            max_body_bytes=args.max_body_bytes,
+        ),
+        default_timeout_ms=args.default_timeout_ms,
+        max_timeout_ms=args.max_timeout_ms,
+        drain_timeout_s=args.drain_timeout,
+        fault_injection=os.environ.get(FAULT_ENV) == "1",
+        warm=not args.no_warm,
+        viser_url=viser_url,
+    )
+    stop = threading.Event()
+
+    def on_signal(signum, frame):
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    try:
+        api = ApiServer(config)
+    except OSError as exc:
+        print(json.dumps({"event": "bind_failed", "host": args.host, "port": args.port, "error": str(exc)}),
+              file=sys.stderr, flush=True)
+        return 2
+    api.start()
+    scene = _start_scene(args.host, args.viser_port)
+    if scene is not None:
+        api.log({"event": "scene_started", "port": args.viser_port})
+    while not stop.wait(0.5):
+        pass
+    api.shutdown()
+    if scene is not None:
+        try:
+            scene.stop()
+        except Exception as exc:
+            api.log({"event": "scene_stop_failed", "error": repr(exc)[:300]})
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.command == "serve":
+        return serve(args)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
