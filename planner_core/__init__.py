@@ -13,6 +13,9 @@ from ._errors import (
     RequestError,
     SolverError,
 )
+from ._piecewise import PiecewisePolynomial, Trajectory
+from ._plan import plan, robot_singularity_rad_s
+from ._result import Diagnostics, FlatSamples, PlanResult
 from ._types import (
     AXES,
     AccelLimit,
@@ -26,6 +29,13 @@ from ._types import (
 )
 
 __all__ = [
+    "Diagnostics",
+    "FlatSamples",
+    "PiecewisePolynomial",
+    "PlanResult",
+    "Trajectory",
+    "plan",
+    "robot_singularity_rad_s",
     "AXES",
     "AccelLimit",
     "BoundaryState",

@@ -1,0 +1,247 @@
+"""Segment durations from the minimum-time trapezoidal NLP (paper §VI, eq. 15), in CasADi/IPOPT.
+
+Per axis a and segment j the nonic–cubic–nonic pieces become constant-acceleration,
+constant-velocity and constant-acceleration phases (durations t1, t2, t3; accelerations
+a1, a3; cruise velocity vc). The three axes share the segment durations T_j (the waypoint
+times); inside a segment their phase durations may differ. Minimise
+``Σ T_j + K_a Σ (a/a_max)² t`` subject to |a| ≤ a_max, |v| ≤ v_max, t ≥ 0 and position and
+velocity continuity.
+
+The NLP is built once per segment count (and coupling) and cached: every request datum —
+waypoints, free yaws, limits, boundary velocities, fixed durations — enters through
+variable bounds and one parameter, so a new request reuses the compiled solver.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import threading
+import time
+
+import numpy as np
+
+from ._errors import FieldError, InfeasibleError, SolverError
+
+# variable layout per axis and segment: t1, t2, t3, a1, a3, vc ; per axis and knot: p, v
+_SEG_VARS = 6
+_KNOT_VARS = 2
+MIN_SEGMENT_S = 1e-2
+"""Shortest segment duration the allocation may return, s."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Allocation:
+    """The time allocation's result."""
+
+    segment_durations_s: np.ndarray
+    """(n_seg,) waypoint-to-waypoint durations, s."""
+    phase_durations_s: np.ndarray
+    """(3 axes, n_seg, 3 phases) durations of the accelerate / cruise / accelerate phases, s."""
+    phase_accel: np.ndarray
+    """(3, n_seg, 2) accelerations of the two accelerating phases (units/s²)."""
+    knot_velocity: np.ndarray
+    """(3, n_seg + 1) trapezoid velocities at the waypoints."""
+    iterations: int
+    """IPOPT iterations."""
+    solve_ms: float
+    """Wall time in IPOPT, ms."""
+    x: np.ndarray
+    """The raw solution vector (warm start for the next plan)."""
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+
+
+_IPOPT_OK = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
+_IPOPT_INFEASIBLE = {"Infeasible_Problem_Detected", "Local_Infeasibility"}
+
+
+def map_ipopt_status(status: str) -> str:
+    """IPOPT return status → 'ok' | 'infeasible' | 'failed'."""
+    if status in _IPOPT_OK:
+        return "ok"
+    if status in _IPOPT_INFEASIBLE:
+        return "infeasible"
+    return "failed"
+
+
+_LOCK = threading.Lock()
+
+
+@functools.lru_cache(maxsize=64)
+def _solver(n_seg: int, coupled_xy: bool):
+    """A compiled IPOPT solver for n_seg segments (coupled_xy: S1 and S2 share phase durations)."""
+    import casadi as ca
+
+    nx = 3 * (n_seg * _SEG_VARS + (n_seg + 1) * _KNOT_VARS) + n_seg
+    x = ca.SX.sym("x", nx)
+    ka = ca.SX.sym("ka", 4)  # K_a, and 1/a_max² for the three axes
+    g = []
+    obj = 0
+    T = x[3 * (n_seg * _SEG_VARS + (n_seg + 1) * _KNOT_VARS) :]
+
+    def seg(a, j):
+        base = a * (n_seg * _SEG_VARS + (n_seg + 1) * _KNOT_VARS) + j * _SEG_VARS
+        return [x[base + k] for k in range(_SEG_VARS)]
+
+    def knot(a, j):
+        base = a * (n_seg * _SEG_VARS + (n_seg + 1) * _KNOT_VARS) + n_seg * _SEG_VARS + j * _KNOT_VARS
+        return x[base], x[base + 1]
+
+    for j in range(n_seg):
+        obj += T[j]
+    for a in range(3):
+        for j in range(n_seg):
+            t1, t2, t3, a1, a3, vc = seg(a, j)
+            p0, v0 = knot(a, j)
+            p1, v1 = knot(a, j + 1)
+            g.append(t1 + t2 + t3 - T[j])
+            g.append(vc - v0 - a1 * t1)
+            g.append(v1 - vc - a3 * t3)
+            g.append(p1 - p0 - (v0 * t1 + 0.5 * a1 * t1**2 + vc * (t2 + t3) + 0.5 * a3 * t3**2))
+            obj += ka[0] * ka[1 + a] * (a1**2 * t1 + a3**2 * t3)
+    if coupled_xy:
+        for j in range(n_seg):
+            s0, s1 = seg(0, j), seg(1, j)
+            g.extend([s0[0] - s1[0], s0[1] - s1[1], s0[2] - s1[2]])
+    nlp = {"x": x, "p": ka, "f": obj, "g": ca.vertcat(*g)}
+    opts = {
+        "ipopt.print_level": 0,
+        "print_time": False,
+        "ipopt.sb": "yes",
+        "ipopt.tol": 1e-9,
+        "ipopt.acceptable_tol": 1e-6,
+        "ipopt.max_iter": 500,
+        "ipopt.mu_strategy": "adaptive",
+        "ipopt.warm_start_bound_push": 1e-9,
+        "ipopt.warm_start_mult_bound_push": 1e-9,
+    }
+    solver = ca.nlpsol("trapezoid", "ipopt", nlp, opts)
+    solver_warm = ca.nlpsol(
+        "trapezoid_warm", "ipopt", nlp, {**opts, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6}
+    )
+    return solver, solver_warm, nx, len(g)
+
+
+def allocate(
+    knots: np.ndarray,
+    v_max: np.ndarray,
+    a_max: np.ndarray,
+    start_velocity: np.ndarray,
+    end_velocity: np.ndarray,
+    *,
+    accel_weight: float = 1e-3,
+    fixed_durations: np.ndarray | None = None,
+    coupled_xy: bool = False,
+    warm_start: Allocation | None = None,
+    max_iter_s: float | None = None,
+) -> Allocation:
+    """Solve eq. (15). ``knots``: (n_wp, 3) waypoint flat positions, NaN = free."""
+    n_wp = knots.shape[0]
+    n_seg = n_wp - 1
+    solver, solver_warm, nx, ng = _solver(n_seg, coupled_xy)
+    inf = np.inf
+    lbx = np.full(nx, -inf)
+    ubx = np.full(nx, inf)
+    x0 = np.zeros(nx)
+    per_axis = n_seg * _SEG_VARS + (n_seg + 1) * _KNOT_VARS
+    T_off = 3 * per_axis
+
+    # a rough initial guess: rest-to-rest trapezoids per axis, the slowest axis sets T
+    filled = knots.copy()
+    for a in range(3):
+        col = filled[:, a]
+        if np.isnan(col).any():
+            idx = np.arange(n_wp)
+            good = ~np.isnan(col)
+            col[~good] = np.interp(idx[~good], idx[good], col[good])
+    dp = np.diff(filled, axis=0)
+    t_rest = np.zeros((3, n_seg))
+    for a in range(3):
+        d = np.abs(dp[:, a])
+        tri = 2.0 * np.sqrt(d / a_max[a])
+        trap = d / v_max[a] + v_max[a] / a_max[a]
+        t_rest[a] = np.where(d < v_max[a] ** 2 / a_max[a], tri, trap)
+    T0 = np.maximum(t_rest.max(axis=0), 0.1)
+    if fixed_durations is not None:
+        T0 = np.asarray(fixed_durations, float)
+
+    for a in range(3):
+        base = a * per_axis
+        for j in range(n_seg):
+            s = base + j * _SEG_VARS
+            lbx[s : s + 3] = 0.0
+            lbx[s + 3 : s + 5] = -a_max[a]
+            ubx[s + 3 : s + 5] = a_max[a]
+            lbx[s + 5] = -v_max[a]
+            ubx[s + 5] = v_max[a]
+            t1 = t3 = 0.25 * T0[j]
+            t2 = 0.5 * T0[j]
+            vc = dp[j, a] / (0.75 * T0[j])
+            x0[s : s + 6] = [t1, t2, t3, vc / t1, -vc / t3, vc]
+        for j in range(n_wp):
+            k = base + n_seg * _SEG_VARS + j * _KNOT_VARS
+            if not np.isnan(knots[j, a]):
+                lbx[k] = ubx[k] = knots[j, a]
+            x0[k] = filled[j, a]
+            lbx[k + 1] = -v_max[a]
+            ubx[k + 1] = v_max[a]
+        k0 = base + n_seg * _SEG_VARS
+        kn = base + n_seg * _SEG_VARS + n_seg * _KNOT_VARS
+        lbx[k0 + 1] = ubx[k0 + 1] = start_velocity[a]
+        lbx[kn + 1] = ubx[kn + 1] = end_velocity[a]
+        x0[k0 + 1] = start_velocity[a]
+        x0[kn + 1] = end_velocity[a]
+    if fixed_durations is not None:
+        lbx[T_off:] = ubx[T_off:] = fixed_durations
+    else:
+        lbx[T_off:] = MIN_SEGMENT_S
+        ubx[T_off:] = 1e4
+    x0[T_off:] = T0
+    p = np.concatenate([[accel_weight], 1.0 / np.asarray(a_max, float) ** 2])
+    args = {"x0": x0, "lbx": lbx, "ubx": ubx, "lbg": np.zeros(ng), "ubg": np.zeros(ng), "p": p}
+    use = solver
+    if warm_start is not None and warm_start.x.shape == (nx,):
+        args["x0"] = np.clip(warm_start.x, lbx, ubx)
+        args["lam_x0"] = warm_start.lam_x
+        args["lam_g0"] = warm_start.lam_g
+        use = solver_warm
+    t0 = time.perf_counter()
+    with _LOCK:  # casadi function objects are not re-entrant across threads
+        sol = use(**args)
+        stats = use.stats()
+    ms = (time.perf_counter() - t0) * 1e3
+    status = stats.get("return_status", "unknown")
+    outcome = map_ipopt_status(status)
+    if outcome == "infeasible":
+        raise InfeasibleError(
+            "the time allocation found no trajectory within the limits"
+            + (" for the fixed durations" if fixed_durations is not None else ""),
+            [FieldError("/options/durations" if fixed_durations is not None else "/limits", f"IPOPT: {status}")],
+        )
+    if outcome != "ok":
+        raise SolverError(f"the time allocation did not converge (IPOPT: {status})", solver="ipopt", solver_status=status)
+    xs = np.asarray(sol["x"]).ravel()
+    phases = np.zeros((3, n_seg, 3))
+    acc = np.zeros((3, n_seg, 2))
+    kv = np.zeros((3, n_wp))
+    for a in range(3):
+        base = a * per_axis
+        for j in range(n_seg):
+            s = base + j * _SEG_VARS
+            phases[a, j] = np.maximum(xs[s : s + 3], 0.0)
+            acc[a, j] = xs[s + 3 : s + 5]
+        for j in range(n_wp):
+            kv[a, j] = xs[base + n_seg * _SEG_VARS + j * _KNOT_VARS + 1]
+    T = xs[T_off:]
+    return Allocation(
+        segment_durations_s=T,
+        phase_durations_s=phases,
+        phase_accel=acc,
+        knot_velocity=kv,
+        iterations=int(stats.get("iter_count", 0)),
+        solve_ms=ms,
+        x=xs,
+        lam_x=np.asarray(sol["lam_x"]).ravel(),
+        lam_g=np.asarray(sol["lam_g"]).ravel(),
+    )

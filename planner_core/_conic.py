@@ -1,0 +1,308 @@
+"""A small conic-program builder and its solver backends.
+
+The SOS planner assembles ``min ½ xᵀPx + qᵀx  s.t.  A x + s = b,  s ∈ K`` once, as sparse
+triplets, with K a product of zero, nonnegative, second-order and PSD (triangle) cones.
+Backends consume that one description, in the manner of cvxpy's solver interfaces: each
+declares the cones it supports and maps its own status codes onto :class:`ConicStatus`.
+
+- :class:`ClarabelBackend` hands the assembled matrices straight to Clarabel (no
+  modelling layer: this is the fast path, a few ms per plan).
+- :class:`CvxpyBackend` rebuilds the same program in cvxpy and solves it with Clarabel
+  through cvxpy: an independent reference for tests, slower by the modelling overhead.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import enum
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+SQRT2 = float(np.sqrt(2.0))
+
+
+class ConicStatus(str, enum.Enum):
+    """Backend-independent outcome of a conic solve."""
+
+    OPTIMAL = "optimal"
+    INFEASIBLE = "infeasible"
+    INACCURATE = "inaccurate"
+    """The solver stopped near, not at, an optimum (e.g. Clarabel's AlmostSolved): a failure."""
+    ITERATION_LIMIT = "iteration_limit"
+    TIME_LIMIT = "time_limit"
+    NUMERICAL_ERROR = "numerical_error"
+
+
+@dataclasses.dataclass(frozen=True)
+class ConicSolution:
+    """What a backend returns."""
+
+    status: ConicStatus
+    """Shared status."""
+    solver_status: str
+    """The backend's own status string, for diagnostics."""
+    x: np.ndarray | None
+    """Primal solution (``None`` unless OPTIMAL or INACCURATE)."""
+    iterations: int
+    """Interior-point iterations."""
+    solve_ms: float
+    """Wall time inside the solver, ms."""
+
+
+class ConicBuilder:
+    """Accumulates variables, a quadratic cost and cone-constrained affine rows."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self._P: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._q: list[tuple[np.ndarray, np.ndarray]] = []
+        # per cone kind: list of (rows, cols, vals, b) with local row numbering
+        self._zero: list = []
+        self._nonneg: list = []
+        self._soc: list = []  # (block, dim)
+        self._psd: list = []  # (block, n)
+        self._rows = {"zero": 0, "nonneg": 0}
+
+    def add_vars(self, k: int) -> np.ndarray:
+        idx = np.arange(self.n, self.n + k)
+        self.n += k
+        return idx
+
+    def add_quadratic(self, idx: np.ndarray, Q: np.ndarray) -> None:
+        """Add ``½ x[idx]ᵀ Q x[idx]`` to the cost (Q symmetric)."""
+        r, c = np.meshgrid(idx, idx, indexing="ij")
+        self._P.append((r.ravel(), c.ravel(), np.asarray(Q, float).ravel()))
+
+    def add_linear(self, idx: np.ndarray, q: np.ndarray) -> None:
+        self._q.append((np.asarray(idx), np.asarray(q, float)))
+
+    def _block(self, idx, M, b):
+        M = np.atleast_2d(np.asarray(M, float))
+        m = M.shape[0]
+        rr, cc = np.nonzero(M)
+        return (rr, np.asarray(idx)[cc], M[rr, cc], np.asarray(b, float).reshape(m)), m
+
+    def add_eq(self, idx: np.ndarray, M: np.ndarray, b) -> None:
+        """``M @ x[idx] = b``. All-zero rows (with b = 0) are dropped."""
+        M = np.atleast_2d(np.asarray(M, float))
+        b = np.broadcast_to(np.asarray(b, float), (M.shape[0],))
+        keep = np.any(M != 0, axis=1) | (b != 0)
+        if not np.any(keep):
+            return
+        blk, _ = self._block(idx, M[keep], b[keep])
+        self._zero.append(blk)
+
+    def add_le(self, idx: np.ndarray, M: np.ndarray, b) -> None:
+        """``M @ x[idx] ≤ b``."""
+        M = np.atleast_2d(np.asarray(M, float))
+        b = np.broadcast_to(np.asarray(b, float), (M.shape[0],))
+        blk, _ = self._block(idx, M, b)
+        self._nonneg.append(blk)
+
+    def add_psd(self, idx: np.ndarray, n: int) -> None:
+        """The variables ``idx`` (an n×n upper triangle, column by column) form a PSD matrix."""
+        if n == 1:
+            self.add_le(idx, -np.eye(1), np.zeros(1))
+            return
+        scale = np.array([1.0 if i == j else SQRT2 for j in range(n) for i in range(j + 1)])
+        blk, _ = self._block(idx, -np.diag(scale), np.zeros(len(scale)))
+        self._psd.append((blk, n))
+
+    def add_soc(self, idx: np.ndarray, M: np.ndarray, b) -> None:
+        """``b − M @ x[idx]`` lies in the second-order cone (first entry ≥ norm of the rest)."""
+        M = np.atleast_2d(np.asarray(M, float))
+        blk, m = self._block(idx, M, b)
+        self._soc.append((blk, m))
+
+    # -- assembly -------------------------------------------------------------------------
+
+    def assemble(self):
+        """(P, q, A, b, cone list) with cones as (kind, dim) in row order."""
+        n = self.n
+        if self._P:
+            r = np.concatenate([p[0] for p in self._P])
+            c = np.concatenate([p[1] for p in self._P])
+            v = np.concatenate([p[2] for p in self._P])
+            P = sp.coo_matrix((v, (r, c)), shape=(n, n)).tocsc()
+        else:
+            P = sp.csc_matrix((n, n))
+        P = sp.triu(P, format="csc")
+        q = np.zeros(n)
+        for idx, vals in self._q:
+            np.add.at(q, idx, vals)
+        rows, cols, vals, bs, cones = [], [], [], [], []
+        offset = 0
+
+        def put(blocks, kind, dims=None):
+            nonlocal offset
+            total = 0
+            for k, blk in enumerate(blocks):
+                rr, cc, vv, b = blk
+                rows.append(rr + offset)
+                cols.append(cc)
+                vals.append(vv)
+                bs.append(b)
+                offset += len(b)
+                total += len(b)
+                if dims is not None:
+                    cones.append((kind, dims[k]))
+            if dims is None and total:
+                cones.append((kind, total))
+
+        put(self._zero, "zero")
+        put(self._nonneg, "nonneg")
+        put([s[0] for s in self._soc], "soc", [s[1] for s in self._soc])
+        put([s[0] for s in self._psd], "psd", [s[1] for s in self._psd])
+        m = offset
+        A = sp.coo_matrix(
+            (np.concatenate(vals) if vals else [], (np.concatenate(rows) if rows else [],
+             np.concatenate(cols) if cols else [])),
+            shape=(m, n),
+        ).tocsc()
+        b = np.concatenate(bs) if bs else np.zeros(0)
+        return P, q, A, b, cones
+
+
+class ConicBackend(abc.ABC):
+    """A solver for the assembled program."""
+
+    name: str = ""
+    supported_cones: frozenset[str] = frozenset()
+    """Cone kinds this backend accepts."""
+
+    @abc.abstractmethod
+    def solve(self, builder: ConicBuilder, *, time_limit_s: float | None = None) -> ConicSolution:
+        ...
+
+
+_CLARABEL_STATUS = {
+    "Solved": ConicStatus.OPTIMAL,
+    "PrimalInfeasible": ConicStatus.INFEASIBLE,
+    "DualInfeasible": ConicStatus.INFEASIBLE,
+    "AlmostSolved": ConicStatus.INACCURATE,
+    "AlmostPrimalInfeasible": ConicStatus.INFEASIBLE,
+    "AlmostDualInfeasible": ConicStatus.INFEASIBLE,
+    "MaxIterations": ConicStatus.ITERATION_LIMIT,
+    "MaxTime": ConicStatus.TIME_LIMIT,
+    "NumericalError": ConicStatus.NUMERICAL_ERROR,
+    "InsufficientProgress": ConicStatus.NUMERICAL_ERROR,
+    "Unsolved": ConicStatus.NUMERICAL_ERROR,
+}
+
+
+def map_clarabel_status(status: str) -> ConicStatus:
+    """Clarabel's status name → shared status (unknown names are numerical errors)."""
+    return _CLARABEL_STATUS.get(status, ConicStatus.NUMERICAL_ERROR)
+
+
+class ClarabelBackend(ConicBackend):
+    """Direct Clarabel: the assembled sparse matrices, no modelling layer."""
+
+    name = "clarabel"
+    supported_cones = frozenset({"zero", "nonneg", "soc", "psd"})
+
+    def solve(self, builder: ConicBuilder, *, time_limit_s: float | None = None) -> ConicSolution:
+        import clarabel
+
+        P, q, A, b, cones = builder.assemble()
+        cl_cones = []
+        for kind, dim in cones:
+            if kind == "zero":
+                cl_cones.append(clarabel.ZeroConeT(dim))
+            elif kind == "nonneg":
+                cl_cones.append(clarabel.NonnegativeConeT(dim))
+            elif kind == "soc":
+                cl_cones.append(clarabel.SecondOrderConeT(dim))
+            else:
+                cl_cones.append(clarabel.PSDTriangleConeT(dim))
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        settings.tol_gap_abs = 1e-8
+        settings.tol_gap_rel = 1e-8
+        settings.tol_feas = 1e-8
+        settings.max_iter = 200
+        if time_limit_s is not None:
+            settings.time_limit = max(1e-3, float(time_limit_s))
+        t0 = time.perf_counter()
+        solver = clarabel.DefaultSolver(P, q, A, b, cl_cones, settings)
+        sol = solver.solve()
+        ms = (time.perf_counter() - t0) * 1e3
+        name = str(sol.status).split(".")[-1]
+        status = map_clarabel_status(name)
+        x = np.asarray(sol.x) if status in (ConicStatus.OPTIMAL, ConicStatus.INACCURATE) else None
+        return ConicSolution(status, name, x, int(sol.iterations), ms)
+
+
+_CVXPY_STATUS = {
+    "optimal": ConicStatus.OPTIMAL,
+    "optimal_inaccurate": ConicStatus.INACCURATE,
+    "infeasible": ConicStatus.INFEASIBLE,
+    "infeasible_inaccurate": ConicStatus.INFEASIBLE,
+    "unbounded": ConicStatus.INFEASIBLE,
+    "unbounded_inaccurate": ConicStatus.INFEASIBLE,
+    "user_limit": ConicStatus.TIME_LIMIT,
+    "solver_error": ConicStatus.NUMERICAL_ERROR,
+}
+
+
+class CvxpyBackend(ConicBackend):
+    """The same program modelled in cvxpy and solved by Clarabel through cvxpy."""
+
+    name = "cvxpy"
+    supported_cones = frozenset({"zero", "nonneg", "soc", "psd"})
+
+    def solve(self, builder: ConicBuilder, *, time_limit_s: float | None = None) -> ConicSolution:
+        import cvxpy as cp
+
+        P, q, A, b, cones = builder.assemble()
+        n = builder.n
+        x = cp.Variable(n)
+        Pfull = (P + P.T - sp.diags(P.diagonal())).tocsc()
+        cons = []
+        row = 0
+        for kind, dim in cones:
+            nrow = dim * (dim + 1) // 2 if kind == "psd" else dim
+            Ak, bk = A[row : row + nrow], b[row : row + nrow]
+            s = bk - Ak @ x
+            if kind == "zero":
+                cons.append(s == 0)
+            elif kind == "nonneg":
+                cons.append(s >= 0)
+            elif kind == "soc":
+                cons.append(cp.SOC(s[0], s[1:]))
+            else:
+                entries = []
+                k = 0
+                mat = [[None] * dim for _ in range(dim)]
+                for j in range(dim):
+                    for i in range(j + 1):
+                        e = s[k] if i == j else s[k] / SQRT2
+                        mat[i][j] = e
+                        mat[j][i] = e
+                        k += 1
+                entries = cp.bmat([[cp.reshape(mat[i][j], (1, 1), order="F") for j in range(dim)] for i in range(dim)])
+                cons.append(entries >> 0)
+            row += nrow
+        obj = 0.5 * cp.quad_form(x, cp.psd_wrap(Pfull)) + q @ x
+        prob = cp.Problem(cp.Minimize(obj), cons)
+        t0 = time.perf_counter()
+        try:
+            prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-9, tol_gap_rel=1e-9, tol_feas=1e-9)
+            name = str(prob.status)
+        except cp.error.SolverError as exc:  # the solver raised: a numerical failure
+            name = f"solver_error: {exc}"
+        ms = (time.perf_counter() - t0) * 1e3
+        status = _CVXPY_STATUS.get(name, ConicStatus.NUMERICAL_ERROR)
+        xv = np.asarray(x.value) if status in (ConicStatus.OPTIMAL, ConicStatus.INACCURATE) and x.value is not None else None
+        iters = 0
+        try:
+            iters = int(prob.solver_stats.num_iters or 0)
+        except Exception:  # noqa: BLE001 - stats are optional
+            iters = 0
+        return ConicSolution(status, name, xv, iters, ms)
+
+
+BACKENDS: dict[str, ConicBackend] = {"clarabel": ClarabelBackend(), "cvxpy": CvxpyBackend()}

@@ -1,0 +1,157 @@
+"""Piecewise polynomials in time, and the three-axis flat-output trajectory.
+
+Coefficients are ascending powers of ``(t − t0)`` with ``t`` in seconds (the JSON
+contract's ``flat.pieces``). Extrema are found exactly, from the real roots of the
+derivative on each piece, not by sampling.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+MAX_DERIVATIVE = 5
+"""Highest derivative order :meth:`PiecewisePolynomial.at_time` serves (crackle)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PiecewisePolynomial:
+    """One flat output as polynomial pieces covering ``[breaks[0], breaks[-1]]`` without gaps."""
+
+    breaks: np.ndarray
+    """(n + 1,) piece boundaries, seconds, strictly increasing, ``breaks[0] = 0``."""
+    coeffs: np.ndarray
+    """(n, d + 1) coefficients per piece, ascending powers of ``(t − breaks[i])`` in seconds,
+    padded with zeros to the highest degree d."""
+    degrees: tuple[int, ...]
+    """The true degree of each piece (9 for a nonic, 3 for a cubic)."""
+
+    @property
+    def duration(self) -> float:
+        return float(self.breaks[-1] - self.breaks[0])
+
+    @property
+    def n_pieces(self) -> int:
+        return len(self.degrees)
+
+    def derivative_coeffs(self, k: int) -> np.ndarray:
+        """(n, d + 1) coefficients of the k-th derivative (padded)."""
+        c = self.coeffs
+        d = c.shape[1]
+        if k == 0:
+            return c
+        out = np.zeros_like(c)
+        if k >= d:
+            return out
+        powers = np.arange(k, d)
+        fall = np.ones(d - k)
+        for j in range(k):
+            fall = fall * (powers - j)
+        out[:, : d - k] = c[:, k:] * fall
+        return out
+
+    def piece_index(self, t: np.ndarray) -> np.ndarray:
+        idx = np.searchsorted(self.breaks, t, side="right") - 1
+        return np.clip(idx, 0, self.n_pieces - 1)
+
+    def at_time(self, t, derivative: int = 0) -> np.ndarray | float:
+        """Value (or a derivative up to 5) at time(s) t; t is clamped to the duration."""
+        if not 0 <= derivative <= MAX_DERIVATIVE:
+            raise ValueError(f"derivative must be 0..{MAX_DERIVATIVE}")
+        scalar = np.ndim(t) == 0
+        tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), self.breaks[0], self.breaks[-1])
+        idx = self.piece_index(tt)
+        c = self.derivative_coeffs(derivative)[idx]
+        dt = tt - self.breaks[idx]
+        out = c[:, -1].copy()
+        for j in range(c.shape[1] - 2, -1, -1):
+            out = out * dt + c[:, j]
+        return float(out[0]) if scalar else out
+
+    def extrema(self, derivative: int = 0) -> tuple[float, float, float, float]:
+        """Exact (min, t_min, max, t_max) of the given derivative over the whole duration."""
+        values, times = [], []
+        for i in range(self.n_pieces):
+            lo, hi = _piece_extrema(
+                self.derivative_coeffs(derivative)[i], self.derivative_coeffs(derivative + 1)[i],
+                self.breaks[i + 1] - self.breaks[i],
+            )
+            values += [lo[0], hi[0]]
+            times += [self.breaks[i] + lo[1], self.breaks[i] + hi[1]]
+        values = np.array(values)
+        i_min, i_max = int(np.argmin(values)), int(np.argmax(values))
+        return float(values[i_min]), float(times[i_min]), float(values[i_max]), float(times[i_max])
+
+    def max_abs(self, derivative: int = 1) -> tuple[float, float]:
+        """Exact (max |p^(k)|, time) over the whole duration."""
+        lo, tlo, hi, thi = self.extrema(derivative)
+        return (hi, thi) if abs(hi) >= abs(lo) else (-lo, tlo)
+
+    def to_json(self) -> list[dict]:
+        return [
+            {
+                "t0": float(self.breaks[i]),
+                "duration": float(self.breaks[i + 1] - self.breaks[i]),
+                "coeffs": [float(v) for v in self.coeffs[i, : self.degrees[i] + 1]],
+            }
+            for i in range(self.n_pieces)
+        ]
+
+
+def _piece_extrema(c: np.ndarray, dc: np.ndarray, T: float):
+    """Exact extrema of a polynomial with coefficients c on [0, T] (dc: its derivative)."""
+    cand = [0.0, T]
+    nz = np.nonzero(np.abs(dc) > 0)[0]
+    if len(nz):
+        deg = nz[-1]
+        if deg >= 1:
+            roots = np.polynomial.polynomial.polyroots(dc[: deg + 1])
+            real = roots[np.abs(roots.imag) <= 1e-9 * max(1.0, T)].real
+            cand += [r for r in real if 0.0 < r < T]
+    cand = np.array(cand)
+    vals = np.polynomial.polynomial.polyval(cand, c)
+    i, j = int(np.argmin(vals)), int(np.argmax(vals))
+    return (vals[i], cand[i]), (vals[j], cand[j])
+
+
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """The planned flat outputs [S1, S2, S3] over time (ruckig's ``Trajectory``)."""
+
+    axes: tuple[PiecewisePolynomial, PiecewisePolynomial, PiecewisePolynomial]
+    """S1 (m), S2 (m), S3 (rad) as piecewise polynomials; their piece breaks may differ."""
+    waypoint_times: np.ndarray
+    """(n_waypoints,) time at which each waypoint is passed, s (first 0, last = duration)."""
+
+    @property
+    def duration(self) -> float:
+        return float(self.waypoint_times[-1])
+
+    def at_time(self, t, derivative: int = 0) -> np.ndarray:
+        """[S1, S2, S3] (or their derivative) at t: shape (3,) for scalar t, else (N, 3)."""
+        cols = [ax.at_time(t, derivative) for ax in self.axes]
+        return np.array(cols) if np.ndim(t) == 0 else np.stack(cols, axis=-1)
+
+    def get_position_extrema(self) -> list[tuple[float, float, float, float]]:
+        """Per axis: exact (min, t_min, max, t_max) of the position."""
+        return [ax.extrema(0) for ax in self.axes]
+
+    def get_velocity_extrema(self) -> list[tuple[float, float, float, float]]:
+        """Per axis: exact (min, t_min, max, t_max) of the velocity."""
+        return [ax.extrema(1) for ax in self.axes]
+
+    def sample_times(self, rate: float) -> np.ndarray:
+        n = max(2, int(math.floor(self.duration * rate + 1e-9)) + 1)
+        t = np.arange(n) / rate
+        if t[-1] < self.duration - 1e-9:
+            t = np.append(t, self.duration)
+        return np.minimum(t, self.duration)
+
+    def derivatives(self, t: np.ndarray, orders: int = MAX_DERIVATIVE + 1) -> np.ndarray:
+        """(orders, N, 3): derivatives 0..orders−1 of [S1, S2, S3] at times t."""
+        return np.stack([self.at_time(t, k) for k in range(orders)])
+
+    def to_json(self) -> dict:
+        return {"axes": ["S1", "S2", "S3"], "pieces": [ax.to_json() for ax in self.axes]}
