@@ -1,0 +1,192 @@
+"""Every endpoint's happy path against a real server, and the paper's scenarios over HTTP."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import planner_core
+import pytest
+from server.api import OpenApi
+from test_http_common import NARROW_GAP, ServerProcess, scenario_requests
+
+pytestmark = pytest.mark.skipif(not hasattr(planner_core, "plan"), reason="planner_core.plan not available yet")
+
+
+@pytest.fixture(scope="module")
+def server():
+    srv = ServerProcess(workers=2).start()
+    yield srv
+    assert srv.stop() == 0
+
+
+@pytest.fixture(scope="module")
+def openapi():
+    return OpenApi()
+
+
+def _conforms(openapi: OpenApi, schema: str, obj) -> None:
+    errors = openapi.errors(schema, obj)
+    assert not errors, errors
+
+
+def test_healthz_readyz(server, openapi):
+    st, h, body = server.request("GET", "/healthz")
+    assert st == 200 and h["content-type"] == "application/json"
+    assert json.loads(body)["status"] == "alive"
+    st, h, body = server.request("GET", "/readyz")
+    ready = json.loads(body)
+    assert st == 200 and ready["status"] == "ready" and ready["workers_ready"] == ready["workers"] == 2
+    _conforms(openapi, "Health", ready)
+
+
+def test_openapi_served_is_the_file(server, openapi):
+    st, h, body = server.request("GET", "/openapi.json")
+    assert st == 200 and h["content-type"].startswith("application/json")
+    assert body == openapi.raw_bytes
+    assert json.loads(body)["openapi"].startswith("3.1")
+
+
+def test_doc_page(server):
+    st, h, body = server.request("GET", "/")
+    assert st == 200 and h["content-type"].startswith("text/html")
+    html = body.decode()
+    assert "curl" in html and "/v1/plan" in html and "/openapi.json" in html
+    # Offline: nothing is fetched from elsewhere (no external scripts, styles or fonts).
+    assert "src=" not in html and "<link" not in html and "@import" not in html
+    assert "{{VISER_URL}}" not in html
+
+
+def test_head_has_no_body(server):
+    conn = server.connection()
+    conn.request("HEAD", "/healthz")
+    resp = conn.getresponse()
+    assert resp.status == 200 and int(resp.getheader("Content-Length")) > 0
+    assert resp.read() == b""
+    conn.close()
+
+
+def test_robot(server, openapi):
+    st, _, body = server.request("GET", "/v1/robot")
+    assert st == 200
+    robot = json.loads(body)
+    _conforms(openapi, "Robot", robot)
+    assert robot["axes"] == ["S1", "S2", "S3"]
+    try:
+        from planner_core import _model
+    except ImportError:
+        assert robot["available"] is False
+        return
+    expected = json.loads(json.dumps(_model.default_model().describe(), default=lambda o: o.tolist()))
+    assert robot["available"] is True
+    assert robot["model"] == expected
+
+
+def _check_plan(resp: dict, request: dict) -> None:
+    """The response against the contract, checked independently of the planner's code."""
+    n_wp = len(request["waypoints"])
+    assert resp["status"] == "ok"
+    T = resp["duration"]
+    wt = resp["waypoint_times"]
+    assert len(wt) == n_wp and wt[0] == pytest.approx(0.0) and wt[-1] == pytest.approx(T)
+    assert all(b > a for a, b in zip(wt, wt[1:], strict=False))
+    assert resp["flat"]["axes"] == ["S1", "S2", "S3"]
+    t = np.asarray(resp["samples"]["t"])
+    pos = np.asarray(resp["samples"]["flat"]["position"])
+    vel = np.asarray(resp["samples"]["flat"]["velocity"])
+    assert pos.shape == (len(t), 3) and vel.shape == (len(t), 3)
+    rate = request.get("options", {}).get("sample_rate", 100)
+    assert t[0] == pytest.approx(0.0) and t[-1] == pytest.approx(T, abs=1.0 / rate + 1e-9)
+    for axis, pieces in enumerate(resp["flat"]["pieces"]):
+        # Pieces cover [0, T] without gaps; evaluating them ourselves reproduces the samples.
+        assert pieces[0]["t0"] == pytest.approx(0.0)
+        for a, b in zip(pieces, pieces[1:], strict=False):
+            assert b["t0"] == pytest.approx(a["t0"] + a["duration"], abs=1e-9)
+        assert pieces[-1]["t0"] + pieces[-1]["duration"] == pytest.approx(T, abs=1e-9)
+        starts = np.array([p["t0"] for p in pieces])
+        for k in range(0, len(t), max(1, len(t) // 25)):
+            i = max(0, int(np.searchsorted(starts, t[k], side="right")) - 1)
+            c = np.asarray(pieces[i]["coeffs"])
+            tau = t[k] - pieces[i]["t0"]
+            assert np.polyval(c[::-1], tau) == pytest.approx(pos[k, axis], abs=1e-6)
+            dc = c[1:] * np.arange(1, len(c))
+            assert np.polyval(dc[::-1], tau) == pytest.approx(vel[k, axis], abs=1e-6)
+    # Waypoints are passed at their times.
+    for wp, tw in zip(request["waypoints"], wt, strict=True):
+        k = int(np.argmin(np.abs(t - tw)))
+        if abs(t[k] - tw) < 1e-9:
+            assert pos[k, 0] == pytest.approx(wp["x"], abs=1e-4)
+            assert pos[k, 1] == pytest.approx(wp["y"], abs=1e-4)
+
+
+def test_plan_narrow_gap_matches_in_process(server, openapi):
+    st, h, body = server.request("POST", "/v1/plan", NARROW_GAP, headers={"X-Request-Id": "narrow-gap-1"})
+    assert st == 200, body[:500]
+    assert h["content-type"] == "application/json" and h["x-request-id"] == "narrow-gap-1"
+    resp = json.loads(body)
+    _conforms(openapi, "PlanResponse", resp)
+    _check_plan(resp, NARROW_GAP)
+    local = planner_core.plan(NARROW_GAP)
+    assert resp["duration"] == pytest.approx(local.duration, rel=1e-6)
+    np.testing.assert_allclose(resp["waypoint_times"], local.waypoint_times, rtol=1e-6, atol=1e-9)
+    # Access log: the same request id, with per-stage timings.
+    rec = server.access_record("narrow-gap-1")
+    assert rec["status"] == 200 and rec["path"] == "/v1/plan" and rec["outcome"] == "ok"
+    for stage in ("read", "parse", "validate", "queue", "solve", "total"):
+        assert stage in rec["timings_ms"], rec
+    assert rec["timings_ms"]["total"] >= rec["timings_ms"]["solve"]
+
+
+@pytest.mark.parametrize("name", sorted(scenario_requests()))
+def test_paper_scenarios_over_http(server, openapi, name):
+    request = scenario_requests()[name]
+    st, _, body = server.request("POST", "/v1/plan", request)
+    resp = json.loads(body)
+    if st != 200:  # a scenario the planner cannot do must still be a well-formed problem
+        _conforms(openapi, "Problem", resp)
+        pytest.fail(f"{name}: HTTP {st} {resp.get('detail')}")
+    _conforms(openapi, "PlanResponse", resp)
+    _check_plan(resp, request)
+
+
+def test_generated_request_id_and_keepalive(server):
+    conn = server.connection()
+    ids = []
+    for _ in range(3):
+        conn.request("GET", "/healthz")
+        r = conn.getresponse()
+        r.read()
+        assert r.status == 200 and r.getheader("Connection") == "keep-alive"
+        ids.append(r.getheader("X-Request-Id"))
+    conn.close()
+    assert len(set(ids)) == 3 and all(len(i) == 32 for i in ids)
+    # An unsafe client id is replaced, not echoed.
+    st, h, _ = server.request("GET", "/healthz", headers={"X-Request-Id": "bad id\twith spaces"})
+    assert st == 200 and h["x-request-id"] != "bad id\twith spaces"
+
+
+def test_simulate(server, openapi):
+    st, h, body = server.request("POST", "/v1/simulate", NARROW_GAP)
+    obj = json.loads(body)
+    if not hasattr(planner_core, "simulate"):
+        assert st == 501 and h["content-type"] == "application/problem+json"
+        _conforms(openapi, "Problem", obj)
+    else:
+        assert st == 200, obj
+
+
+def test_metrics(server):
+    server.request("GET", "/healthz")
+    st, h, body = server.request("GET", "/metrics")
+    assert st == 200 and h["content-type"].startswith("text/plain")
+    text = body.decode()
+    assert 'cmd_planner_http_requests_total{route="/healthz",method="GET",status="200"}' in text
+    assert "cmd_planner_http_request_duration_seconds_bucket" in text
+    assert "cmd_planner_queue_depth 0" in text
+    assert "cmd_planner_workers_ready 2" in text
+    # Every sample line parses as "name{labels} value".
+    for line in text.splitlines():
+        if line and not line.startswith("#"):
+            name, value = line.rsplit(" ", 1)
+            float(value)
+            assert name.startswith("cmd_planner_")

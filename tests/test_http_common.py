@@ -1,0 +1,190 @@
+"""Helpers for the HTTP tests: a real ``cmd-planner serve`` subprocess on an ephemeral
+loopback port, and small raw-socket / http.client clients. (No tests in this module.)"""
+
+from __future__ import annotations
+
+import contextlib
+import http.client
+import json
+import os
+import pathlib
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+SCENARIOS = pathlib.Path(os.environ.get("CMD_PLANNER_SCENARIOS", REPO.parent / "shared" / "scenarios"))
+if not SCENARIOS.is_dir():
+    SCENARIOS = pathlib.Path("/work/shared/scenarios")
+
+NARROW_GAP = {
+    "waypoints": [
+        {"x": 0, "y": 0, "yaw": 0},
+        {"x": 0.8, "y": 0, "yaw": 1.5707963267948966},
+        {"x": 1.2, "y": 0, "yaw": 1.5707963267948966},
+        {"x": 2.0, "y": 0, "yaw": 3.141592653589793},
+    ],
+    "limits": {"speed": 1.0, "yaw_rate": 6.0, "accel": 1.1, "yaw_accel": 5.4},
+}
+"""The narrow-gap scenario's request (as in ../shared/scenarios/narrow_gap.json)."""
+
+SIMPLE = {
+    "waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 1, "y": 0, "yaw": 0}],
+    "limits": {"speed": 1.0, "yaw_rate": 6.0, "accel": 1.1, "yaw_accel": 5.4},
+    "options": {"velocity_constraint": "none", "sample_rate": 20},
+}
+"""A cheap request (unconstrained QP, one segment) for tests that exercise the machinery."""
+
+
+def scenario_requests() -> dict[str, dict]:
+    out = {}
+    for p in sorted(SCENARIOS.glob("*.json")):
+        data = json.loads(p.read_text())
+        if "request" in data:
+            out[p.stem] = data["request"]
+    return out
+
+
+class ServerProcess:
+    """``python -m server serve`` on 127.0.0.1 and a free port, logs collected."""
+
+    def __init__(self, *args: str, env: dict | None = None, workers: int = 1):
+        self.args = ["--workers", str(workers), *args]
+        # Fault injection is off unless a test asks for it explicitly.
+        self.env = {k: v for k, v in os.environ.items() if k != "CMD_PLANNER_FAULT_INJECTION"}
+        self.env.update(env or {})
+        self.proc: subprocess.Popen | None = None
+        self.port: int | None = None
+        self.lines: list[str] = []
+        self._lock = threading.Lock()
+        self._listening = threading.Event()
+
+    def start(self, ready_timeout: float = 240.0) -> ServerProcess:
+        cmd = [sys.executable, "-m", "server", "serve", "--host", "127.0.0.1", "--port", "0",
+               "--viser-port", "0", *self.args]
+        self.proc = subprocess.Popen(cmd, cwd=REPO, env=self.env, stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.PIPE, text=True, bufsize=1)
+        threading.Thread(target=self._drain, daemon=True).start()
+        if not self._listening.wait(60):
+            self.kill()
+            raise RuntimeError("server did not start:\n" + "\n".join(self.lines[-20:]))
+        self.wait_ready(ready_timeout)
+        return self
+
+    def _drain(self) -> None:
+        assert self.proc is not None and self.proc.stderr is not None
+        for line in self.proc.stderr:
+            line = line.rstrip("\n")
+            with self._lock:
+                self.lines.append(line)
+            if self.port is None and '"event":"listening"' in line:
+                self.port = json.loads(line)["port"]
+                self._listening.set()
+
+    def records(self) -> list[dict]:
+        out = []
+        with self._lock:
+            lines = list(self.lines)
+        for line in lines:
+            with contextlib.suppress(ValueError):
+                out.append(json.loads(line))
+        return out
+
+    def access_record(self, request_id: str, timeout: float = 5.0) -> dict:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for r in self.records():
+                if r.get("event") == "access" and r.get("request_id") == request_id:
+                    return r
+            time.sleep(0.05)
+        raise AssertionError(f"no access-log line for request id {request_id}")
+
+    def wait_ready(self, timeout: float) -> None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with contextlib.suppress(OSError, http.client.HTTPException):
+                status, _, _ = self.request("GET", "/readyz")
+                if status == 200:
+                    return
+            if self.proc.poll() is not None:
+                raise RuntimeError("server exited:\n" + "\n".join(self.lines[-30:]))
+            time.sleep(0.2)
+        raise RuntimeError("server not ready:\n" + "\n".join(self.lines[-30:]))
+
+    def connection(self, timeout: float = 60.0) -> http.client.HTTPConnection:
+        return http.client.HTTPConnection("127.0.0.1", self.port, timeout=timeout)
+
+    def request(self, method: str, path: str, body: bytes | dict | None = None, headers: dict | None = None,
+                timeout: float = 60.0):
+        """One request on a fresh connection: (status, headers dict lower-cased, body bytes)."""
+        conn = self.connection(timeout)
+        try:
+            hdrs = dict(headers or {})
+            if isinstance(body, dict):
+                body = json.dumps(body).encode()
+                hdrs.setdefault("Content-Type", "application/json")
+            conn.request(method, path, body=body, headers=hdrs)
+            resp = conn.getresponse()
+            data = resp.read()
+            return resp.status, {k.lower(): v for k, v in resp.getheaders()}, data
+        finally:
+            conn.close()
+
+    def raw(self, data: bytes, timeout: float = 10.0) -> bytes:
+        """Send raw bytes, half-close, read until the server closes."""
+        with socket.create_connection(("127.0.0.1", self.port), timeout=timeout) as s:
+            s.sendall(data)
+            return read_all(s, timeout)
+
+    def stop(self, timeout: float = 60.0) -> int:
+        if self.proc is None:
+            return 0
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            return self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            raise
+
+    def kill(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(10)
+
+
+def read_all(s: socket.socket, timeout: float = 10.0) -> bytes:
+    s.settimeout(timeout)
+    chunks = []
+    while True:
+        try:
+            d = s.recv(65536)
+        except (ConnectionResetError, TimeoutError):
+            break
+        if not d:
+            break
+        chunks.append(d)
+    return b"".join(chunks)
+
+
+def parse_response(raw: bytes) -> tuple[int, dict, bytes]:
+    """Parse the first HTTP response in ``raw``."""
+    head, _, rest = raw.partition(b"\r\n\r\n")
+    lines = head.decode("latin-1").split("\r\n")
+    status = int(lines[0].split()[1])
+    headers = {}
+    for ln in lines[1:]:
+        k, _, v = ln.partition(":")
+        headers[k.strip().lower()] = v.strip()
+    n = int(headers.get("content-length", len(rest)))
+    return status, headers, rest[:n]
+
+
+def post_raw(path: str, body: bytes, ctype: str = "application/json", extra: str = "") -> bytes:
+    return (
+        f"POST {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: {ctype}\r\n"
+        f"Content-Length: {len(body)}\r\n{extra}Connection: close\r\n\r\n"
+    ).encode() + body
