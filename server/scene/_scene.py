@@ -97,10 +97,21 @@ class Notice:
     """``time.time()`` when it was raised."""
 
 
-def _default_plan_fn(request: dict) -> Any:
-    import planner_core
+class _WarmPlanner:
+    """``planner_core.plan`` warm-started from the previous good plan when the edit kept
+    the waypoint count and mode (the time allocation then starts from its durations)."""
 
-    return planner_core.plan(request)
+    def __init__(self) -> None:
+        self._last: tuple[int, str, Any] | None = None
+
+    def __call__(self, request: dict) -> Any:
+        import planner_core
+
+        key = (len(request["waypoints"]), request.get("options", {}).get("velocity_constraint"))
+        warm = self._last[2] if self._last is not None and self._last[:2] == key else None
+        result = planner_core.plan(request, warm_start=warm)
+        self._last = (*key, result)
+        return result
 
 
 def _ground_hit(
@@ -180,7 +191,7 @@ class PlannerScene:
         self._apply_pose_now()
 
         self._worker = ReplanWorker(
-            plan_fn or _default_plan_fn, self._on_outcome, debounce_s=debounce_s
+            plan_fn or _WarmPlanner(), self._on_outcome, debounce_s=debounce_s
         )
         self._stop = threading.Event()
         self._anim_thread = threading.Thread(
@@ -798,15 +809,11 @@ class PlannerScene:
             self._mode_dropdown = g.add_dropdown("Constraint", MODES, initial_value="monotone")
             self._replan_button = g.add_button("Replan", icon=viser.Icon.REFRESH)
             self._limit_sliders: dict[str, Any] = {}
-            self._limit_numbers: dict[str, Any] = {}
             for name in LIMIT_NAMES:
+                # A viser slider carries its own number box: drag or type.
                 lo, hi, step, label = LIMIT_RANGES[name]
-                v = DEFAULT_LIMITS[name]
                 self._limit_sliders[name] = g.add_slider(
-                    label, min=lo, max=hi, step=step, initial_value=v
-                )
-                self._limit_numbers[name] = g.add_number(
-                    f"{label} =", v, min=lo, max=hi, step=step / 10
+                    label, min=lo, max=hi, step=step, initial_value=DEFAULT_LIMITS[name]
                 )
 
         with g.add_folder("Import / export", expand_by_default=False):
@@ -995,17 +1002,12 @@ class PlannerScene:
                 event.client.send_file_download("cmd_plan.json", body, save_immediately=True)
 
     def _wire_limit(self, name: str) -> None:
-        slider, number = self._limit_sliders[name], self._limit_numbers[name]
+        slider = self._limit_sliders[name]
 
         @slider.on_update
         def _(_: Any) -> None:
             if not self._is_programmatic():
                 self.set_limit(name, float(slider.value))
-
-        @number.on_update
-        def _(_: Any) -> None:
-            if not self._is_programmatic():
-                self.set_limit(name, float(number.value))
 
     def _yaw_for_unfreeing(self, index: int) -> float:
         """The yaw a freed waypoint gets when fixed again: the plan's yaw there, else 0."""
@@ -1049,9 +1051,9 @@ class PlannerScene:
             if self._mode_dropdown.value != st.mode and st.mode in MODES:
                 self._mode_dropdown.value = st.mode
             for name, v in st.limits:
-                for h in (self._limit_sliders[name], self._limit_numbers[name]):
-                    if abs(float(h.value) - v) > 1e-12:
-                        h.value = v
+                h = self._limit_sliders[name]
+                if abs(float(h.value) - v) > 1e-12:
+                    h.value = v
 
     def _set_status_line(self, line: str) -> None:
         self._status_line = line
@@ -1066,9 +1068,11 @@ class PlannerScene:
             d = view.response.get("diagnostics", {}) or {}
             cert = d.get("certified")
             cert_txt = (
-                "✅ certified"
+                "limits **certified**"
                 if cert
-                else ("— (not enforced)" if st.mode == "none" else "❌ not certified")
+                else (
+                    "limits not enforced (mode none)" if st.mode == "none" else "**NOT certified**"
+                )
             )
             lines.append(f"Duration **{view.duration_s:.3f} s** · {cert_txt}")
             ratios = []
@@ -1097,7 +1101,7 @@ class PlannerScene:
             if not view.has_state:
                 lines.append("_(no robot state in the plan: drawn at the flat outputs, upright)_")
         if err:
-            lines.append(f"⚠️ {err} — showing the last good plan")
+            lines.append(f"**Last edit rejected.** {err}. Showing the last good plan.")
         elif self._status_line == "planning…" and drawn == 0:
             lines.append("planning…")
         self._status_md.content = "  \n".join(lines)
