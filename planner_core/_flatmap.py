@@ -278,7 +278,8 @@ class ModelSamples:
     """(N,) |residual_Nm| / residual_scale_Nm (dimensionless)."""
     residual_scale_Nm: float  # noqa: N815 (unit in the name)
     """The generalised-force scale: the largest Σ_j |w_j (M_ζ ζ̈ + h_ζ)_j| along the
-    trajectory, i.e. the size of the torques the internal equation balances (N m)."""
+    trajectory, i.e. the size of the torques the internal equation balances (N m);
+    at least 1e-6 × D × 1 rad."""
     torque_limit_Nm: np.ndarray  # noqa: N815 (unit in the name)
     """(4,) motor torque limits, wheel order (N m)."""
     singularity_yaw_rate_rad_s: float
@@ -366,8 +367,11 @@ def evaluate_flat(flat: np.ndarray, constants: FlatModelConstants, dynamics: Red
     torque = gen @ dynamics.input_pinv.T
     w = dynamics.internal_row
     residual = gen @ w
+    # Floor the scale at 1e-6 of the gravity stiffness (N m per rad) so that a robot at
+    # rest (all forces ~1e-16) reports a relative residual of ~0, not 0/0.
     scale = float(np.max(np.abs(gen) @ np.abs(w))) if gen.shape[0] else 0.0
-    rel = np.abs(residual) / scale if scale > 0.0 else np.zeros_like(residual)
+    scale = max(scale, 1e-6 * c.d_Nm_per_rad)
+    rel = np.abs(residual) / scale
     return ModelSamples(
         x_m=px.d[0], y_m=py.d[0], yaw_rad=flat[0, :, 2].copy(), lean_rad=lean,
         vx_m_s=px.d[1], vy_m_s=py.d[1], yaw_rate_rad_s=yaw_rate.copy(),
