@@ -114,6 +114,17 @@ class ServerProcess:
             time.sleep(0.2)
         raise RuntimeError("server not ready:\n" + "\n".join(self.lines[-30:]))
 
+    def wait_all_workers(self, timeout: float = 120.0) -> None:
+        """Until every worker is warm (after a replacement, for example)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            _, _, body = self.request("GET", "/readyz")
+            ready = json.loads(body)
+            if ready["workers_ready"] == ready["workers"]:
+                return
+            time.sleep(0.1)
+        raise AssertionError("workers did not all come back")
+
     def connection(self, timeout: float = 60.0) -> http.client.HTTPConnection:
         return http.client.HTTPConnection("127.0.0.1", self.port, timeout=timeout)
 

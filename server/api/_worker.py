@@ -142,8 +142,8 @@ def run_job(kind: str, payload: Any, timeout_ms: float | None, fault: str | None
     """Plan (or simulate) one request. Returns (status, content_type, body, info)."""
     t0 = time.perf_counter()
     info: dict[str, Any] = {"pid": os.getpid()}
-    _inject(fault)
     try:
+        _inject(fault)
         if kind == "simulate":
             simulate = getattr(planner_core, "simulate", None)
             if simulate is None:

@@ -1,0 +1,165 @@
+"""Solver isolation and lifecycle against a real server with test-only fault injection
+(``CMD_PLANNER_FAULT_INJECTION=1`` at start; the header is ignored otherwise, see
+test_http_hostile.py): hang → 504 then 200, crash → 500 then 200, queue full → 503 with
+Retry-After, bounded load, SIGTERM during a solve."""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import json
+import signal
+import socket
+import statistics
+import time
+
+import planner_core
+import pytest
+from test_http_common import NARROW_GAP, SIMPLE, ServerProcess, parse_response, post_raw, read_all
+
+pytestmark = pytest.mark.skipif(not hasattr(planner_core, "plan"), reason="planner_core.plan not available yet")
+
+FAULTS = {"CMD_PLANNER_FAULT_INJECTION": "1"}
+
+
+@pytest.fixture(scope="module")
+def server():
+    srv = ServerProcess("--queue", "2", env=FAULTS, workers=2).start()
+    yield srv
+    assert srv.stop() == 0
+
+
+def _plan(server, fault: str | None = None, timeout_ms: float | None = None, request=SIMPLE):
+    req = json.loads(json.dumps(request))
+    if timeout_ms is not None:
+        req.setdefault("options", {})["timeout_ms"] = timeout_ms
+    headers = {"X-Fault-Inject": fault} if fault else {}
+    st, h, body = server.request("POST", "/v1/plan", req, headers=headers, timeout=120)
+    return st, h, json.loads(body)
+
+
+def _worker_pids(server) -> set[int]:
+    return {r["pid"] for r in server.records() if r.get("event") == "worker_ready"}
+
+
+def test_hang_gives_504_and_the_worker_is_replaced(server):
+    before = _worker_pids(server)
+    t0 = time.monotonic()
+    st, h, doc = _plan(server, "hang", timeout_ms=800)
+    elapsed = time.monotonic() - t0
+    assert st == 504 and h["content-type"] == "application/problem+json", doc
+    assert doc["type"] == "urn:cmd-planner:deadline" and "800" in doc["detail"]
+    assert 0.8 <= elapsed < 3.0
+    st, _, doc = _plan(server)
+    assert st == 200, doc
+    end = time.monotonic() + 60
+    while len(_worker_pids(server) - before) < 1 and time.monotonic() < end:
+        time.sleep(0.1)
+    assert len(_worker_pids(server) - before) == 1  # exactly one new worker process
+    restarts = [r for r in server.records() if r.get("event") == "worker_replaced"]
+    assert any(r["reason"] == "deadline" for r in restarts)
+
+
+def test_crash_gives_500_solver_crashed_then_200(server):
+    st, _, doc = _plan(server, "crash")
+    assert st == 500 and doc["type"] == "urn:cmd-planner:solver_crashed", doc
+    assert "Traceback" not in json.dumps(doc)
+    for _ in range(3):
+        st, _, doc = _plan(server)
+        assert st == 200, doc
+
+
+def test_unexpected_exception_is_500_without_traceback(server):
+    st, _, doc = _plan(server, "raise")
+    assert st == 500 and doc["type"] == "urn:cmd-planner:internal_error"
+    body = json.dumps(doc)
+    assert "Traceback" not in body and "injected bug" not in body and "RuntimeError" not in body
+    assert any(r.get("event") == "worker_exception" for r in server.records())  # logged server-side
+    assert _plan(server)[0] == 200
+
+
+def test_queue_full_gives_503_with_retry_after(server):
+    # 2 workers busy + 2 queued = 4 accepted; the rest are refused at once.
+    server.wait_all_workers()
+    n = 7
+    with cf.ThreadPoolExecutor(n) as ex:
+        futs = [ex.submit(_plan, server, "sleep:1500") for _ in range(n)]
+        results = [f.result() for f in futs]
+    statuses = sorted(st for st, _, _ in results)
+    assert statuses.count(200) == 4, statuses
+    assert statuses.count(503) == n - 4, statuses
+    for st, h, doc in results:
+        if st == 503:
+            assert h["retry-after"] == "1" and doc["type"] == "urn:cmd-planner:overloaded"
+    assert _plan(server)[0] == 200
+
+
+def test_metrics_after_faults(server):
+    _, _, body = server.request("GET", "/metrics")
+    text = body.decode()
+    assert 'cmd_planner_worker_restarts_total{reason="deadline"}' in text
+    assert 'cmd_planner_worker_restarts_total{reason="crash"}' in text
+    assert 'cmd_planner_solver_outcomes_total{outcome="overloaded"}' in text
+    assert 'cmd_planner_solver_outcomes_total{outcome="ok"}' in text
+
+
+def test_bounded_load_only_200_or_503(server):
+    """6 concurrent clients, 2 workers, queue 2: nothing but 200 and 503 + Retry-After."""
+    server.wait_all_workers()
+    clients, per_client = 6, 4
+    latencies: list[float] = []
+    statuses: list[int] = []
+
+    def client(_):
+        out = []
+        for _ in range(per_client):
+            t0 = time.perf_counter()
+            st, h, _doc = _plan(server, request=NARROW_GAP)
+            out.append((st, time.perf_counter() - t0, h.get("retry-after")))
+        return out
+
+    t0 = time.monotonic()
+    with cf.ThreadPoolExecutor(clients) as ex:
+        for res in ex.map(client, range(clients)):
+            for st, dt, retry in res:
+                statuses.append(st)
+                if st == 200:
+                    latencies.append(dt)
+                else:
+                    assert st == 503 and retry == "1"
+    wall = time.monotonic() - t0
+    assert wall < 120
+    assert statuses.count(200) >= clients  # each client got served at least once on average
+    latencies.sort()
+    p50 = statistics.median(latencies)
+    p99 = latencies[min(len(latencies) - 1, int(0.99 * len(latencies)))]
+    print(f"\nload: {len(statuses)} requests, {statuses.count(200)} ok, {statuses.count(503)} 503; "
+          f"p50 {p50 * 1e3:.0f} ms, p99 {p99 * 1e3:.0f} ms, wall {wall:.1f} s")
+
+
+def test_sigterm_during_solve_completes_and_exits_0():
+    srv = ServerProcess("--drain-timeout", "10", env=FAULTS, workers=1).start()
+    try:
+        body = json.dumps(SIMPLE).encode()
+        s = socket.create_connection(("127.0.0.1", srv.port), timeout=30)
+        s.sendall(post_raw("/v1/plan", body, extra="X-Fault-Inject: sleep:1500\r\n"))
+        time.sleep(0.4)  # the solve is in flight
+        srv.proc.send_signal(signal.SIGTERM)
+        time.sleep(0.3)
+        # New connections are refused while draining.
+        with pytest.raises(OSError):
+            c = socket.create_connection(("127.0.0.1", srv.port), timeout=2)
+            c.sendall(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
+            if not read_all(c, 2):
+                raise ConnectionResetError("closed without an answer")
+        raw = read_all(s, 30)
+        s.close()
+        status, _, payload = parse_response(raw)
+        assert status == 200, raw[:300]
+        assert json.loads(payload)["status"] == "ok"
+        assert srv.proc.wait(30) == 0
+        events = [r.get("event") for r in srv.records()]
+        assert "draining" in events and "stopped" in events
+        stopped = next(r for r in srv.records() if r.get("event") == "stopped")
+        assert stopped["drained"] is True
+    finally:
+        srv.kill()
