@@ -112,7 +112,7 @@ def _solver(n_seg: int, coupled_xy: bool):
         "ipopt.tol": 1e-9,
         "ipopt.acceptable_tol": 1e-6,
         "ipopt.max_iter": 500,
-        "ipopt.mu_strategy": "adaptive",
+        "ipopt.mu_strategy": "monotone",
         "ipopt.warm_start_bound_push": 1e-9,
         "ipopt.warm_start_mult_bound_push": 1e-9,
     }
@@ -175,15 +175,20 @@ def allocate(
             ubx[s + 3 : s + 5] = a_max[a]
             lbx[s + 5] = -v_max[a]
             ubx[s + 5] = v_max[a]
-            t1 = t3 = 0.25 * T0[j]
-            t2 = 0.5 * T0[j]
-            vc = dp[j, a] / (0.75 * T0[j])
-            x0[s : s + 6] = [t1, t2, t3, vc / t1, -vc / t3, vc]
+            # a feasible rest-to-rest trapezoid filling T0[j] (accel-limited, symmetric)
+            d = dp[j, a]
+            Tj = T0[j]
+            disc = max(0.0, 1.0 - 4.0 * abs(d) / (a_max[a] * Tj**2))
+            tau = max(0.5 * Tj * (1.0 - np.sqrt(disc)), 1e-6)
+            acc = np.sign(d) * abs(d) / (tau * (Tj - tau)) if abs(d) > 0 else 0.0
+            vc = acc * tau
+            x0[s : s + 6] = [tau, Tj - 2 * tau, tau, acc, -acc, vc]
         for j in range(n_wp):
             k = base + n_seg * _SEG_VARS + j * _KNOT_VARS
             if not np.isnan(knots[j, a]):
                 lbx[k] = ubx[k] = knots[j, a]
             x0[k] = filled[j, a]
+            x0[k + 1] = 0.0
             lbx[k + 1] = -v_max[a]
             ubx[k + 1] = v_max[a]
         k0 = base + n_seg * _SEG_VARS

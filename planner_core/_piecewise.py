@@ -155,3 +155,64 @@ class Trajectory:
 
     def to_json(self) -> dict:
         return {"axes": ["S1", "S2", "S3"], "pieces": [ax.to_json() for ax in self.axes]}
+
+
+def batch_abs_max(coeffs: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Exact max |p(t)| on [0, T_k] for a batch of polynomials (K, d+1) (ascending powers).
+
+    Interior candidates are the real roots of p' from one batched companion-matrix
+    eigenvalue call per effective degree; endpoints are always candidates.
+    """
+    coeffs = np.atleast_2d(np.asarray(coeffs, float))
+    T = np.asarray(T, float)
+    K, n = coeffs.shape
+    ends = np.maximum(np.abs(coeffs[:, 0]), np.abs(np.polynomial.polynomial.polyval(T, coeffs.T, tensor=False)))
+    best = ends.copy()
+    dc = coeffs[:, 1:] * np.arange(1, n)
+    nz = np.abs(dc) > 0
+    eff = np.where(nz.any(axis=1), n - 2 - np.argmax(nz[:, ::-1], axis=1), -1)  # degree of p'
+    for deg in np.unique(eff):
+        if deg < 1:
+            continue
+        rows = np.nonzero(eff == deg)[0]
+        c = dc[rows, : deg + 1]
+        comp = np.zeros((len(rows), deg, deg))
+        comp[:, 1:, :-1] = np.eye(deg - 1)
+        comp[:, :, -1] = -c[:, :deg] / c[:, deg : deg + 1]
+        roots = np.linalg.eigvals(comp)
+        Tr = T[rows][:, None]
+        ok = (np.abs(roots.imag) <= 1e-8 * np.maximum(1.0, Tr)) & (roots.real > 0) & (roots.real < Tr)
+        rr = np.where(ok, roots.real, 0.0)
+        vals = np.abs(np.polynomial.polynomial.polyval(rr.T, coeffs[rows].T, tensor=False).T)
+        vals = np.where(ok, vals, 0.0)
+        best[rows] = np.maximum(best[rows], vals.max(axis=1))
+    return best
+
+
+def taylor_shift(coeffs: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Coefficients of p(t + s) for a batch (K, n) of polynomials and shifts (K,)."""
+    coeffs = np.atleast_2d(coeffs)
+    K, n = coeffs.shape
+    out = np.zeros_like(coeffs)
+    binom = np.array([[math.comb(k, j) for k in range(n)] for j in range(n)], float)
+    for j in range(n):
+        powers = s[:, None] ** np.clip(np.arange(n) - j, 0, None)
+        out[:, j] = np.sum(coeffs * binom[j][None, :] * powers * (np.arange(n) >= j), axis=1)
+    return out
+
+
+def max_planar_norm(ax1: PiecewisePolynomial, ax2: PiecewisePolynomial) -> float:
+    """Exact max over t of ‖(ṗ1, ṗ2)‖ on merged breakpoints (batched root finding)."""
+    br = np.union1d(ax1.breaks, ax2.breaks)
+    lo, hi = br[:-1], br[1:]
+    keep = hi - lo > 0
+    lo, hi = lo[keep], hi[keep]
+    mid = 0.5 * (lo + hi)
+    sq = None
+    for ax in (ax1, ax2):
+        i = ax.piece_index(mid)
+        dc = ax.derivative_coeffs(1)[i]
+        sh = taylor_shift(dc, lo - ax.breaks[i])
+        p2 = np.array([np.convolve(r, r) for r in sh])
+        sq = p2 if sq is None else sq + p2
+    return float(np.sqrt(np.max(batch_abs_max(sq, hi - lo))))

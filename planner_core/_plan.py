@@ -11,7 +11,7 @@ import numpy as np
 from ._allocation import Allocation, allocate
 from ._conic import BACKENDS, ConicBuilder, ConicStatus
 from ._errors import DeadlineError, FieldError, InfeasibleError, PlanError, RequestError, SolverError
-from ._piecewise import PiecewisePolynomial, Trajectory
+from ._piecewise import PiecewisePolynomial, Trajectory, batch_abs_max, max_planar_norm
 from ._result import CERTIFY_TOL, Diagnostics, PlanResult
 from ._sos import AxisPieces, AxisProblem, PieceConstraint, build_axis, equality_qp, extract_axis
 from ._types import AccelLimit, PlanRequest, SpeedLimit, VelocityConstraint
@@ -160,7 +160,17 @@ def _breaks(pieces: AxisPieces) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(pieces.durations_s)])
 
 
+def _is_stationary(prob: AxisProblem) -> bool:
+    """The axis never moves: every given knot equals the first and both ends are at rest."""
+    k = prob.knot_values[np.isfinite(prob.knot_values)]
+    return bool(np.all(k == k[0]) and not np.any(prob.start) and not np.any(prob.end))
+
+
 def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_limit_s: float | None):
+    if _is_stationary(prob):  # the constant is optimal (zero crackle) and trivially within limits
+        coeffs = np.zeros((prob.pieces.n, 10))
+        coeffs[:, 0] = prob.knot_values[0]
+        return coeffs, "stationary", 0, 0.0, 0.0
     nonic = prob.pieces.durations_s[np.array(prob.pieces.degrees) >= 5]
     t_ref = float(np.median(nonic)) if len(nonic) else float(np.median(prob.pieces.durations_s))
     tb = time.perf_counter()
@@ -188,39 +198,16 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
 
 
 def _certify(axes, req: PlanRequest):
+    """Exact peaks: (speed ratio, yaw-rate ratio, planar speed norm, |S̈| per axis)."""
     vmax = req.limits.velocity_vector()
-    peaks = [ax.max_abs(1)[0] for ax in axes]
+    peaks = [float(np.max(batch_abs_max(ax.derivative_coeffs(1), np.diff(ax.breaks)))) for ax in axes]
     speed_ratio = max(peaks[0], peaks[1]) / vmax[0]
     yaw_ratio = peaks[2] / vmax[2]
-    norm = _max_planar_norm(axes[0], axes[1])
+    norm = max_planar_norm(axes[0], axes[1])
     if req.options.speed_limit == SpeedLimit.ISOTROPIC:
         speed_ratio = norm / vmax[0]
-    acc = tuple(float(ax.max_abs(2)[0]) for ax in axes)
+    acc = tuple(float(np.max(batch_abs_max(ax.derivative_coeffs(2), np.diff(ax.breaks)))) for ax in axes)
     return speed_ratio, yaw_ratio, norm, acc
-
-
-def _max_planar_norm(ax1: PiecewisePolynomial, ax2: PiecewisePolynomial) -> float:
-    """Exact max over t of ‖(Ṡ1, Ṡ2)‖: roots of d/dt ‖v‖² on the merged breakpoints."""
-    br = np.union1d(ax1.breaks, ax2.breaks)
-    best = 0.0
-    d1, d2 = ax1.derivative_coeffs(1), ax2.derivative_coeffs(1)
-    for k in range(len(br) - 1):
-        t0, t1 = br[k], br[k + 1]
-        if t1 - t0 <= 0:
-            continue
-        polys = []
-        for ax, dc in ((ax1, d1), (ax2, d2)):
-            i = int(ax.piece_index(np.array([0.5 * (t0 + t1)]))[0])
-            shift = t0 - ax.breaks[i]
-            p = np.polynomial.Polynomial(dc[i])
-            polys.append(p(np.polynomial.Polynomial([shift, 1.0])))
-        sq = polys[0] ** 2 + polys[1] ** 2
-        cand = [0.0, t1 - t0]
-        for r in sq.deriv().roots():
-            if abs(r.imag) < 1e-9 and 0 < r.real < t1 - t0:
-                cand.append(r.real)
-        best = max(best, float(np.max(sq(np.array(cand)))))
-    return float(np.sqrt(max(best, 0.0)))
 
 
 def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResult:

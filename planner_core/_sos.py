@@ -26,7 +26,7 @@ from ._conic import ConicBuilder
 GRAM_BASIS = "chebyshev"
 """Basis of the Gram vectors z(τ)."""
 
-MARGIN = 1e-7
+MARGIN = 1e-6
 """Relative tightening of every certified limit, so the solver's own tolerance cannot
 push the certified plan past the 1 + 1e-6 acceptance threshold."""
 
@@ -367,7 +367,14 @@ def equality_qp(prob: AxisProblem, t_ref: float) -> tuple[float, np.ndarray, Axi
     P, _, A, rhs, _ = b.assemble()
     Pf = (P + P.T - sp.diags(P.diagonal())).tocsc()
     m = A.shape[0]
-    K = sp.bmat([[Pf, A.T], [A, -1e-13 * sp.eye(m)]], format="csc")
-    sol = spla.spsolve(K, np.concatenate([np.zeros(b.n), rhs]))
+    K = sp.bmat([[Pf, A.T], [A, None]], format="csc")
+    rhs_full = np.concatenate([np.zeros(b.n), rhs])
+    lu = spla.splu(K)
+    sol = lu.solve(rhs_full)
+    for _ in range(3):  # iterative refinement: the KKT matrix is badly scaled by nature
+        res = rhs_full - K @ sol
+        if np.max(np.abs(res)) <= 1e-14 * max(1.0, np.max(np.abs(rhs_full))):
+            break
+        sol = sol + lu.solve(res)
     x = sol[: b.n]
     return float(0.5 * x @ (Pf @ x)), x, av

@@ -132,7 +132,7 @@ class PlanOptions:
     time_weight: float | None = None
     """K_t of eq. (13) for ``velocity_constraint=none``, per second of duration. ``None``
     picks the K_t whose plan just meets the velocity limits (uniform time scaling)."""
-    accel_weight: float = 1e-3
+    accel_weight: float = 1e-2
     """K_a of eq. (15): the small acceleration regulariser of the time allocation."""
     continuity_order: int = 4
     """Derivatives 0..order are continuous at junctions and fixed at both ends (NOTES §3)."""

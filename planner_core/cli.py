@@ -1,0 +1,93 @@
+"""Command-line entry points: ``cmd-plan REQUEST.json`` and ``cmd-simulate REQUEST.json``.
+
+Both print the JSON contract's response (NOTES.md §9) on stdout. A request file may be a
+bare request or a scenario file with a ``request`` member; ``-`` reads standard input.
+Errors are printed as an RFC 9457 problem document on stderr, exit status 2 (bad request),
+3 (infeasible) or 4 (solver failure / deadline).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from ._errors import PlanError, PlanStatus
+
+_EXIT = {
+    PlanStatus.INVALID_REQUEST: 2,
+    PlanStatus.INFEASIBLE: 3,
+    PlanStatus.SOLVER_FAILED: 4,
+    PlanStatus.DEADLINE: 4,
+}
+
+
+def _load(path: str):
+    try:
+        text = sys.stdin.read() if path == "-" else open(path, encoding="utf-8").read()
+    except OSError as exc:
+        raise SystemExit(f"cmd-plan: cannot read {path}: {exc.strerror}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise SystemExit(f"cmd-plan: {path} is not valid JSON: {exc}") from None
+
+
+def _fail(exc: PlanError) -> int:
+    body = exc.to_json()
+    print(json.dumps(body, indent=2), file=sys.stderr)
+    return _EXIT.get(exc.status, 4)
+
+
+def plan_main(argv: list[str] | None = None) -> int:
+    from . import plan
+
+    ap = argparse.ArgumentParser(prog="cmd-plan", description="Plan a CMD trajectory; print the response JSON.")
+    ap.add_argument("request", nargs="?", help="request or scenario JSON file ('-' for stdin)")
+    ap.add_argument("--robot", action="store_true", help="print the robot's parameters (λ, singularity, limits) instead")
+    ap.add_argument("--no-samples", action="store_true", help="omit samples (flat pieces and diagnostics only)")
+    ap.add_argument("--indent", type=int, default=None, help="pretty-print with this indent")
+    args = ap.parse_args(argv)
+    if args.robot:
+        from ._model import default_model
+
+        print(json.dumps(default_model().describe(), indent=args.indent))
+        return 0
+    if not args.request:
+        ap.error("a request file is required (or --robot)")
+    data = _load(args.request)
+    try:
+        result = plan(data)
+        out = result.to_json(include_samples=not args.no_samples)
+    except PlanError as exc:
+        return _fail(exc)
+    print(json.dumps(out, indent=args.indent))
+    return 0
+
+
+def simulate_main(argv: list[str] | None = None) -> int:
+    from . import plan
+
+    ap = argparse.ArgumentParser(prog="cmd-simulate", description="Plan, then simulate closed-loop tracking (TVLQR).")
+    ap.add_argument("request", help="request or scenario JSON file ('-' for stdin)")
+    ap.add_argument("--indent", type=int, default=None)
+    args = ap.parse_args(argv)
+    data = _load(args.request)
+    try:
+        from . import simulate  # provided by the tracking module
+    except ImportError:
+        print("cmd-simulate: the simulator is not available in this build", file=sys.stderr)
+        return 4
+    try:
+        result = plan(data)
+        sim = simulate(result, data.get("simulation") if isinstance(data, dict) else None)
+        out = result.to_json()
+        out["simulation"] = sim.to_json()
+    except PlanError as exc:
+        return _fail(exc)
+    print(json.dumps(out, indent=args.indent))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(plan_main())
