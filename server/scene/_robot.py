@@ -239,6 +239,6 @@ def load_geometry(urdf_path: Path | None = None) -> RobotGeometry:
         wheel_radius_m=float(radius),
         roller_angle_rad=gamma,
         wheels_on_body=wheels_on_body,
-        ground_offset_m=max(0.0, -lowest),
+        ground_offset_m=round(max(0.0, -lowest), 6),
         torque_limits_Nm=tuple(limits),
     )

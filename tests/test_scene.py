@@ -1,0 +1,512 @@
+"""The viser scene, server side: a real viser server on an ephemeral loopback port, the real
+planner, the project's URDF. GUI handles are driven by setting ``.value``; waypoint drags
+call the same method the gizmo callback calls. References come from closed forms
+(rolling kinematics, ray/plane geometry) or from an independent plan of the same request.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import planner_core
+from server.scene import (
+    EditHistory,
+    EditState,
+    EditWaypoint,
+    load_geometry,
+    start_scene,
+)
+from server.scene._scene import _ground_hit
+
+ROBOT_PARAMS = json.loads(
+    (
+        Path(__file__).resolve().parents[1] / "robot_description" / "cmd_robot.params.json"
+    ).read_text()
+)
+
+
+def _state(wps, mode="monotone", **limits) -> EditState:
+    lim = {"speed": 1.0, "yaw_rate": 6.0, "accel": 1.1, "yaw_accel": 5.4, **limits}
+    return EditState(tuple(EditWaypoint(*w) for w in wps), tuple((k, lim[k]) for k in lim), mode)
+
+
+@pytest.fixture
+def scene_factory(tmp_path):
+    handles = []
+
+    def make(initial_state=None, autosave=True, **kw):
+        h = start_scene(
+            "127.0.0.1",
+            0,
+            autosave_path=tmp_path / "autosave.json" if autosave else None,
+            initial_state=initial_state,
+            **kw,
+        )
+        handles.append(h)
+        assert h.scene.wait_idle(120), "first plan did not finish"
+        return h
+
+    yield make
+    for h in handles:
+        h.stop()
+
+
+def _quat_axis_angle(wxyz, axis):
+    """Signed rotation angle of a quaternion that must be a pure rotation about ``axis``."""
+    w, v = float(wxyz[0]), np.asarray(wxyz[1:], dtype=float)
+    along = float(np.dot(v, axis))
+    assert np.linalg.norm(v - along * np.asarray(axis)) < 1e-9, (
+        f"not a rotation about {axis}: {wxyz}"
+    )
+    return 2.0 * math.atan2(along, w)
+
+
+def _wrap(a):
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+# ---------------------------------------------------------------------------------------
+# The robot
+
+
+def test_geometry_reads_the_robot_description():
+    g = load_geometry()
+    wheels = ROBOT_PARAMS["wheels"]
+    assert [w.joint_name for w in g.wheels] == [w["joint"] for w in wheels]
+    # The offsets come from the URDF's joint origins; the parameter file states them too.
+    np.testing.assert_allclose(
+        [w.offset_y_m for w in g.wheels], [w["lateral_offset_m"] for w in wheels], atol=1e-9
+    )
+    assert [w.handedness for w in g.wheels] == [w["handedness"] for w in wheels]
+    assert g.wheel_radius_m == ROBOT_PARAMS["wheel_radius_m"]
+    assert g.roller_angle_rad == pytest.approx(math.radians(ROBOT_PARAMS["roller_angle_deg"]))
+    assert g.lean_joint == ROBOT_PARAMS["lean_joint"]
+    assert g.torque_limits_Nm == (ROBOT_PARAMS["motor_torque_limit_Nm"],) * 4
+
+
+def test_robot_root_and_lean_joint_follow_the_sampled_plan(scene_factory):
+    h = scene_factory()
+    s = h.scene
+    assert s.view is not None and s.last_error is None
+    # An independent plan of the same request is the reference.
+    ref = planner_core.plan(s.view.request).to_json()
+    t = np.asarray(ref["samples"]["t"])
+    state = ref["samples"]["state"]
+    body = h.server.scene.get_handle_by_name("/robot/visual/body_link")
+    root = h.server.scene.get_handle_by_name("/robot")
+    lean_seen = []
+    for k in (0, len(t) // 5, len(t) // 3, len(t) // 2, 4 * len(t) // 5, len(t) - 1):
+        s.seek(float(t[k]))
+        np.testing.assert_allclose(root.position[:2], [state["x"][k], state["y"][k]], atol=1e-9)
+        assert root.position[2] == pytest.approx(s.geometry.ground_offset_m)
+        yaw = _quat_axis_angle(root.wxyz, (0, 0, 1))
+        assert _wrap(yaw - state["yaw"][k]) == pytest.approx(0.0, abs=1e-9)
+        lean = _quat_axis_angle(body.wxyz, (0, 1, 0))
+        assert lean == pytest.approx(state["lean"][k], abs=1e-9)
+        lean_seen.append(lean)
+    assert max(abs(x) for x in lean_seen) > 0.01, "the narrow gap must visibly lean"
+    # Between samples the pose is interpolated, never outside the neighbouring samples.
+    tm = 0.5 * (t[10] + t[11])
+    s.seek(tm)
+    xs = sorted([state["x"][10], state["x"][11]])
+    assert xs[0] - 1e-12 <= root.position[0] <= xs[1] + 1e-12
+
+
+def test_sideways_move_spins_wheels_against_each_other_body_upright(scene_factory):
+    # Pure motion along the axle (world y at yaw 0). Rolling constraint with v_xb = 0,
+    # yaw rate 0: psi_i(T) = s_i * cot(gamma) * dy / r.
+    dy = 0.5
+    h = scene_factory(_state([(0.0, 0.0, 0.0), (0.0, dy, 0.0)]))
+    s = h.scene
+    g = s.geometry
+    s.seek(s.view.duration_s)
+    expected = [
+        w.handedness * dy / (math.tan(g.roller_angle_rad) * g.wheel_radius_m) for w in g.wheels
+    ]
+    np.testing.assert_allclose(s.last_pose.wheel_angle_rad, expected, rtol=2e-3, atol=2e-3)
+    assert np.sign(s.last_pose.wheel_angle_rad[0]) == -np.sign(s.last_pose.wheel_angle_rad[1])
+    assert np.max(np.abs(s.view.lean_rad)) < 1e-6
+    # The wheel link frames show those angles (joint axes +y_b, no origin rotation).
+    for w, psi in zip(g.wheels, expected, strict=True):
+        link = w.joint_name.replace("_joint", "_link")
+        bogie = "left_bogie_link" if "left" in link else "right_bogie_link"
+        handle = h.server.scene.get_handle_by_name(f"/robot/visual/{bogie}/{link}")
+        assert _wrap(_quat_axis_angle(handle.wxyz, (0, 1, 0)) - psi) == pytest.approx(0.0, abs=5e-3)
+
+
+def test_forward_start_leans_forward_and_first_rolls_back(scene_factory):
+    dx = 1.0
+    h = scene_factory(_state([(0.0, 0.0, 0.0), (dx, 0.0, 0.0)]))
+    s = h.scene
+    s.seek(0.15 * s.view.duration_s)
+    early = s.last_pose
+    assert early.lean_rad > 0.01, "accelerating toward +x_b leans the body toward +x_b"
+    assert early.x_m < 0.0, "the base first moves away from the goal (shape acceleration)"
+    assert np.all(early.wheel_angle_rad < 0.0), "the wheels first roll backwards"
+    s.seek(s.view.duration_s)
+    # All wheels turn by dx / r (no yaw, no sideways motion, lean back to 0).
+    np.testing.assert_allclose(
+        s.last_pose.wheel_angle_rad, dx / s.geometry.wheel_radius_m, rtol=2e-3
+    )
+
+
+# ---------------------------------------------------------------------------------------
+# Plan geometry and plots
+
+
+def test_path_geometry_colours_and_flat_path(scene_factory):
+    h = scene_factory()
+    s = h.scene
+    ref = planner_core.plan(s.view.request).to_json()
+    st_ = ref["samples"]["state"]
+    path = h.server.scene.get_handle_by_name("/plan/path")
+    pts = np.asarray(path.points)
+    assert pts.shape == (len(st_["x"]) - 1, 2, 3)
+    np.testing.assert_allclose(pts[:, 0, :2], np.column_stack([st_["x"], st_["y"]])[:-1], atol=1e-9)
+    np.testing.assert_allclose(pts[:, 1, :2], np.column_stack([st_["x"], st_["y"]])[1:], atol=1e-9)
+    cols = np.asarray(path.colors)
+    ratio = np.max(np.abs(np.column_stack([st_["vx"], st_["vy"]])), axis=1)
+    fast, rest = int(np.argmax(ratio[:-1])), 0
+    assert ratio[fast] > 0.9
+    assert cols[fast, 0, 0] > 200 and cols[fast, 0, 1] < 60, "near the limit is red"
+    assert cols[rest, 0, 1] > 150 and cols[rest, 0, 0] < 30, "at rest is green"
+    flat = np.asarray(h.server.scene.get_handle_by_name("/plan/flat_path").points)
+    np.testing.assert_allclose(
+        flat[:, 0, :2], np.asarray(ref["samples"]["flat"]["position"])[:-1, :2], atol=1e-9
+    )
+    # Yaw arrows point along the heading: the first shaft at t = 0 points along yaw 0 (+x).
+    arrows = np.asarray(h.server.scene.get_handle_by_name("/plan/yaw_arrows").points)
+    shaft = arrows[0, 1] - arrows[0, 0]
+    assert shaft[0] > 0 and abs(shaft[1]) < 1e-9
+
+
+def test_plots_show_the_plan_against_limits_with_a_cursor(scene_factory):
+    h = scene_factory()
+    s = h.scene
+    result = planner_core.plan(s.view.request)
+    s.seek(1.0)
+    t, v1, v2, up, lo, cursor = s.plot_data("speed")
+    keep = np.isnan(cursor)
+    np.testing.assert_allclose(
+        np.column_stack([v1[keep], v2[keep]]),
+        result.trajectory.at_time(t[keep], 1)[:, :2],
+        atol=1e-6,
+    )
+    assert np.all(up == 1.0) and np.all(lo == -1.0)
+    assert np.count_nonzero(~keep) == 2 and np.all(t[~keep] == pytest.approx(1.0))
+    ty, yr, yup, ylo, ycur = s.plot_data("yaw_rate")
+    ykeep = np.isnan(ycur)
+    np.testing.assert_allclose(yr[ykeep], result.trajectory.at_time(ty[ykeep], 1)[:, 2], atol=1e-6)
+    assert np.all(yup == 6.0) and np.all(ylo == -6.0)
+    _, lean_deg, _ = s.plot_data("lean")
+    assert np.max(np.abs(lean_deg)) == pytest.approx(
+        math.degrees(np.max(np.abs(s.view.lean_rad))), rel=0.05
+    )
+    _, *tq = s.plot_data("torque")
+    torques, tup, tlo = np.column_stack(tq[:4]), tq[4], tq[5]
+    assert np.all(tup == 12.0) and np.all(tlo == -12.0)
+    assert np.max(np.abs(torques)) > 0.1
+
+
+# ---------------------------------------------------------------------------------------
+# Editing
+
+
+def test_gizmos_stay_on_the_ground_plane(scene_factory):
+    h = scene_factory()
+    for i in range(len(h.scene.waypoints)):
+        g = h.server.scene.get_handle_by_name(f"/waypoints/wp_{i}")
+        assert tuple(g.active_axes) == (True, True, False)
+        assert g.disable_rotations is True
+        assert g.position[2] == 0.0
+
+
+def test_drag_end_replans_through_the_moved_waypoint(scene_factory):
+    h = scene_factory()
+    s = h.scene
+    before = s.plans_drawn
+    assert s.move_waypoint(1, 0.7, 0.25)
+    assert s.wait_idle(60)
+    assert s.plans_drawn == before + 1 and s.last_error is None
+    # The flat output passes the moved waypoint at its waypoint time.
+    tw = s.view.waypoint_times_s[1]
+    k = int(np.argmin(np.abs(s.view.t_s - tw)))
+    result = planner_core.plan(s.view.request)
+    np.testing.assert_allclose(result.trajectory.at_time(tw)[:2], [0.7, 0.25], atol=1e-6)
+    assert abs(s.view.t_s[k] - tw) <= 0.011
+    assert h.server.scene.get_handle_by_name("/waypoints/wp_1").position[:2] == pytest.approx(
+        (0.7, 0.25)
+    )
+
+
+def test_newer_edits_supersede_older_ones(scene_factory):
+    h = scene_factory()
+    s = h.scene
+    for k in range(6):
+        s.move_waypoint(1, 0.8, 0.02 * (k + 1))
+    assert s.wait_idle(60)
+    assert s.view.request["waypoints"][1]["y"] == pytest.approx(0.12)
+    assert s.view.request == s.state.to_request(
+        sample_rate_hz=s.view.request["options"]["sample_rate"]
+    )
+
+
+def test_infeasible_edit_notifies_and_keeps_the_last_good_plan(scene_factory):
+    h = scene_factory()
+    s = h.scene
+    good = s.view
+    s._limit_sliders["yaw_rate"].value = 9.5  # above the robot's safe yaw rate
+    assert s.state.limits_dict["yaw_rate"] == 9.5
+    assert s.wait_idle(60)
+    assert s.view is good, "the last good plan stays on screen"
+    assert s.last_error is not None and "yaw_rate" in s.last_error
+    notice = s.notices[-1]
+    assert notice.kind == "error" and "yaw" in notice.body and "last good plan" in notice.body
+    assert "rejected" in s._status_md.content
+    # Undo brings the limit back and a fresh plan clears the error.
+    assert s.undo()
+    assert s.wait_idle(60)
+    assert s.last_error is None and s.view is not good
+
+
+def test_click_on_ground_adds_and_inserts(scene_factory):
+    h = scene_factory()
+    s = h.scene
+    n = len(s.waypoints)
+    origin = (1.0, -3.0, 2.0)
+    target = np.array([2.6, 0.7, 0.0])
+    i = s.click_ground(origin, tuple(target - np.array(origin)))
+    assert i == n and len(s.waypoints) == n + 1
+    assert (s.waypoints[-1].x_m, s.waypoints[-1].y_m) == pytest.approx((2.6, 0.7))
+    assert s.waypoints[-1].yaw_rad is None and s.selected == n
+    # A ray pointing at the sky adds nothing.
+    assert s.click_ground(origin, (0.0, 0.1, 1.0)) is None
+    # With the insert toggle, a click near the segment W1-W2 inserts between them.
+    s._insert_box.value = True
+    j = s.click_ground((1.0, -0.4, 3.0), (0.0, 0.45, -3.0))
+    assert j == 2 and (s.waypoints[2].x_m, s.waypoints[2].y_m) == pytest.approx((1.0, 0.05))
+    assert s.wait_idle(60)
+    assert len(s.view.request["waypoints"]) == n + 2
+
+
+def test_yaw_field_free_yaw_checkbox_delete_and_mode(scene_factory):
+    h = scene_factory()
+    s = h.scene
+    s._sel_dropdown.value = "W1"
+    assert s.selected == 1 and s._yaw_number.value == pytest.approx(90.0)
+    s._yaw_number.value = 45.0
+    assert s.waypoints[1].yaw_rad == pytest.approx(math.pi / 4)
+    s._free_yaw_box.value = True
+    assert s.waypoints[1].yaw_rad is None
+    assert h.server.scene.get_handle_by_name("/waypoints/wp_1/label").text.endswith("free yaw")
+    # The first waypoint's yaw cannot be freed.
+    s._sel_dropdown.value = "W0"
+    assert s._free_yaw_box.disabled
+    assert not s.set_yaw(0, None) and s.waypoints[0].yaw_rad == 0.0
+    s._mode_dropdown.value = "box"
+    assert s.state.mode == "box"
+    s._sel_dropdown.value = "W2"
+    s._delete_button.value = True  # clicks it
+    assert len(s.waypoints) == 3
+    assert s.wait_idle(60)
+    assert s.last_error is None
+    assert s.view.request["options"]["velocity_constraint"] == "box"
+    assert len(s.view.request["waypoints"]) == 3
+    assert s.view.response["diagnostics"]["certified"] is True
+    assert [w.get("yaw") for w in s.view.request["waypoints"]] == [0.0, None, math.pi]
+
+
+def test_undo_redo_restores_states_and_plans(scene_factory):
+    h = scene_factory()
+    s = h.scene
+    original = s.state
+    s.move_waypoint(2, 1.3, -0.2)
+    moved = s.state
+    s.undo()
+    assert s.state == original
+    assert h.server.scene.get_handle_by_name("/waypoints/wp_2").position[:2] == pytest.approx(
+        (1.2, 0.0)
+    )
+    s.redo()
+    assert s.state == moved
+    s._undo_redo.value = "Undo"  # the button group
+    assert s.state == original
+    assert s.wait_idle(60)
+    assert s.view.request["waypoints"] == original.to_request()["waypoints"]
+
+
+def test_limit_sliders_and_replan_button(scene_factory):
+    h = scene_factory()
+    s = h.scene
+    d0 = s.view.duration_s
+    s._limit_sliders["speed"].value = 0.5
+    assert s.wait_idle(60)
+    assert s.view.request["limits"]["speed"] == 0.5
+    assert s.view.duration_s > d0
+    assert s.view.response["diagnostics"]["max_speed_ratio"] <= 1 + 1e-6
+    drawn = s.plans_drawn
+    s._replan_button.value = True
+    assert s.wait_idle(60)
+    assert s.plans_drawn == drawn + 1
+    assert "Duration" in s._status_md.content and "certified" in s._status_md.content
+    assert "Solve (ms)" in s._status_md.content
+
+
+# ---------------------------------------------------------------------------------------
+# Playback
+
+
+def test_play_pause_scrub_speed(scene_factory):
+    h = scene_factory()
+    s = h.scene
+    s._loop_box.value = False
+    s._speed_slider.value = 2.0
+    s._play_button.value = True  # Play
+    assert s.playing and s._play_button.label == "Pause"
+    time.sleep(0.5)
+    s._play_button.value = True  # Pause
+    assert not s.playing and s._play_button.label == "Play"
+    t_paused = s.t_s
+    assert 0.4 < t_paused < 2.0, t_paused  # about 2 × 0.5 s, generous for a busy machine
+    time.sleep(0.3)
+    assert s.t_s == t_paused, "pausing stops the clock"
+    assert s.last_pose.t_s == pytest.approx(t_paused)
+    # Scrubbing moves the robot while paused, and leaves it there.
+    s._time_slider.value = 0.75
+    assert s.t_s == pytest.approx(0.75) and s.last_pose.t_s == pytest.approx(0.75)
+    time.sleep(0.2)
+    assert s.last_pose.t_s == pytest.approx(0.75)
+    # Without loop, playback stops at the end.
+    s.seek(s.view.duration_s - 0.05)
+    s.play()
+    time.sleep(0.4)
+    assert not s.playing and s.t_s == pytest.approx(s.view.duration_s)
+
+
+def test_animation_runs_near_30_hz_not_faster(scene_factory):
+    h = scene_factory()
+    s = h.scene
+    poses = []
+    orig = s._apply_pose_now
+
+    def counting(**kw):
+        poses.append(time.perf_counter())
+        return orig(**kw)
+
+    s._apply_pose_now = counting
+    s.play()
+    time.sleep(1.0)
+    s.pause()
+    n = len(poses)
+    assert n <= 35, f"{n} frames in 1 s: faster than 30 Hz"
+    assert n >= 10, f"{n} frames in 1 s: the animation thread starves"
+
+
+# ---------------------------------------------------------------------------------------
+# Import, export, autosave
+
+
+def test_export_import_round_trip_in_the_contract_format(scene_factory):
+    h = scene_factory()
+    s = h.scene
+    exported = s.export_plan()
+    assert exported["status"] == "ok"
+    planner_core.PlanRequest.from_dict(exported["request"])  # a valid contract request
+    assert exported["duration"] == pytest.approx(s.view.duration_s)
+    wp = s.export_waypoints()
+    planner_core.PlanRequest.from_dict(wp)
+    s.move_waypoint(1, 0.5, 0.5)
+    assert s.import_json(json.dumps(wp))
+    assert s.export_waypoints() == wp
+    # A scenario file and an exported plan import too.
+    assert s.import_json(json.dumps(exported))
+    assert s.export_waypoints()["waypoints"] == exported["request"]["waypoints"]
+    # Garbage is refused with a notification naming the field.
+    n = len(s.notices)
+    assert not s.import_json('{"waypoints": [{"x": 0, "y": 0}, {"x": "a", "y": 1}]}')
+    assert len(s.notices) == n + 1 and "/waypoints/0/yaw" in s.notices[-1].body
+    assert not s.import_json("not json")
+
+
+def test_autosave_survives_a_restart(scene_factory, tmp_path):
+    h = scene_factory()
+    s = h.scene
+    s.move_waypoint(1, 0.75, 0.3)
+    s.add_waypoint(2.5, 0.5)
+    s.set_limit("speed", 0.8)
+    s.set_mode("box")
+    saved = s.state
+    assert s.wait_idle(60)
+    path = tmp_path / "autosave.json"
+    on_disk = json.loads(path.read_text())
+    planner_core.PlanRequest.from_dict({k: v for k, v in on_disk.items() if k != "saved_by"})
+    assert [p.name for p in tmp_path.iterdir()] == ["autosave.json"], "no temporary files left"
+    h.stop()
+    h2 = scene_factory()  # same autosave path: a restart
+    assert h2.scene.restored_from_autosave
+    assert h2.scene.state == saved
+    assert h2.scene.view.request["waypoints"] == saved.to_request()["waypoints"]
+    assert len(h2.scene._wp_handles) == 5
+
+
+def test_binds_loopback_by_default(scene_factory):
+    h = scene_factory(autosave=False)
+    assert h.host == "127.0.0.1" and h.url.startswith("http://127.0.0.1:")
+    import urllib.request
+
+    with urllib.request.urlopen(h.url, timeout=10) as resp:
+        assert resp.status == 200
+        assert b"<html" in resp.read(2000).lower()
+
+
+# ---------------------------------------------------------------------------------------
+# Properties of the pure parts
+
+
+@given(
+    st.floats(-5, 5),
+    st.floats(-5, 5),
+    st.floats(0.2, 5),
+    st.floats(-4, 4),
+    st.floats(-4, 4),
+)
+def test_ground_hit_is_on_the_ray_and_the_ground(ox, oy, oz, gx, gy):
+    origin = (ox, oy, oz)
+    d = (gx - ox, gy - oy, -oz)
+    hit = _ground_hit(origin, d)
+    assert hit == pytest.approx((gx, gy), abs=1e-9)
+    assert _ground_hit(origin, (d[0], d[1], oz)) is None  # pointing up
+
+
+@settings(max_examples=60)
+@given(st.lists(st.sampled_from(["edit", "undo", "redo"]), max_size=30))
+def test_undo_redo_matches_a_list_model(ops):
+    start = _state([(0, 0, 0.0), (1, 0, None)])
+    hist = EditHistory(start)
+    past, future, cur = [], [], start
+    for k, op in enumerate(ops):
+        if op == "edit":
+            new = cur.replace(waypoints=(*cur.waypoints[:1], EditWaypoint(10.0 + k, 0.0, None)))
+            assert hist.push(new)
+            past.append(cur)
+            future.clear()
+            cur = new
+        elif op == "undo" and past:
+            assert hist.undo()
+            future.append(cur)
+            cur = past.pop()
+        elif op == "redo" and future:
+            assert hist.redo()
+            past.append(cur)
+            cur = future.pop()
+        else:
+            assert not (hist.undo() if op == "undo" else hist.redo())
+        assert hist.current == cur
