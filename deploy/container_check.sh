@@ -63,7 +63,8 @@ FROM $BASE_MIN
 RUN apt-get update && apt-get install -y --no-install-recommends python3 python3-venv ca-certificates \\
     && rm -rf /var/lib/apt/lists/*
 EOF
-  podman "${RUNTIME[@]}" build --network=host -t "$BASE_PY" "$BASECTX" || fail "base image build failed"
+  podman "${RUNTIME[@]}" build --network=host -t "$BASE_PY" "$BASECTX" >"$CACHE_DIR/base-build.log" 2>&1 \
+    || { tail -30 "$CACHE_DIR/base-build.log"; fail "base image build failed"; }
   rm -rf "$BASECTX"
 fi
 
@@ -86,7 +87,9 @@ log "building $IMAGE from the unchanged Dockerfile (--build-arg BASE=$BASE_PY)"
 t0=$(date +%s)
 podman "${RUNTIME[@]}" build --format docker --network=host \
   -v "$CA:/run/host-ca.crt:ro" --env PIP_CERT=/run/host-ca.crt \
-  --build-arg BASE="$BASE_PY" -t "$IMAGE" -f "$CTX/Dockerfile" "$CTX" || fail "image build failed"
+  --build-arg BASE="$BASE_PY" -t "$IMAGE" -f "$CTX/Dockerfile" "$CTX" >"$CACHE_DIR/build.log" 2>&1 \
+  || { tail -40 "$CACHE_DIR/build.log"; fail "image build failed (log: $CACHE_DIR/build.log)"; }
+grep -E '^STEP [0-9]+/' "$CACHE_DIR/build.log" | sed 's/^/    /' || true
 log "image built in $(( $(date +%s) - t0 )) s; size $(podman image inspect "$IMAGE" --format '{{.Size}}') bytes"
 log "image user: $(podman image inspect "$IMAGE" --format '{{.Config.User}}'); cmd: $(podman image inspect "$IMAGE" --format '{{.Config.Cmd}}')"
 

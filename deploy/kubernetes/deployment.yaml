@@ -1,0 +1,76 @@
+# cmd-planner: stateless planning service. Each replica runs one solver worker per
+# requested core (--workers 2 with cpu: "2"); scale with replicas behind the Service.
+# Sizing from tests/bench/bench_http.py (docs/service.md): one worker sustains roughly
+# 10 narrow-gap plans/s, so a 2-core replica handles about 20 plans/s.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: cmd-planner
+  labels:
+    app.kubernetes.io/name: cmd-planner
+spec:
+  replicas: 2
+  selector:
+    matchLabels:
+      app.kubernetes.io/name: cmd-planner
+  strategy:
+    type: RollingUpdate
+    rollingUpdate:
+      maxUnavailable: 0
+      maxSurge: 1
+  template:
+    metadata:
+      labels:
+        app.kubernetes.io/name: cmd-planner
+      annotations:
+        prometheus.io/scrape: "true"
+        prometheus.io/port: "8000"
+        prometheus.io/path: /metrics
+    spec:
+      terminationGracePeriodSeconds: 30   # > --drain-timeout, so in-flight plans finish
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 10001
+        runAsGroup: 10001
+        seccompProfile:
+          type: RuntimeDefault
+      containers:
+        - name: cmd-planner
+          image: cmd-planner:0.1.0
+          imagePullPolicy: IfNotPresent
+          args: ["cmd-planner", "serve", "--host", "0.0.0.0", "--port", "8000",
+                 "--workers", "2", "--viser-port", "0", "--drain-timeout", "20"]
+          ports:
+            - name: http
+              containerPort: 8000
+          resources:
+            requests:
+              cpu: "2"          # one solver worker per requested core
+              memory: 1Gi
+            limits:
+              memory: 2Gi
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities:
+              drop: ["ALL"]
+          volumeMounts:
+            - name: tmp
+              mountPath: /tmp
+          startupProbe:
+            httpGet: {path: /readyz, port: http}
+            periodSeconds: 2
+            failureThreshold: 60
+          readinessProbe:
+            httpGet: {path: /readyz, port: http}
+            periodSeconds: 5
+            timeoutSeconds: 2
+            failureThreshold: 2
+          livenessProbe:
+            httpGet: {path: /healthz, port: http}
+            periodSeconds: 10
+            timeoutSeconds: 3
+            failureThreshold: 3
+      volumes:
+        - name: tmp
+          emptyDir: {}
