@@ -105,6 +105,12 @@ for _ in $(seq 1 120); do
 done
 [ "$ready" = 1 ] || { podman logs "$NAME" | tail -20; fail "not ready after 120 s"; }
 log "GET /healthz -> $(curl -fsS "$BASEURL/healthz")"
+# Podman cannot schedule HEALTHCHECK timers without systemd; run the image's check once.
+if podman "${RUNTIME[@]}" healthcheck run "$NAME" >/dev/null 2>&1; then
+  log "HEALTHCHECK (the image's own command) -> healthy"
+else
+  fail "the image's HEALTHCHECK command failed"
+fi
 log "GET /readyz  -> $(curl -fsS "$BASEURL/readyz")"
 REQ='{"waypoints":[{"x":0,"y":0,"yaw":0},{"x":0.8,"y":0,"yaw":1.5707963267948966},{"x":1.2,"y":0,"yaw":1.5707963267948966},{"x":2,"y":0,"yaw":3.141592653589793}],"limits":{"speed":1,"yaw_rate":6,"accel":1.1,"yaw_accel":5.4}}'
 code=$(curl -sS -o "$CTX/plan.json" -w '%{http_code}' -H 'Content-Type: application/json' \
