@@ -173,11 +173,12 @@ def test_path_geometry_colours_and_flat_path(scene_factory):
     np.testing.assert_allclose(pts[:, 0, :2], np.column_stack([st_["x"], st_["y"]])[:-1], atol=1e-9)
     np.testing.assert_allclose(pts[:, 1, :2], np.column_stack([st_["x"], st_["y"]])[1:], atol=1e-9)
     cols = np.asarray(path.colors)
-    ratio = np.max(np.abs(np.column_stack([st_["vx"], st_["vy"]])), axis=1)
+    ratio = np.max(np.abs(np.asarray(ref["samples"]["flat"]["velocity"])[:, :2]), axis=1)
     fast, rest = int(np.argmax(ratio[:-1])), 0
     assert ratio[fast] > 0.9
     assert cols[fast, 0, 0] > 200 and cols[fast, 0, 1] < 60, "near the limit is red"
     assert cols[rest, 0, 1] > 150 and cols[rest, 0, 0] < 30, "at rest is green"
+    assert not np.any((cols[..., 2] > 200) & (cols[..., 0] > 200)), "no magenta: certified"
     flat = np.asarray(h.server.scene.get_handle_by_name("/plan/flat_path").points)
     np.testing.assert_allclose(
         flat[:, 0, :2], np.asarray(ref["samples"]["flat"]["position"])[:-1, :2], atol=1e-9

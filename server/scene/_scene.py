@@ -127,8 +127,9 @@ def _ground_hit(
     return float(origin[0] + s * direction[0]), float(origin[1] + s * direction[1])
 
 
-def _wxyz_z(yaw: float) -> tuple[float, float, float, float]:
-    return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+def _slider_max(duration_s: float) -> float:
+    """The scrub slider's end: the duration rounded up to 0.01 s (a readable label)."""
+    return max(math.ceil(duration_s * 100 - 1e-9) / 100, 0.01)
 
 
 class PlannerScene:
@@ -533,8 +534,8 @@ class PlannerScene:
         self.last_pose, self.last_cfg = pose, cfg
         if update_slider:
             with self._programmatic():
-                if view is not None and abs(self._time_slider.max - view.duration_s) > 1e-9:
-                    self._time_slider.max = max(view.duration_s, 1e-3)
+                if view is not None and self._time_slider.max != _slider_max(view.duration_s):
+                    self._time_slider.max = _slider_max(view.duration_s)
                 self._time_slider.value = min(pose.t_s, self._time_slider.max)
         if update_cursor and view is not None:
             self._update_plots(view, pose.t_s)
@@ -646,8 +647,8 @@ class PlannerScene:
         self._urdf = ViserUrdf(self.server, Path(self.geometry.urdf_path), root_node_name="/robot")
         self._joint_names = tuple(self._urdf.get_actuated_joint_names())
         self._wp_handles: list[dict[str, Any]] = []
-        self.server.initial_camera.position = (1.0, -3.2, 2.4)
-        self.server.initial_camera.look_at = (1.0, 0.0, 0.5)
+        self.server.initial_camera.position = (0.9, -3.3, 2.5)
+        self.server.initial_camera.look_at = (1.6, 0.2, 0.4)
 
         @s.on_click()
         async def _(event: viser.SceneClickEvent) -> None:
@@ -769,7 +770,7 @@ class PlannerScene:
                 thickness=0.01,
             )
         with self._programmatic():
-            self._time_slider.max = max(view.duration_s, 1e-3)
+            self._time_slider.max = _slider_max(view.duration_s)
         self._plot_base = view.plot_series(limits or DEFAULT_LIMITS, self.geometry.torque_limits_Nm)
         self._update_plots(view, self.t_s)
 

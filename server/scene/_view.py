@@ -139,18 +139,19 @@ class PlanView:
     # ---- geometry for the scene ----------------------------------------------------
 
     def speed_ratio(self, speed_limit_m_s: float) -> np.ndarray:
-        """Per-sample base speed relative to the limit: max(|vx|, |vy|) / speed, (N,)."""
-        return np.max(np.abs(self.v_world_m_s), axis=1) / speed_limit_m_s
+        """Per-sample speed relative to the limit, (N,): max(|Ṡ1|, |Ṡ2|) / speed, the
+        quantity the planner limits and certifies (per flat axis, NOTES.md §4)."""
+        return np.max(np.abs(self.flat_velocity[:, :2]), axis=1) / speed_limit_m_s
 
     def path_segments(
         self, speed_limit_m_s: float, z_m: float = 0.005
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The base path as line segments (N-1, 2, 3) and their colours (N-1, 2, 3) uint8,
-        coloured by the speed ratio (green → yellow → red at the limit, magenta above)."""
+        """The base path (x, y) as line segments (N-1, 2, 3) and their colours
+        (N-1, 2, 3) uint8, coloured by :meth:`speed_ratio` (green at rest, yellow at half,
+        red at the limit, magenta above 1 + 1e-6: a violation, e.g. in mode "none")."""
         p = np.column_stack([self.base_xy_m, np.full(len(self.t_s), z_m)])
         seg = np.stack([p[:-1], p[1:]], axis=1)
-        ratio = self.speed_ratio(speed_limit_m_s)
-        cols = speed_colours(ratio)
+        cols = speed_colours(self.speed_ratio(speed_limit_m_s))
         return seg, np.stack([cols[:-1], cols[1:]], axis=1)
 
     def flat_segments(self, z_m: float = 0.002) -> np.ndarray:
