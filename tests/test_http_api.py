@@ -171,8 +171,20 @@ def test_simulate(server, openapi):
     if not hasattr(planner_core, "simulate"):
         assert st == 501 and h["content-type"] == "application/problem+json"
         _conforms(openapi, "Problem", obj)
-    else:
-        assert st == 200, obj
+        return
+    assert st == 200, obj
+    _conforms(openapi, "SimulateResponse", obj)
+    _check_plan(obj, NARROW_GAP)
+    assert isinstance(obj["simulation"], dict) and obj["simulation"]
+
+
+def test_simulate_bad_option_names_the_field(server):
+    if not hasattr(planner_core, "simulate"):
+        pytest.skip("no simulator in this build")
+    st, _, body = server.request("POST", "/v1/simulate", {**NARROW_GAP, "simulation": {"sim_rate_hz": -5}})
+    doc = json.loads(body)
+    assert st == 400, doc
+    assert any(e["pointer"].startswith("/simulation") for e in doc["errors"]), doc
 
 
 def test_metrics(server):

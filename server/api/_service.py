@@ -246,6 +246,13 @@ class ApiServer:
             parsed = planner_core.PlanRequest.from_dict(plan_part)
         except RequestError as err:
             return _problem(req, 400, "invalid_request", err.detail, err.errors, plan_status="invalid_request")
+        if kind == "simulate":
+            sim_options = getattr(planner_core, "SimulationOptions", None)
+            if sim_options is not None and hasattr(sim_options, "from_dict"):
+                try:
+                    sim_options.from_dict(data.get("simulation"))
+                except RequestError as err:
+                    return _problem(req, 400, "invalid_request", err.detail, err.errors, plan_status="invalid_request")
         bound = _duration_lower_bound(parsed)
         rate = parsed.options.sample_rate
         if bound * rate + 1 > MAX_SAMPLES:

@@ -144,17 +144,15 @@ def run_job(kind: str, payload: Any, timeout_ms: float | None, fault: str | None
     info: dict[str, Any] = {"pid": os.getpid()}
     try:
         _inject(fault)
+        simulate = None
         if kind == "simulate":
             simulate = getattr(planner_core, "simulate", None)
             if simulate is None:
                 body = problem_body(501, "urn:cmd-planner:not_implemented", "not implemented",
                                     "closed-loop simulation is not available in this build")
                 return 501, PROBLEM_JSON, _dumps(body), {**info, "outcome": "not_implemented"}
-            result = simulate(payload)
-            t1 = time.perf_counter()
-            body = _dumps(result.to_json())
-            info.update(outcome="ok", solve_ms=(t1 - t0) * 1e3, serialize_ms=(time.perf_counter() - t1) * 1e3)
-            return 200, "application/json", body, info
+            sim_options = payload.get("simulation")
+            payload = {k: v for k, v in payload.items() if k != "simulation"}
         plan = getattr(planner_core, "plan", None)
         if plan is None:
             body = problem_body(503, "urn:cmd-planner:unavailable", "planner unavailable",
@@ -173,7 +171,12 @@ def run_job(kind: str, payload: Any, timeout_ms: float | None, fault: str | None
         if result.duration * rate + 1 > MAX_SAMPLES:
             st, ct, b, outcome = _sample_count_error(float(result.duration), rate)
             return st, ct, b, {**info, "outcome": outcome, "solve_ms": (t1 - t0) * 1e3}
-        body = _dumps(result.to_json())
+        if simulate is not None:
+            sim = simulate(result, sim_options)
+            t1 = time.perf_counter()
+            body = _dumps({**result.to_json(), "simulation": sim.to_json()})
+        else:
+            body = _dumps(result.to_json())
         info.update(outcome="ok", solve_ms=(t1 - t0) * 1e3, serialize_ms=(time.perf_counter() - t1) * 1e3)
         return 200, "application/json", body, info
     except PlanError as err:
