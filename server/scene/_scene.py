@@ -173,7 +173,14 @@ class PlannerScene:
         self.click_adds = True
         self.plans_drawn = 0
         self.last_edit_to_drawn_s: float | None = None
-        """Seconds from the edit (drag end, click, button) to its plan drawn."""
+        """Seconds from the edit (drag end, click, button) to its plan drawn (debounce,
+        planning and drawing)."""
+        self.last_draw_s: float | None = None
+        """Seconds spent drawing the last plan (scene nodes, plots, status)."""
+        self.anim_frames = 0
+        """Robot poses sent by the playback thread."""
+        self.anim_thread_cpu_s = 0.0
+        """CPU time used by the playback thread, seconds."""
         self.last_pose: RobotPose | None = None
         self.last_cfg: np.ndarray | None = None
 
@@ -508,7 +515,9 @@ class PlannerScene:
                     import traceback
 
                     traceback.print_exc()
+                self.anim_frames += 1
             tick += 1
+            self.anim_thread_cpu_s = time.thread_time()
             next_tick += period
             sleep = next_tick - time.perf_counter()
             if sleep < 0:  # fell behind: do not try to catch up with a burst
@@ -584,10 +593,12 @@ class PlannerScene:
                 self._draw_plan(view)
                 self._apply_pose_now()
                 self._sync_waypoint_nodes()
+                self._update_status()
+                now = time.perf_counter()
                 with self._lock:
                     self.plans_drawn += 1
-                    self.last_edit_to_drawn_s = time.perf_counter() - outcome.submitted_at
-                self._update_status()
+                    self.last_edit_to_drawn_s = now - outcome.submitted_at
+                    self.last_draw_s = now - outcome.finished_at
                 return
         # Failure: say why, keep the last good plan on screen.
         err = outcome.error
