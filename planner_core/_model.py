@@ -80,12 +80,12 @@ def _floats(text: str | None, n: int, default: float = 0.0) -> list[float]:
     return vals
 
 
-def _urdf_facts(urdf_path: pathlib.Path) -> dict[str, Any]:
+def _urdf_facts(urdf_xml: str, urdf_path: pathlib.Path) -> dict[str, Any]:
     """Joint axes, limits, damping and wheel collision radii, straight from the XML."""
     try:
-        root = ET.parse(urdf_path).getroot()
-    except (OSError, ET.ParseError) as exc:
-        raise RobotModelError(f"cannot read URDF {urdf_path}: {exc}") from exc
+        root = ET.fromstring(urdf_xml)
+    except ET.ParseError as exc:
+        raise RobotModelError(f"cannot parse URDF {urdf_path}: {exc}") from exc
     joints: dict[str, dict[str, Any]] = {}
     children = set()
     for j in root.findall("joint"):
@@ -180,7 +180,46 @@ class RobotModel:
         if urdf_path is None:
             urdf_path = params_path.parent / params["urdf"]
         urdf_path = pathlib.Path(urdf_path).resolve()
-        return _build(urdf_path, params_path, params)
+        try:
+            urdf_xml = urdf_path.read_text()
+        except OSError as exc:
+            raise RobotModelError(f"cannot read URDF {urdf_path}: {exc}") from exc
+        return _build(urdf_path, params_path, params, urdf_xml)
+
+    def perturbed(self, *, body_mass_scale: float = 1.0,
+                  com_height_scale: float = 1.0) -> RobotModel:
+        """The same robot with the leaning body's mass (and inertias) scaled by
+        ``body_mass_scale`` and every body part's centre of mass raised by
+        ``com_height_scale`` (along z_b, from the lean axis): a plant that differs from the
+        planner's model, for simulation."""
+        if not (body_mass_scale > 0 and com_height_scale > 0):
+            raise ValueError("scales must be positive")
+        root = ET.fromstring(self.urdf_path.read_text())
+        parent_of = {j.find("child").get("link"): j for j in root.findall("joint")}
+        def in_body(link: str) -> bool:
+            while link in parent_of:
+                joint = parent_of[link]
+                if joint.get("name") == self.lean_joint_name:
+                    return True
+                link = joint.find("parent").get("link")
+            return False
+        for link in root.findall("link"):
+            inertial = link.find("inertial")
+            if inertial is None or not in_body(link.get("name", "")):
+                continue
+            mass = inertial.find("mass")
+            mass.set("value", repr(float(mass.get("value")) * body_mass_scale))
+            inertia = inertial.find("inertia")
+            for key in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
+                inertia.set(key, repr(float(inertia.get(key, "0")) * body_mass_scale))
+            origin = inertial.find("origin")
+            if origin is not None:
+                xyz = _floats(origin.get("xyz"), 3)
+                xyz[2] *= com_height_scale
+                origin.set("xyz", " ".join(repr(v) for v in xyz))
+        params = json.loads(self.params_path.read_text())
+        return _build(self.urdf_path, self.params_path, params,
+                      ET.tostring(root, encoding="unicode"))
 
     # ----------------------------------------------------------------- properties
     @property
@@ -281,10 +320,11 @@ class RobotModel:
         return mz, hz
 
 
-def _build(urdf_path: pathlib.Path, params_path: pathlib.Path, params: dict) -> RobotModel:
-    facts = _urdf_facts(urdf_path)
+def _build(urdf_path: pathlib.Path, params_path: pathlib.Path, params: dict,
+           urdf_xml: str) -> RobotModel:
+    facts = _urdf_facts(urdf_xml, urdf_path)
     try:
-        model = pin.buildModelFromUrdf(str(urdf_path), pin.JointModelPlanar())
+        model = pin.buildModelFromXML(urdf_xml, pin.JointModelPlanar())
     except Exception as exc:  # pinocchio raises plain RuntimeError/ValueError
         raise RobotModelError(f"pinocchio cannot build {urdf_path}: {exc}") from exc
     g = float(params.get("gravity_m_s2", 9.81))
