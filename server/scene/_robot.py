@@ -39,6 +39,37 @@ class WheelGeometry:
 
 
 @dataclasses.dataclass(frozen=True)
+class MovingJoint:
+    """A revolute or continuous joint, as the scene poses it without forward kinematics."""
+
+    name: str
+    """URDF joint name."""
+    child_path: str
+    """The child link's scene path below the URDF root, e.g. ``body_link`` or
+    ``left_bogie_link/wheel_left_outer_link`` (how ``ViserUrdf`` names its frames)."""
+    origin_wxyz: tuple[float, float, float, float]
+    """The joint origin's rotation (parent → joint frame), quaternion (w, x, y, z)."""
+    axis: tuple[float, float, float]
+    """Unit joint axis in the joint frame."""
+
+    def child_wxyz(self, q_rad: float) -> np.ndarray:
+        """The child frame's orientation in the parent frame at joint angle ``q_rad``."""
+        h = 0.5 * q_rad
+        b = np.array([math.cos(h), *(math.sin(h) * np.asarray(self.axis))])
+        a = np.asarray(self.origin_wxyz)
+        w1, x1, y1, z1 = a
+        w2, x2, y2, z2 = b
+        return np.array(
+            [
+                w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+                w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+            ]
+        )
+
+
+@dataclasses.dataclass(frozen=True)
 class RobotGeometry:
     """What the scene needs to pose the URDF from a sampled plan."""
 
@@ -60,6 +91,8 @@ class RobotGeometry:
     """Height of the URDF root frame above the ground at upright, metres."""
     torque_limits_Nm: tuple[float, ...]  # noqa: N815
     """Motor torque limit per wheel, N·m (empty if the parameter file gives none)."""
+    moving_joints: tuple[MovingJoint, ...] = ()
+    """The lean and wheel joints, for posing their frames directly."""
 
     def wheel_rates_rad_s(
         self,
@@ -226,6 +259,28 @@ def load_geometry(urdf_path: Path | None = None) -> RobotGeometry:
 
     wheels_on_body = any(lean.child in ancestors(j.child) for j in wheel_joints)
 
+    from viser import transforms as vtf
+
+    def link_path(link: str) -> str:
+        chain = [link]
+        while chain[-1] in parent_of:
+            chain.append(parent_of[chain[-1]])
+        return "/".join(reversed(chain[:-1]))
+
+    moving = []
+    for j in [lean, *wheel_joints]:
+        origin = j.origin if j.origin is not None else np.eye(4)
+        wxyz = vtf.SO3.from_matrix(np.asarray(origin)[:3, :3]).wxyz
+        ax = np.asarray(j.axis, dtype=float)
+        moving.append(
+            MovingJoint(
+                j.name,
+                link_path(j.child),
+                tuple(float(v) for v in wxyz),
+                tuple(float(v) for v in ax / np.linalg.norm(ax)),
+            )
+        )
+
     # Rest the lowest visual point on the ground.
     scene = urdf.scene
     lowest = (
@@ -241,4 +296,5 @@ def load_geometry(urdf_path: Path | None = None) -> RobotGeometry:
         wheels_on_body=wheels_on_body,
         ground_offset_m=round(max(0.0, -lowest), 6),
         torque_limits_Nm=tuple(limits),
+        moving_joints=tuple(moving),
     )

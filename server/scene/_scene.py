@@ -539,7 +539,11 @@ class PlannerScene:
         with self.server.atomic():
             self._robot_root.position = (pose.x_m, pose.y_m, self.geometry.ground_offset_m)
             self._robot_root.wxyz = pose.wxyz()
-            self._urdf.update_cfg(cfg)
+            if self._joint_frames is not None:
+                for k, mj, handle in self._joint_frames:
+                    handle.wxyz = mj.child_wxyz(float(cfg[k]))
+            else:
+                self._urdf.update_cfg(cfg)
         self.last_pose, self.last_cfg = pose, cfg
         if update_slider:
             with self._programmatic():
@@ -657,6 +661,15 @@ class PlannerScene:
         self._robot_root = s.add_frame("/robot", show_axes=False)
         self._urdf = ViserUrdf(self.server, Path(self.geometry.urdf_path), root_node_name="/robot")
         self._joint_names = tuple(self._urdf.get_actuated_joint_names())
+        # Pose the lean and wheel frames directly (5 rotations) instead of running the
+        # URDF's forward kinematics every frame; fixed joints never move.
+        self._joint_frames = []
+        for mj in self.geometry.moving_joints:
+            handle = s.get_handle_by_name(f"/robot/visual/{mj.child_path}")
+            if handle is None:
+                self._joint_frames = None
+                break
+            self._joint_frames.append((self._joint_names.index(mj.name), mj, handle))
         self._wp_handles: list[dict[str, Any]] = []
         self.server.initial_camera.position = (0.9, -3.3, 2.5)
         self.server.initial_camera.look_at = (1.6, 0.2, 0.4)
