@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import numpy as np
-import planner_core
 import pytest
-from server.api import OpenApi
 from test_http_common import NARROW_GAP, ServerProcess, scenario_requests
+
+import planner_core
+from server.api import OpenApi
 
 pytestmark = pytest.mark.skipif(not hasattr(planner_core, "plan"), reason="planner_core.plan not available yet")
 
@@ -89,7 +91,7 @@ def _check_plan(resp: dict, request: dict) -> None:
     T = resp["duration"]
     wt = resp["waypoint_times"]
     assert len(wt) == n_wp and wt[0] == pytest.approx(0.0) and wt[-1] == pytest.approx(T)
-    assert all(b > a for a, b in zip(wt, wt[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(wt))
     assert resp["flat"]["axes"] == ["S1", "S2", "S3"]
     t = np.asarray(resp["samples"]["t"])
     pos = np.asarray(resp["samples"]["flat"]["position"])
@@ -100,7 +102,7 @@ def _check_plan(resp: dict, request: dict) -> None:
     for axis, pieces in enumerate(resp["flat"]["pieces"]):
         # Pieces cover [0, T] without gaps; evaluating them ourselves reproduces the samples.
         assert pieces[0]["t0"] == pytest.approx(0.0)
-        for a, b in zip(pieces, pieces[1:], strict=False):
+        for a, b in itertools.pairwise(pieces):
             assert b["t0"] == pytest.approx(a["t0"] + a["duration"], abs=1e-9)
         assert pieces[-1]["t0"] + pieces[-1]["duration"] == pytest.approx(T, abs=1e-9)
         starts = np.array([p["t0"] for p in pieces])

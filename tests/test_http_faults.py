@@ -12,9 +12,10 @@ import socket
 import statistics
 import time
 
-import planner_core
 import pytest
 from test_http_common import NARROW_GAP, SIMPLE, ServerProcess, parse_response, post_raw, read_all
+
+import planner_core
 
 pytestmark = pytest.mark.skipif(not hasattr(planner_core, "plan"), reason="planner_core.plan not available yet")
 

@@ -7,13 +7,14 @@ import copy
 import json
 
 import jsonschema
-import planner_core
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from test_http_common import NARROW_GAP, SIMPLE, scenario_requests
+
+import planner_core
 from server.api import ApiServer, OpenApi
 from server.api._strict_json import escape_pointer_token
-from test_http_common import NARROW_GAP, SIMPLE, scenario_requests
 
 
 @pytest.fixture(scope="module")

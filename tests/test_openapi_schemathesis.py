@@ -9,9 +9,10 @@ import shutil
 import subprocess
 import sys
 
-import planner_core
 import pytest
 from test_http_common import ServerProcess
+
+import planner_core
 
 SCHEMATHESIS = shutil.which("schemathesis") or str(pathlib.Path(sys.executable).parent / "schemathesis")
 

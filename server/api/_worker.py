@@ -174,10 +174,13 @@ def run_job(kind: str, payload: Any, timeout_ms: float | None, fault: str | None
         if simulate is not None:
             sim = simulate(result, sim_options)
             t1 = time.perf_counter()
-            body = _dumps({**result.to_json(), "simulation": sim.to_json()})
+            doc = {**result.to_json(), "simulation": sim.to_json()}
         else:
-            body = _dumps(result.to_json())
-        info.update(outcome="ok", solve_ms=(t1 - t0) * 1e3, serialize_ms=(time.perf_counter() - t1) * 1e3)
+            doc = result.to_json()  # evaluates the samples (flat map, torques)
+        t2 = time.perf_counter()
+        body = _dumps(doc)
+        info.update(outcome="ok", solve_ms=(t1 - t0) * 1e3, sample_ms=(t2 - t1) * 1e3,
+                    json_ms=(time.perf_counter() - t2) * 1e3)
         return 200, "application/json", body, info
     except PlanError as err:
         st, ct, b, outcome = _plan_error(err)

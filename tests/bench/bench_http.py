@@ -1,43 +1,48 @@
 """End-to-end HTTP latency and throughput of ``cmd-planner serve`` against in-process
 ``planner_core.plan()``, measured in the same run on the same machine.
 
-    /tmp/venv/bin/python tests/bench/bench_http.py [--n 40] [--workers 2]
+    /tmp/venv/bin/python tests/bench/bench_http.py [--n 30] [--workers 2]
 
 Cases: the narrow gap (../shared/scenarios/narrow_gap.json) and 11 random waypoints in one
-flat output (the paper's fig. 5/6 setting, seeded). For each: in-process plan() and
-plan()+to_json()+json.dumps (what a worker does), then HTTP with 1 client (sequential,
-keep-alive) and 4 concurrent clients against a server with --workers N. Prints a table of
-median / p99 latency, the throughput of the 4-client run, and the overhead of HTTP + JSON +
-process dispatch (HTTP median minus in-process plan() median; and the server's own figure
-from its access log: total time minus the solve time reported by the worker).
+flat output (the paper's fig. 5/6 setting, seeded).
+
+- 1 client: each round times an in-process ``plan()`` (then ``to_json()`` and
+  ``json.dumps`` separately, which is what a worker does) and one HTTP request on a
+  keep-alive connection, interleaved so both see the same machine load.
+- 4 clients: concurrent keep-alive clients against ``--workers N``; throughput.
+
+The overhead of HTTP + JSON + process dispatch per request is the client's latency minus
+the time the worker spent planning and evaluating samples (``solve`` + ``sample`` from the
+access log for that very request): transport, framing, strict parsing, schema validation,
+queueing, IPC and JSON encoding. The HTTP median minus the in-process plan()+to_json()
+median is printed too, but it mixes in load noise.
 """
 
 from __future__ import annotations
-
-import os
-
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")  # the same threading as a server worker, for a fair comparison
 
 import argparse
 import concurrent.futures as cf
 import http.client
 import json
+import os
 import pathlib
 import statistics
 import sys
 import time
 
-import numpy as np
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # the same threading as a server worker, for a fair comparison
 
 HERE = pathlib.Path(__file__).resolve()
 sys.path.insert(0, str(HERE.parents[1]))  # tests/, for test_http_common
-from test_http_common import NARROW_GAP, SCENARIOS, ServerProcess  # noqa: E402
 
+import numpy as np  # noqa: E402
 import planner_core  # noqa: E402
+from test_http_common import NARROW_GAP, SCENARIOS, ServerProcess  # noqa: E402
 
 
 def random_waypoints(n: int = 11, seed: int = 0) -> dict:
+    """``n`` waypoints, S1 uniform in [-2, 2] m, S2 = 0, yaw 0 (one flat output moves)."""
     rng = np.random.default_rng(seed)
     xs = np.concatenate([[0.0], rng.uniform(-2.0, 2.0, n - 1)])
     return {
@@ -48,67 +53,60 @@ def random_waypoints(n: int = 11, seed: int = 0) -> dict:
 
 def pct(xs: list[float], q: float) -> float:
     s = sorted(xs)
-    return s[min(len(s) - 1, int(round(q * (len(s) - 1))))]
+    return s[min(len(s) - 1, round(q * (len(s) - 1)))]
 
 
-def in_process(request: dict, n: int) -> tuple[list[float], list[float]]:
-    planner_core.plan(request)  # warm
-    plain, with_json = [], []
-    for _ in range(n):
+class Client:
+    def __init__(self, port: int):
+        self.port = port
+        self.conn = http.client.HTTPConnection("127.0.0.1", port, timeout=120)
+
+    def post(self, body: bytes, rid: str) -> tuple[float, int]:
         t0 = time.perf_counter()
-        res = planner_core.plan(request)
-        t1 = time.perf_counter()
-        json.dumps(res.to_json())
-        t2 = time.perf_counter()
-        plain.append((t1 - t0) * 1e3)
-        with_json.append((t2 - t0) * 1e3)
-    return plain, with_json
-
-
-def http_client(port: int, body: bytes, n: int, tag: str) -> list[tuple[float, int, str]]:
-    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=120)
-    out = []
-    for i in range(n):
-        rid = f"{tag}-{i}"
-        t0 = time.perf_counter()
-        conn.request("POST", "/v1/plan", body=body,
-                     headers={"Content-Type": "application/json", "X-Request-Id": rid})
-        resp = conn.getresponse()
+        self.conn.request("POST", "/v1/plan", body=body,
+                          headers={"Content-Type": "application/json", "X-Request-Id": rid})
+        resp = self.conn.getresponse()
         resp.read()
-        out.append(((time.perf_counter() - t0) * 1e3, resp.status, rid))
+        dt = (time.perf_counter() - t0) * 1e3
         if resp.getheader("Connection") == "close":
-            conn.close()
-            conn = http.client.HTTPConnection("127.0.0.1", port, timeout=120)
-    conn.close()
-    return out
+            self.conn.close()
+            self.conn = http.client.HTTPConnection("127.0.0.1", self.port, timeout=120)
+        return dt, resp.status
+
+    def close(self) -> None:
+        self.conn.close()
 
 
-def run_http(srv: ServerProcess, request: dict, clients: int, n: int, tag: str):
-    body = json.dumps(request).encode()
-    http_client(srv.port, body, 2, f"{tag}-warm")
+def in_process_once(request: dict) -> tuple[float, float, float] | None:
     t0 = time.perf_counter()
-    with cf.ThreadPoolExecutor(clients) as ex:
-        results = [r for rs in ex.map(lambda c: http_client(srv.port, body, n, f"{tag}-c{c}"), range(clients)) for r in rs]
-    wall = time.perf_counter() - t0
-    lat = [dt for dt, st, _ in results if st == 200]
-    errors = [st for _, st, _ in results if st != 200]
-    return lat, errors, wall, [rid for _, st, rid in results if st == 200]
+    try:
+        res = planner_core.plan(request)
+    except planner_core.PlanError:
+        return None
+    t1 = time.perf_counter()
+    doc = res.to_json()
+    t2 = time.perf_counter()
+    json.dumps(doc)
+    t3 = time.perf_counter()
+    return (t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3
 
 
-def server_timings(srv: ServerProcess, rids: list[str]) -> list[dict]:
+def access(srv: ServerProcess, rids: list[str]) -> dict[str, dict]:
     wanted = set(rids)
-    deadline = time.monotonic() + 5
-    while time.monotonic() < deadline:
-        recs = [r for r in srv.records() if r.get("event") == "access" and r.get("request_id") in wanted]
+    end = time.monotonic() + 5
+    recs: dict[str, dict] = {}
+    while time.monotonic() < end:
+        recs = {r["request_id"]: r for r in srv.records()
+                if r.get("event") == "access" and r.get("request_id") in wanted}
         if len(recs) >= len(wanted):
             break
         time.sleep(0.05)
-    return [r["timings_ms"] for r in recs]
+    return recs
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--n", type=int, default=40, help="requests per client")
+    ap.add_argument("--n", type=int, default=30, help="rounds (1 client) and requests per client (4 clients)")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
     narrow = NARROW_GAP
@@ -117,41 +115,75 @@ def main() -> None:
         narrow = json.loads(p.read_text())["request"]
     cases = {"narrow gap": narrow, "11 random waypoints": random_waypoints()}
 
-    print(f"machine: {os.cpu_count()} cores; server --workers {args.workers}; {args.n} requests per client")
+    print(f"machine: {os.cpu_count()} cores; server --workers {args.workers}; n = {args.n}")
     srv = ServerProcess(workers=args.workers).start()
-    rows = []
+    rows: list[tuple] = []
     try:
         for name, req in cases.items():
-            plain, with_json = in_process(req, args.n)
-            rows.append((name, "in-process plan()", 1, statistics.median(plain), pct(plain, 0.99), None, ""))
-            rows.append((name, "in-process plan()+JSON", 1, statistics.median(with_json), pct(with_json, 0.99), None, ""))
-            for clients in (1, 4):
-                tag = f"{name.split()[0]}-{clients}"
-                lat, errors, wall, rids = run_http(srv, req, clients, args.n, tag)
-                thr = len(lat) / wall
-                tim = server_timings(srv, rids)
-                note = ""
-                if tim:
-                    med = {k: statistics.median(t.get(k, 0.0) for t in tim)
-                           for k in ("total", "worker", "solve", "serialize", "validate", "queue")}
-                    note = (f"server total {med['total']:.1f}, in worker {med['worker']:.1f} "
-                            f"(plan {med['solve']:.1f} + JSON {med['serialize']:.1f}), "
-                            f"validate {med['validate']:.2f}, queue {med['queue']:.2f}")
-                if errors:
-                    note += f"; non-200: {sorted(set(errors))} x{len(errors)}"
-                rows.append((name, "HTTP", clients, statistics.median(lat), pct(lat, 0.99), thr, note))
-            http1 = next(r for r in rows if r[0] == name and r[1] == "HTTP" and r[2] == 1)
-            rows.append((name, "overhead: HTTP (1 client) - in-process plan()+JSON", 1,
-                         http1[3] - statistics.median(with_json), None, None, ""))
+            body = json.dumps(req).encode()
+            tag = name.split()[0]
+            client = Client(srv.port)
+            in_process_once(req)
+            client.post(body, f"{tag}-warm")
+            plan_ms, full_ms, http_ms, rids, bad = [], [], [], [], []
+            for i in range(args.n):
+                r = in_process_once(req)
+                if r is not None:
+                    plan_ms.append(r[0])
+                    full_ms.append(sum(r))
+                rid = f"{tag}-1-{i}"
+                dt, st = client.post(body, rid)
+                if st == 200:
+                    http_ms.append(dt)
+                    rids.append((rid, dt))
+                else:
+                    bad.append(st)
+            client.close()
+            recs = access(srv, [r for r, _ in rids])
+            overhead = [dt - recs[r]["timings_ms"]["solve"] - recs[r]["timings_ms"].get("sample", 0.0)
+                        for r, dt in rids if r in recs]
+            enc = [recs[r]["timings_ms"].get("json", 0.0) for r, _ in rids if r in recs]
+            size = None
+            if plan_ms:
+                rows.append((name, "in-process plan()", 1, statistics.median(plan_ms), pct(plan_ms, 0.99), None, ""))
+                rows.append((name, "in-process plan()+to_json()+dumps", 1, statistics.median(full_ms),
+                             pct(full_ms, 0.99), None, ""))
+            if http_ms:
+                size = len(json.dumps(planner_core.plan(req).to_json())) if plan_ms else None
+                rows.append((name, "HTTP POST /v1/plan", 1, statistics.median(http_ms), pct(http_ms, 0.99),
+                             1e3 / statistics.median(http_ms),
+                             (f"response {size / 1024:.0f} KiB; " if size else "") + (f"non-200: {bad}" if bad else "")))
+            if overhead:
+                rows.append((name, "overhead: HTTP - (worker plan + samples)", 1, statistics.median(overhead),
+                             pct(overhead, 0.99), None, f"of which JSON encoding {statistics.median(enc):.1f} ms"))
+            if plan_ms and http_ms:
+                rows.append((name, "HTTP median - in-process plan()+to_json() median", 1,
+                             statistics.median(http_ms) - statistics.median(full_ms), None, None, "load noise included"))
+            # 4 concurrent clients.
+            def run(c: int, body=body, tag=tag) -> list[tuple[float, int]]:
+                cl = Client(srv.port)
+                out = [cl.post(body, f"{tag}-4-{c}-{i}") for i in range(args.n)]
+                cl.close()
+                return out
+
+            t0 = time.perf_counter()
+            with cf.ThreadPoolExecutor(4) as ex:
+                res = [x for xs in ex.map(run, range(4)) for x in xs]
+            wall = time.perf_counter() - t0
+            ok = [dt for dt, st in res if st == 200]
+            other = sorted({st for _, st in res if st != 200})
+            if ok:
+                rows.append((name, "HTTP POST /v1/plan", 4, statistics.median(ok), pct(ok, 0.99), len(ok) / wall,
+                             f"{len(ok)}/{len(res)} ok" + (f"; other statuses {other}" if other else "")))
     finally:
         code = srv.stop()
     print()
-    print(f"| case | path | clients | median ms | p99 ms | throughput req/s | notes |")
+    print("| case | what | clients | median ms | p99 ms | throughput req/s | notes |")
     print("|---|---|---:|---:|---:|---:|---|")
-    for name, path, clients, med, p99, thr, note in rows:
+    for name, what, clients, med, p99, thr, note in rows:
         p99s = f"{p99:.1f}" if p99 is not None else ""
         thrs = f"{thr:.1f}" if thr is not None else ""
-        print(f"| {name} | {path} | {clients} | {med:.2f} | {p99s} | {thrs} | {note} |")
+        print(f"| {name} | {what} | {clients} | {med:.1f} | {p99s} | {thrs} | {note} |")
     print(f"\nserver exit code after SIGTERM: {code}")
 
 
