@@ -511,3 +511,32 @@ def test_undo_redo_matches_a_list_model(ops):
         else:
             assert not (hist.undo() if op == "undo" else hist.redo())
         assert hist.current == cur
+
+
+def test_ghost_shows_the_simulated_tvlqr_robot_beside_the_planned_one(scene_factory):
+    h = scene_factory()
+    s = h.scene
+    ghost_root = h.server.scene.get_handle_by_name("/ghost")
+    assert not ghost_root.visible
+    s._ghost_box.value = True
+    s.set_show_ghost(True, wait=True)
+    assert s.ghost is not None and s.ghost.plan is s.view
+    assert ghost_root.visible
+    from planner_core._simulate import simulate
+
+    sim = simulate(planner_core.plan(s.view.request))
+    tk = float(sim.t_s[len(sim.t_s) // 3])
+    s.seek(tk)
+    k = len(sim.t_s) // 3
+    np.testing.assert_allclose(ghost_root.position[:2], sim.state[k, :2], atol=1e-6)
+    assert _wrap(_quat_axis_angle(ghost_root.wxyz, (0, 0, 1)) - sim.state[k, 2]) == pytest.approx(
+        0, abs=1e-6
+    )
+    # Tracking works: the ghost stays within a few centimetres of the planned robot.
+    assert (
+        np.hypot(ghost_root.position[0] - s.last_pose.x_m, ghost_root.position[1] - s.last_pose.y_m)
+        < 0.05
+    )
+    assert "RMS position error" in s._ghost_md.content
+    s._ghost_box.value = False
+    assert not ghost_root.visible

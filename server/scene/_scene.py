@@ -127,6 +127,42 @@ def _ground_hit(
     return float(origin[0] + s * direction[0]), float(origin[1] + s * direction[1])
 
 
+def _wxyz_z(yaw: float) -> tuple[float, float, float, float]:
+    return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+
+
+def _simulate_fn() -> Callable[[Any], Any] | None:
+    """``planner_core.simulate`` if the tracking simulation is available."""
+    try:
+        import planner_core
+
+        fn = getattr(planner_core, "simulate", None)
+        if fn is None:
+            from planner_core._simulate import simulate as fn
+        return fn
+    except ImportError:
+        return None
+
+
+@dataclasses.dataclass(frozen=True)
+class GhostView:
+    """The closed-loop (TVLQR) simulation of one plan, for the ghost robot."""
+
+    plan: PlanView
+    """The plan that was tracked."""
+    t_s: np.ndarray
+    """Controller instants, seconds, (M,)."""
+    pose: np.ndarray
+    """Simulated (x, y, yaw, lean) at those instants, (M, 4): m, m, rad, rad."""
+    rms_position_error_m: float
+    """RMS tracking error of the base position, metres."""
+    status: str
+    """The simulation's status."""
+
+    def pose_at(self, t: float) -> np.ndarray:
+        return np.array([np.interp(t, self.t_s, self.pose[:, i]) for i in range(4)])
+
+
 def _slider_max(duration_s: float) -> float:
     """The scrub slider's end: the duration rounded up to 0.01 s (a readable label)."""
     return max(math.ceil(duration_s * 100 - 1e-9) / 100, 0.01)
@@ -177,6 +213,12 @@ class PlannerScene:
         planning and drawing)."""
         self.last_draw_s: float | None = None
         """Seconds spent drawing the last plan (scene nodes, plots, status)."""
+        self.show_ghost = False
+        """Whether the simulated (TVLQR) robot is shown beside the planned one."""
+        self.ghost: GhostView | None = None
+        """The simulation of the plan on screen (None until asked for and computed)."""
+        self._ghost_busy = threading.Lock()
+        self._result_for_view: dict[int, Any] = {}
         self.anim_frames = 0
         """Robot poses sent by the playback thread."""
         self.anim_thread_cpu_s = 0.0
@@ -436,6 +478,56 @@ class PlannerScene:
         out["request"] = view.request
         return out
 
+    def set_show_ghost(self, show: bool, *, wait: bool = False) -> None:
+        """Show or hide the simulated (TVLQR) robot. Simulates the plan on screen in the
+        background when needed (``wait``: block until done, for tests)."""
+        with self._lock:
+            self.show_ghost = bool(show)
+            view = self.view
+        self._ghost_root.visible = bool(show) and self.ghost is not None and self.ghost.plan is view
+        if show and view is not None and (self.ghost is None or self.ghost.plan is not view):
+            th = self._start_ghost_simulation(view)
+            if wait and th is not None:
+                th.join()
+        self._pose_dirty = True
+
+    def _start_ghost_simulation(self, view: PlanView) -> threading.Thread | None:
+        fn = _simulate_fn()
+        result = self._result_for_view.get(id(view))
+        if fn is None or result is None:
+            return None
+
+        def run() -> None:
+            with self._ghost_busy:
+                if self.view is not view:
+                    return  # superseded by a newer plan
+                self._ghost_md.content = "simulating…"
+                try:
+                    sim = fn(result)
+                except Exception as exc:
+                    self._ghost_md.content = f"simulation failed: {exc}"
+                    return
+                st = np.asarray(sim.state)
+                ghost = GhostView(
+                    view,
+                    np.asarray(sim.t_s),
+                    st[:, :4].copy(),
+                    float(sim.rms_position_error_m),
+                    getattr(sim.status, "value", str(sim.status)),
+                )
+                with self._lock:
+                    self.ghost = ghost
+                    self._pose_dirty = True
+                self._ghost_root.visible = self.show_ghost and self.view is view
+                self._ghost_md.content = (
+                    f"TVLQR tracking: {ghost.status}, RMS position error "
+                    f"{1e3 * ghost.rms_position_error_m:.1f} mm"
+                )
+
+        th = threading.Thread(target=run, name="scene-ghost", daemon=True)
+        th.start()
+        return th
+
     # ------------------------------------------------------------------ playback
 
     def play(self) -> None:
@@ -544,6 +636,18 @@ class PlannerScene:
                     handle.wxyz = mj.child_wxyz(float(cfg[k]))
             else:
                 self._urdf.update_cfg(cfg)
+            ghost = self.ghost
+            if ghost is not None and self.show_ghost and ghost.plan is view:
+                g = ghost.pose_at(t)
+                self._ghost_root.position = (g[0], g[1], self.geometry.ground_offset_m)
+                self._ghost_root.wxyz = _wxyz_z(g[2])
+                if self._ghost_lean is not None:
+                    lean_mj = next(
+                        mj
+                        for mj in self.geometry.moving_joints
+                        if mj.name == self.geometry.lean_joint
+                    )
+                    self._ghost_lean.wxyz = lean_mj.child_wxyz(self.geometry.lean_axis_sign * g[3])
         self.last_pose, self.last_cfg = pose, cfg
         if update_slider:
             with self._programmatic():
@@ -594,7 +698,12 @@ class PlannerScene:
                     self.failed_waypoints = frozenset()
                     self.t_s = min(self.t_s, view.duration_s)
                     self._pose_dirty = True
+                with self._lock:
+                    self._result_for_view = {id(view): outcome.result}
                 self._draw_plan(view)
+                if self.show_ghost:
+                    self._ghost_root.visible = False  # until the new plan is simulated
+                    self._start_ghost_simulation(view)
                 self._apply_pose_now()
                 self._sync_waypoint_nodes()
                 self._update_status()
@@ -660,6 +769,22 @@ class PlannerScene:
         s.add_grid("/ground", width=12.0, height=12.0, plane="xy", cell_size=0.25, section_size=1.0)
         self._robot_root = s.add_frame("/robot", show_axes=False)
         self._urdf = ViserUrdf(self.server, Path(self.geometry.urdf_path), root_node_name="/robot")
+        # The simulated (TVLQR) robot: a translucent copy, hidden until asked for.
+        self._ghost_root = s.add_frame("/ghost", show_axes=False, visible=False)
+        self._ghost_urdf = ViserUrdf(
+            self.server,
+            Path(self.geometry.urdf_path),
+            root_node_name="/ghost",
+            mesh_color_override=(0.55, 0.85, 0.55, 0.35),
+        )
+        self._ghost_lean = s.get_handle_by_name(
+            "/ghost/visual/"
+            + next(
+                mj.child_path
+                for mj in self.geometry.moving_joints
+                if mj.name == self.geometry.lean_joint
+            )
+        )
         self._joint_names = tuple(self._urdf.get_actuated_joint_names())
         # Pose the lean and wheel frames directly (5 rotations) instead of running the
         # URDF's forward kinematics every frame; fixed joints never move.
@@ -830,6 +955,15 @@ class PlannerScene:
             buttons = g.add_button_group("Edit", ("Undo", "Redo"))
             self._undo_redo = buttons
 
+        with g.add_folder("Tracking", expand_by_default=False):
+            self._ghost_box = g.add_checkbox(
+                "Show simulated robot",
+                initial_value=False,
+                disabled=_simulate_fn() is None,
+                hint="The plan tracked by TVLQR on the full nonlinear model, as a translucent ghost",
+            )
+            self._ghost_md = g.add_markdown("")
+
         with g.add_folder("Plan"):
             self._mode_dropdown = g.add_dropdown("Constraint", MODES, initial_value="monotone")
             self._replan_button = g.add_button("Replan", icon=viser.Icon.REFRESH)
@@ -978,6 +1112,10 @@ class PlannerScene:
         @self._delete_button.on_click
         def _(_: Any) -> None:
             self.delete_selected()
+
+        @self._ghost_box.on_update
+        def _(_: Any) -> None:
+            self.set_show_ghost(bool(self._ghost_box.value))
 
         @self._click_adds_box.on_update
         def _(_: Any) -> None:
