@@ -263,15 +263,19 @@ class SimulationResult:
 
     def to_json(self, *, include_states: bool = True) -> dict:
         """The ``simulation`` member of a response."""
+        def num(v: float) -> float | None:  # strict JSON: no NaN (not simulated)
+            return float(v) if math.isfinite(v) else None
+
         out: dict[str, Any] = {
             "status": self.status.value,
             "detail": self.detail,
-            "rms_error": {"x": self.rms_error_m[0], "y": self.rms_error_m[1],
-                          "position": self.rms_position_error_m,
-                          "yaw": self.rms_yaw_error_rad, "lean": self.rms_lean_error_rad},
-            "max_position_error": self.max_position_error_m,
-            "max_lean": self.max_lean_rad,
-            "peak_torque": self.peak_torque_Nm,
+            "rms_error": {"x": num(self.rms_error_m[0]), "y": num(self.rms_error_m[1]),
+                          "position": num(self.rms_position_error_m),
+                          "yaw": num(self.rms_yaw_error_rad),
+                          "lean": num(self.rms_lean_error_rad)},
+            "max_position_error": num(self.max_position_error_m),
+            "max_lean": num(self.max_lean_rad),
+            "peak_torque": num(self.peak_torque_Nm),
             "saturated_fraction": self.saturated_fraction,
             "fell": self.fell,
             "fell_time": self.fell_time_s,
@@ -412,7 +416,7 @@ def simulate(plan: FlatTrajectory, options: SimulationOptions | Mapping | None =
         z = np.zeros((0, 8))
         return SimulationResult(
             status, detail, np.zeros(0), z, z, np.zeros((0, 4)), np.zeros((0, 4)),
-            (math.nan, math.nan), math.nan, math.nan, math.nan, math.nan, math.nan, math.nan,
+            (math.nan, math.nan), math.nan, math.nan, math.nan, math.nan, math.nan, 0.0,
             0.0, False, None, planned, tuple(warnings), opts,
             {**timings, "total": (time.perf_counter() - t_start) * 1e3})
 

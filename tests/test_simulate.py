@@ -3,6 +3,7 @@ feed-forward and TVLQR feedback, on the paper's scenarios planned by the real pl
 
 from __future__ import annotations
 
+import json
 import math
 import pathlib
 import sys
@@ -103,14 +104,17 @@ def test_feedforward_alone_diverges_slowly_at_first(plans):
 
 
 def test_mismatch_and_noise_stay_upright(plans):
-    for name, res in plans.items():
-        sim = simulate(res, SimulationOptions.realistic())
-        print(f"{name} (+10 % mass, +10 % COM height, noise): {sim.status.value}, RMS x/y "
-              f"{_mm(sim.rms_error_m)} mm, max lean {math.degrees(sim.max_lean_rad):.1f} deg, "
-              f"saturated {sim.saturated_fraction:.1%}")
-        assert sim.status is SimulationStatus.TRACKED and not sim.fell
-        if name == "square_twice":
-            assert max(sim.rms_error_m) <= 0.03
+    for scale in (1.1, 0.9):
+        opts = SimulationOptions.realistic(body_mass_scale=scale, com_height_scale=scale)
+        for name, res in plans.items():
+            sim = simulate(res, opts)
+            print(f"{name} (x{scale} mass and COM height, noise): {sim.status.value}, RMS x/y "
+                  f"{_mm(sim.rms_error_m)} mm, max lean {math.degrees(sim.max_lean_rad):.1f} "
+                  f"deg, saturated {sim.saturated_fraction:.1%}")
+            assert sim.status is SimulationStatus.TRACKED and not sim.fell
+            if name == "square_twice":
+                assert max(sim.rms_error_m) <= 0.03
+            json.dumps(sim.to_json(), allow_nan=False)
 
 
 def test_push_recovery_and_fall():
@@ -159,6 +163,8 @@ def test_near_singularity_is_not_simulated():
     assert "singularity" in sim.detail and sim.state.shape[0] == 0
     js = sim.to_json()
     assert js["status"] == "not_simulated" and js["fell"] is False
+    assert js["rms_error"]["x"] is None
+    json.dumps(js, allow_nan=False)  # strict JSON
 
 
 def test_lean_and_torque_beyond_limits_are_reported():
