@@ -280,8 +280,9 @@ class ApiServer:
         if not job.done.wait(timeout_ms / 1e3 + 30.0):
             self.metrics.outcome("deadline")
             return _problem(req, 504, "deadline", f"no answer within {timeout_ms:.0f} ms")
-        status, ctype, body, info = job.result
         t_end = time.perf_counter()
+        req.timings["handoff"] = max(0.0, (time.monotonic() - job.finished) * 1e3)
+        status, ctype, body, info = job.result
         started = job.started or job.finished
         req.timings["queue"] = (started - job.enqueued) * 1e3
         req.timings["worker"] = (job.finished - started) * 1e3
