@@ -111,6 +111,10 @@ def bench_cpu(seconds: float, browser: bool) -> dict:
     pw = page = b = None
     try:
         assert s.wait_idle(300)
+        if s.view is None:  # the animation's cost does not depend on the mode
+            print(f"  (first plan failed: {s.last_error}; playback measured on mode 'none')")
+            s.set_mode("none")
+            assert s.wait_idle(300) and s.view is not None
         if browser:
             from playwright.sync_api import sync_playwright
 
@@ -131,7 +135,7 @@ def bench_cpu(seconds: float, browser: bool) -> dict:
             )
             page = b.new_page(viewport={"width": 1280, "height": 800})
             page.goto(h.url)
-            page.get_by_text("Duration").first.wait_for(timeout=60_000)
+            page.get_by_text("CMD planner").first.wait_for(timeout=60_000)
             time.sleep(3.0)
         clients = len(h.server.get_clients())
 
