@@ -37,8 +37,9 @@ HERE = pathlib.Path(__file__).resolve()
 sys.path.insert(0, str(HERE.parents[1]))  # tests/, for test_http_common
 
 import numpy as np  # noqa: E402
-import planner_core  # noqa: E402
 from test_http_common import NARROW_GAP, SCENARIOS, ServerProcess  # noqa: E402
+
+import planner_core  # noqa: E402
 
 
 def random_waypoints(n: int = 11, seed: int = 0) -> dict:
@@ -143,6 +144,8 @@ def main() -> None:
             overhead = [dt - recs[r]["timings_ms"]["solve"] - recs[r]["timings_ms"].get("sample", 0.0)
                         for r, dt in rids if r in recs]
             enc = [recs[r]["timings_ms"].get("json", 0.0) for r, _ in rids if r in recs]
+            server_side = [recs[r]["timings_ms"]["total"] - recs[r]["timings_ms"]["solve"]
+                           - recs[r]["timings_ms"].get("sample", 0.0) for r, _ in rids if r in recs]
             size = None
             if plan_ms:
                 rows.append((name, "in-process plan()", 1, statistics.median(plan_ms), pct(plan_ms, 0.99), None, ""))
@@ -156,6 +159,9 @@ def main() -> None:
             if overhead:
                 rows.append((name, "overhead: HTTP - (worker plan + samples)", 1, statistics.median(overhead),
                              pct(overhead, 0.99), None, f"of which JSON encoding {statistics.median(enc):.1f} ms"))
+                rows.append((name, "overhead inside the server: total - (plan + samples)", 1,
+                             statistics.median(server_side), pct(server_side, 0.99), None,
+                             "first byte in to last byte out, from the access log"))
             if plan_ms and http_ms:
                 rows.append((name, "HTTP median - in-process plan()+to_json() median", 1,
                              statistics.median(http_ms) - statistics.median(full_ms), None, None, "load noise included"))
