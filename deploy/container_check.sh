@@ -12,6 +12,7 @@
 #   PORT        host port of the API for the check          (default 18000)
 #   LOCK_FILE   a requirements.lock to use if the repo has none (default: none, then fail)
 #   KEEP_IMAGE  1 keeps the built image                     (default 1)
+#   FROM_COMMIT build from this commit (git archive) instead of the working tree
 set -euo pipefail
 
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -76,7 +77,12 @@ cleanup() {
   if [ "${KEEP_IMAGE:-1}" != 1 ]; then podman rmi -f "$IMAGE" >/dev/null 2>&1 || true; fi
 }
 trap cleanup EXIT
-(cd "$REPO" && git ls-files -co --exclude-standard -z | tar --null -T - -c) | tar -C "$CTX" -x
+if [ -n "${FROM_COMMIT:-}" ]; then
+  log "build context: git archive $FROM_COMMIT ($(git -C "$REPO" rev-parse --short "$FROM_COMMIT"))"
+  git -C "$REPO" archive "$FROM_COMMIT" | tar -C "$CTX" -x
+else
+  (cd "$REPO" && git ls-files -co --exclude-standard -z | tar --null -T - -c) | tar -C "$CTX" -x
+fi
 if [ ! -f "$CTX/requirements.lock" ]; then
   [ -n "${LOCK_FILE:-}" ] && [ -f "$LOCK_FILE" ] || fail "requirements.lock is missing (set LOCK_FILE=...)"
   log "using LOCK_FILE=$LOCK_FILE as requirements.lock"
