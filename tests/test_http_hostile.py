@@ -335,3 +335,12 @@ def test_metrics_count_errors(server):
     assert st == 200
     assert 'status="400"' in text and 'status="415"' in text
     assert 'cmd_planner_connections_total{event="rejected"}' in text
+
+
+def test_head_error_has_no_body(server):
+    with socket.create_connection(("127.0.0.1", server.port), timeout=10) as s:
+        s.sendall(_req("HEAD /nope HTTP/1.1\nHost: x\n") + _req("GET /healthz HTTP/1.1\nHost: x\nConnection: close\n"))
+        raw = read_all(s)
+    head, _, rest = raw.partition(b"\r\n\r\n")
+    assert head.startswith(b"HTTP/1.1 404") and b"Content-Length: " in head
+    assert rest.startswith(b"HTTP/1.1 200")  # no body after the HEAD answer: the next response follows

@@ -329,7 +329,8 @@ class HttpServer:
             headers = {"X-Request-Id": log["request_id"], **err.headers}
             if err.close:
                 headers["Connection"] = "close"
-            self._send(conn, err.status, "application/problem+json", body, headers, head_only=False)
+            self._send(conn, err.status, "application/problem+json", body, headers,
+                       head_only=log.get("method") == "HEAD")
             timings["total"] = (time.perf_counter() - t_first) * 1e3
             log["timings_ms"] = _round(timings)
             self.access_log(log)
