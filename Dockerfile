@@ -13,7 +13,8 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     VIRTUAL_ENV=/opt/venv \
-    PATH=/opt/venv/bin:$PATH
+    PATH=/opt/venv/bin:$PATH \
+    CMD_PLANNER_PORT=8000
 
 WORKDIR /app
 
@@ -36,7 +37,7 @@ USER 10001:10001
 EXPOSE 8000 8080
 
 HEALTHCHECK --interval=10s --timeout=3s --start-period=60s --retries=3 \
-    CMD ["python3", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=2).status != 200)"]
+    CMD ["python3", "-c", "import os, sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:%s/healthz' % os.environ.get('CMD_PLANNER_PORT', '8000'), timeout=2).status != 200)"]
 
 # Exec form: the server is PID 1 and gets SIGTERM directly (graceful drain, exit 0).
 CMD ["cmd-planner", "serve", "--host", "0.0.0.0"]

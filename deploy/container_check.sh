@@ -101,8 +101,8 @@ log "image user: $(podman image inspect "$IMAGE" --format '{{.Config.User}}'); c
 
 # 4. Run it (host network; the port is moved off 8000 so it cannot collide with a dev server).
 log "running $IMAGE on 127.0.0.1:$PORT"
-podman "${RUNTIME[@]}" run -d --name "$NAME" --network=host "$IMAGE" \
-  cmd-planner serve --host 0.0.0.0 --port "$PORT" --viser-port 0 --workers 2 >/dev/null
+podman "${RUNTIME[@]}" run -d --name "$NAME" --network=host -e CMD_PLANNER_PORT="$PORT" "$IMAGE" \
+  cmd-planner serve --host 0.0.0.0 --viser-port 0 --workers 2 >/dev/null
 BASEURL="http://127.0.0.1:$PORT"
 ready=0
 for _ in $(seq 1 120); do

@@ -34,12 +34,19 @@ def _nonneg_int(s: str) -> int:
     return v
 
 
+def _env_port() -> int:
+    """Default HTTP port: ``$CMD_PLANNER_PORT`` (the container's HEALTHCHECK reads it too)."""
+    raw = os.environ.get("CMD_PLANNER_PORT", "8000")
+    return int(raw) if raw.isdigit() and int(raw) < 65536 else 8000
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cmd-planner", description="CMD trajectory planning service")
     sub = parser.add_subparsers(dest="command", required=True)
     s = sub.add_parser("serve", help="run the HTTP API (and the 3D view)")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    s.add_argument("--port", type=_nonneg_int, default=8000, help="HTTP port (0: any free port)")
+    s.add_argument("--port", type=_nonneg_int, default=_env_port(),
+                   help="HTTP port (0: any free port; default $CMD_PLANNER_PORT or 8000)")
     s.add_argument("--workers", type=_nonneg_int, default=0, help="solver processes (default: one per core)")
     s.add_argument("--viser-port", type=_nonneg_int, default=8080, help="3D view port (0: no 3D view)")
     s.add_argument("--queue", type=_nonneg_int, default=0, help="queued jobs beyond busy workers (default 4 per worker)")
