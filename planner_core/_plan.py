@@ -13,7 +13,7 @@ from ._conic import BACKENDS, ConicBuilder, ConicStatus
 from ._errors import DeadlineError, FieldError, InfeasibleError, PlanError, RequestError, SolverError
 from ._piecewise import PiecewisePolynomial, Trajectory, batch_abs_max, max_planar_norm
 from ._result import CERTIFY_TOL, Diagnostics, PlanResult
-from ._sos import AxisPieces, AxisProblem, PieceConstraint, build_axis, equality_qp, extract_axis
+from ._sos import AxisPieces, AxisProblem, PieceConstraint, build_axis, extract_axis
 from ._types import AccelLimit, PlanRequest, SpeedLimit, VelocityConstraint
 
 FALLBACK_SINGULARITY_RAD_S = 8.78
@@ -174,12 +174,12 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
     nonic = prob.pieces.durations_s[np.array(prob.pieces.degrees) >= 5]
     t_ref = float(np.median(nonic)) if len(nonic) else float(np.median(prob.pieces.durations_s))
     tb = time.perf_counter()
-    j0, x_eq, av_eq = equality_qp(prob, t_ref)
-    if kind == PieceConstraint.NONE and prob.a_max is None:
-        return extract_axis(x_eq, av_eq, prob.pieces), "kkt", 0, (time.perf_counter() - tb) * 1e3, 0.0
     b = ConicBuilder()
-    av = build_axis(b, prob, kind, t_ref, 1.0 / j0 if j0 > 1e-12 else 1.0)
+    unconstrained = kind == PieceConstraint.NONE and prob.a_max is None
+    av = build_axis(b, prob, kind, t_ref)
     build_ms = (time.perf_counter() - tb) * 1e3
+    if unconstrained:
+        return extract_axis(None, av, prob.pieces), "closed_form", 0, build_ms, 0.0
     sol = BACKENDS[backend].solve(b, time_limit_s=time_limit_s)
     if sol.status == ConicStatus.INFEASIBLE:
         raise InfeasibleError(

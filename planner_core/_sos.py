@@ -159,15 +159,47 @@ def _matching_transform(degree: int) -> np.ndarray:
     return W
 
 
+@functools.lru_cache(maxsize=None)
+def _division(degree: int, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray]:
+    """(mult, D): mult = τ^k0 (1 − τ)^k1 and D with p = mult · (D @ p) for every p it divides."""
+    mult = np.array([1.0])
+    for _ in range(k0):
+        mult = np.convolve(mult, [0.0, 1.0])
+    for _ in range(k1):
+        mult = np.convolve(mult, [1.0, -1.0])
+    dr = degree - k0 - k1
+    C = np.zeros((degree + 1, dr + 1))
+    for j in range(dr + 1):
+        C[j : j + len(mult), j] = mult
+    D = np.linalg.pinv(C)
+    mult.setflags(write=False)
+    D.setflags(write=False)
+    return mult, D
+
+
 def add_nonneg_poly(
-    b: ConicBuilder, idx: np.ndarray, M: np.ndarray, c0: np.ndarray, kind: PieceConstraint
+    b: ConicBuilder,
+    idx: np.ndarray,
+    M: np.ndarray,
+    c0: np.ndarray,
+    kind: PieceConstraint,
+    roots: tuple[int, int] = (0, 0),
 ) -> None:
     """Certify ``c0 + M @ x[idx] ≥ 0`` on τ ∈ [0, 1] (monomial coefficients, ascending).
 
     ``kind`` picks the Gram cone: PSD (box/monotone), scaled diagonally dominant (SOCs) or
-    diagonally dominant (linear).
+    diagonally dominant (linear). ``roots = (k0, k1)`` declares roots the polynomial has at
+    τ = 0 and τ = 1 by construction (e.g. an acceleration that starts from rest): the
+    certificate is then written for p / (τ^k0 (1 − τ)^k1), which keeps the SDP strictly
+    feasible (facial reduction) instead of pinning Gram entries to zero.
     """
     degree = M.shape[0] - 1
+    if roots != (0, 0):
+        k0, k1 = roots
+        _, D = _division(degree, k0, k1)
+        M = D @ M
+        c0 = D @ c0
+        degree = M.shape[0] - 1
     blocks = certificate_matrices(degree)
     gram_cols = []
     gram_idx = []
@@ -231,14 +263,25 @@ def _add_gram_cone(b: ConicBuilder, g: np.ndarray, size: int, kind: PieceConstra
 
 @dataclasses.dataclass(frozen=True)
 class AxisVariables:
-    """Where one axis lives in the builder, and its scaling."""
+    """Where one axis lives in the builder, and its scaling.
 
-    piece_idx: tuple[np.ndarray, ...]
-    """Variable indices of each piece's normalised coefficients."""
+    Piece i's normalised monomial coefficients are ``q_i = q0[i] + B[i] @ x[w_idx]``.
+    """
+
+    q0: tuple[np.ndarray, ...]
+    """Per piece: coefficients of the equality-constrained minimum-crackle solution."""
+    B: tuple[np.ndarray, ...]
+    """Per piece: (deg + 1, n_w) sensitivity of the coefficients to the whitened unknowns."""
+    w_idx: np.ndarray
+    """Builder indices of the whitened unknowns w (cost ‖w‖²)."""
     p0: float
     """Position offset (the first waypoint's value)."""
     L: float
     """Position scale."""
+    unconstrained_cost: float
+    """Normalised crackle cost of the equality-constrained optimum."""
+    q_unconstrained: tuple[np.ndarray, ...] = ()
+    """Per piece: coefficients of the equality-constrained optimum (no velocity limits)."""
 
 
 def axis_scale(prob: AxisProblem) -> tuple[float, float]:
@@ -250,61 +293,113 @@ def axis_scale(prob: AxisProblem) -> tuple[float, float]:
     return p0, L
 
 
-def build_axis(
-    b: ConicBuilder, prob: AxisProblem, constraint: PieceConstraint, t_ref: float, cost_scale: float = 1.0
-) -> AxisVariables:
-    """Add one axis's variables, cost, continuity, waypoints and velocity certificates.
+@functools.lru_cache(maxsize=None)
+def _hermite_inverse(deg: int) -> np.ndarray:
+    """H⁻¹ with q = H⁻¹ u for end data u = [q⁽ⁿ⁾(0), n ≤ m] + [q⁽ⁿ⁾(1), n ≤ m], m = (deg − 1)/2."""
+    m = (deg - 1) // 2
+    H = np.array([_deriv_rows(deg, n, 0.0) for n in range(m + 1)] + [_deriv_rows(deg, n, 1.0) for n in range(m + 1)])
+    Hi = np.linalg.inv(H)
+    Hi.setflags(write=False)
+    return Hi
 
-    ``cost_scale`` multiplies the (already time-normalised) crackle cost; callers pass the
-    reciprocal of the equality-constrained optimum so the interior-point solver sees an O(1)
-    objective (an unscaled 1e4 objective stalls Clarabel).
-    """
+
+WHITEN_FLOOR = 1e-10
+"""Relative floor on the reduced Hessian's eigenvalues (directions the crackle cannot see,
+e.g. a chain of cruise cubics, get this tiny cost instead of none)."""
+
+
+def _hermite_layout(prob: AxisProblem, t_ref: float):
+    """Knot-derivative unknowns v, per-piece maps q_i = G_i v[cols_i], cost P, equalities E v = e."""
     pcs = prob.pieces
     T = pcs.durations_s
     r = prob.order
+    n = pcs.n
     p0, L = axis_scale(prob)
-    idx = tuple(b.add_vars(d + 1) for d in pcs.degrees)
+    nv = (n + 1) * (r + 1)
+    knot = np.arange(nv).reshape(n + 1, r + 1)
+    extra = nv
+    pieces = []
+    E_rows: list[tuple[np.ndarray, np.ndarray, float]] = []
+    P_blocks = []
+    for i, deg in enumerate(pcs.degrees):
+        m = (deg - 1) // 2
+        rho = T[i] / t_ref
+        entries = []
+        for side, kn in ((0, knot[i]), (1, knot[i + 1])):
+            for k in range(m + 1):
+                row = side * (m + 1) + k
+                if k <= r:
+                    entries.append((row, int(kn[k]), rho**k))
+                else:  # not shared with the neighbour (continuity order < 4): local unknown
+                    entries.append((row, extra, rho**k))
+                    extra += 1
+        cols = np.array(sorted({e[1] for e in entries}))
+        pos = {c: j for j, c in enumerate(cols)}
+        u_map = np.zeros((2 * (m + 1), len(cols)))
+        for row, c, val in entries:
+            u_map[row, pos[c]] += val
+        G = _hermite_inverse(deg) @ u_map
+        pieces.append((cols, G))
+        if deg >= 5:
+            P_blocks.append((cols, (t_ref / T[i]) ** 9 * (G.T @ _crackle_gram(deg) @ G)))
+        for kn, tau in ((knot[i], 0.0), (knot[i + 1], 1.0)):
+            for k in range(m + 1, r + 1):  # a cubic's higher knot derivatives must agree with it
+                E_rows.append((np.append(cols, kn[k]), np.append(_deriv_rows(deg, k, tau) @ G, -(rho**k)), 0.0))
+    for k in range(1, r + 1):
+        E_rows.append((np.array([knot[0, k]]), np.ones(1), prob.start[k - 1] * t_ref**k / L))
+        E_rows.append((np.array([knot[n, k]]), np.ones(1), prob.end[k - 1] * t_ref**k / L))
+    for j, val in enumerate(prob.knot_values):
+        if np.isfinite(val):
+            k = n if j == len(prob.knot_values) - 1 else int(np.searchsorted(pcs.segment, j, side="left"))
+            E_rows.append((np.array([knot[k, 0]]), np.ones(1), (val - p0) / L))
+    nv = extra
+    P = np.zeros((nv, nv))
+    for cols, Q in P_blocks:
+        P[np.ix_(cols, cols)] += Q
+    E = np.zeros((len(E_rows), nv))
+    e = np.zeros(len(E_rows))
+    for k, (cols, vals, rhs) in enumerate(E_rows):
+        np.add.at(E[k], cols, vals)
+        e[k] = rhs
+    return pieces, P, E, e, p0, L
 
-    # cost: Σ (L² / T^9) ∫(q⁽⁵⁾)² dτ, scaled by t_ref^9 / L² for conditioning
-    for i, d in enumerate(pcs.degrees):
-        if d >= 5:
-            b.add_quadratic(idx[i], 2.0 * cost_scale * (t_ref / T[i]) ** 9 * _crackle_gram(d))
 
-    # boundary derivatives and positions
-    last = pcs.n - 1
-    b.add_eq(idx[0], _deriv_rows(pcs.degrees[0], 0, 0.0)[None, :], [(prob.knot_values[0] - p0) / L])
-    for n in range(1, r + 1):
-        b.add_eq(idx[0], _deriv_rows(pcs.degrees[0], n, 0.0)[None, :], [prob.start[n - 1] * T[0] ** n / L])
-        b.add_eq(idx[last], _deriv_rows(pcs.degrees[last], n, 1.0)[None, :], [prob.end[n - 1] * T[last] ** n / L])
-    if np.isfinite(prob.knot_values[-1]):
-        b.add_eq(idx[last], _deriv_rows(pcs.degrees[last], 0, 1.0)[None, :], [(prob.knot_values[-1] - p0) / L])
+def build_axis(
+    b: ConicBuilder, prob: AxisProblem, constraint: PieceConstraint, t_ref: float, cost_scale: float = 1.0
+) -> AxisVariables:
+    """Add one axis: its whitened unknowns, the cost ‖w‖² and the velocity certificates.
 
-    # continuity C^r at junctions
-    for i in range(pcs.n - 1):
-        di, dj = pcs.degrees[i], pcs.degrees[i + 1]
-        tmin = min(T[i], T[i + 1])
-        cols = np.concatenate([idx[i], idx[i + 1]])
-        rows = []
-        for n in range(r + 1):
-            rows.append(
-                np.concatenate(
-                    [(tmin / T[i]) ** n * _deriv_rows(di, n, 1.0), -((tmin / T[i + 1]) ** n) * _deriv_rows(dj, n, 0.0)]
-                )
-            )
-        b.add_eq(cols, np.array(rows), np.zeros(r + 1))
-
-    # interior waypoints: position at the start of the first piece of their segment
-    for j in range(1, len(prob.knot_values) - 1):
-        if not np.isfinite(prob.knot_values[j]):
-            continue
-        first = int(np.searchsorted(pcs.segment, j, side="left"))
-        b.add_eq(idx[first], _deriv_rows(pcs.degrees[first], 0, 0.0)[None, :], [(prob.knot_values[j] - p0) / L])
-
-    # velocity limits
+    Formulation (each step is what keeps an interior-point solver accurate here):
+    1. Unknowns are the derivatives 0..r at every piece junction (knot), in units of L and a
+       global time unit t_ref; each piece is the Hermite interpolant of its two knots, so
+       C^r continuity holds by construction (the knot-derivative form of Richter, Bry &
+       Roy). A coefficient formulation chains C⁴ rows through every piece instead.
+    2. The remaining equalities (waypoints, boundary derivatives, cruise cubics) are
+       eliminated exactly: v = v* + N z, with v* the closed-form equality-constrained
+       optimum and N a null-space basis.
+    3. The reduced crackle Hessian NᵀPN = VΛVᵀ is whitened: z = VΛ^(−½) w, so the cost is
+       exactly ‖w‖² + J*. Crackle Hessians are stiff by nature (T⁻⁹ weights, high-order
+       derivatives): unwhitened, Clarabel stalls at "AlmostSolved" on long plans.
+    ``cost_scale`` is unused (the whitened cost is O(1) by construction).
+    """
+    pieces, P, E, e, p0, L = _hermite_layout(prob, t_ref)
+    if SPARSE_FACTOR:
+        return _build_sparse(b, prob, constraint, t_ref, pieces, P, E, e, p0, L)
+    v_star, N, Bw, j_star = _whiten(P, E, e)
+    nw = Bw.shape[1]
+    w_idx = b.add_vars(nw)
+    if nw:
+        b.add_quadratic(w_idx, 2.0 * np.eye(nw))
+    q0s, Bs = [], []
+    for cols, G in pieces:
+        q0s.append(G @ v_star[cols])
+        Bs.append(G @ Bw[cols, :])
+    pcs = prob.pieces
+    T = pcs.durations_s
     if constraint != PieceConstraint.NONE:
         for i, d in enumerate(pcs.degrees):
             beta = prob.v_max * T[i] / L * (1.0 - MARGIN)
-            _velocity_limit(b, idx[i], d, beta, constraint, int(pcs.accel_sign[i]), prob, i)
+            _velocity_limit(b, w_idx, q0s[i], Bs[i], d, beta, constraint, int(pcs.accel_sign[i]), prob, i)
     if prob.a_max is not None:
         for i, d in enumerate(pcs.degrees):
             alpha = prob.a_max * T[i] ** 2 / L * (1.0 - MARGIN)
@@ -312,69 +407,135 @@ def build_axis(
             kind = constraint if constraint in (PieceConstraint.SDSOS, PieceConstraint.DSOS) else PieceConstraint.BOX
             c0 = np.zeros(M2.shape[0])
             c0[0] = alpha
-            add_nonneg_poly(b, idx[i], -M2, c0, kind)
-            add_nonneg_poly(b, idx[i], M2, c0, kind)
-    return AxisVariables(idx, p0, L)
+            add_nonneg_poly(b, w_idx, -M2 @ Bs[i], c0 - M2 @ q0s[i], kind)
+            add_nonneg_poly(b, w_idx, M2 @ Bs[i], c0 + M2 @ q0s[i], kind)
+    return AxisVariables(tuple(q0s), tuple(Bs), w_idx, p0, L, j_star, tuple(q0s))
 
 
-def _velocity_limit(b, idx, deg, beta, constraint, sign, prob: AxisProblem, i: int) -> None:
+SPARSE_FACTOR = True
+
+
+def _build_sparse(b, prob, constraint, t_ref, pieces, P, E, e, p0, L):
+    """Knot unknowns v kept sparse; the cost ‖Rv‖² through y = R v (R: Cholesky factor of P)."""
+    v_star, N, Bw, j_star = _whiten(P, E, e)
+    nv = P.shape[0]
+    scale = 1.0 / max(j_star, 1e-300)
+    Pr = P * scale
+    lam_max = float(np.max(np.diag(Pr))) if nv else 1.0
+    R = np.linalg.cholesky(Pr + 1e-12 * lam_max * np.eye(nv)).T
+    v = b.add_vars(nv)
+    y = b.add_vars(nv)
+    b.add_quadratic(y, 2.0 * np.eye(nv))
+    b.add_eq(np.concatenate([v, y]), np.hstack([R, -np.eye(nv)]), np.zeros(nv))
+    if E.shape[0]:
+        b.add_eq(v, E, e)
+    pcs = prob.pieces
+    T = pcs.durations_s
+    q0s, Bs, idxs = [], [], []
+    for cols, G in pieces:
+        q0s.append(np.zeros(G.shape[0]))
+        Bs.append(G)
+        idxs.append(v[cols])
+    if constraint != PieceConstraint.NONE:
+        for i, d in enumerate(pcs.degrees):
+            beta = prob.v_max * T[i] / L * (1.0 - MARGIN)
+            _velocity_limit(b, idxs[i], q0s[i], Bs[i], d, beta, constraint, int(pcs.accel_sign[i]), prob, i)
+    # extraction through the whitened fields: q_i = G_i v[cols]
+    full_B = []
+    for cols, G in pieces:
+        Bi = np.zeros((G.shape[0], nv))
+        Bi[:, cols] = G
+        full_B.append(Bi)
+    q_unc = tuple(G @ v_star[cols] for cols, G in pieces)
+    return AxisVariables(tuple(q0s), tuple(full_B), v, p0, L, j_star, q_unc)
+
+
+def _whiten(P: np.ndarray, E: np.ndarray, e: np.ndarray):
+    """(v*, N, B, J*): equality-constrained optimum, null space, whitened map, optimal cost."""
+    import scipy.linalg as sla
+
+    nv = P.shape[0]
+    # null space of E and a particular solution, from one SVD
+    if E.shape[0]:
+        U, sv, Vt = np.linalg.svd(E, full_matrices=True)
+        rank = int(np.sum(sv > 1e-12 * max(1.0, sv.max())))
+        N = Vt[rank:].T
+        v_p = Vt[:rank].T @ ((U[:, :rank].T @ e) / sv[:rank])
+    else:
+        N = np.eye(nv)
+        v_p = np.zeros(nv)
+    if N.shape[1] == 0:
+        return v_p, N, np.zeros((nv, 0)), float(v_p @ P @ v_p)
+    H = N.T @ P @ N
+    H = 0.5 * (H + H.T)
+    lam, V = sla.eigh(H)
+    lam_max = max(float(lam.max()), 1e-300)
+    lam_c = np.maximum(lam, WHITEN_FLOOR * lam_max)
+    # optimum of v_pᵀPv_p + 2 zᵀNᵀP v_p + zᵀHz (floored Hessian)
+    g = N.T @ (P @ v_p)
+    z_star = -V @ ((V.T @ g) / lam_c)
+    v_star = v_p + N @ z_star
+    j_star = float(v_star @ P @ v_star)
+    scale = np.sqrt(max(j_star, 1e-12 * lam_max))  # w = O(1) when the constrained cost is O(J*)
+    Bw = N @ (V / np.sqrt(lam_c)) * scale
+    return v_star, N, Bw, j_star
+
+
+def _velocity_limit(b, w_idx, q0, Bq, deg, beta, constraint, sign, prob: AxisProblem, i: int) -> None:
+    """|q'(τ)| ≤ β on [0, 1] for q = q0 + Bq w."""
     M1 = _deriv_coeff_matrix(deg, 1)
+    ends = np.array([_deriv_rows(deg, 1, 0.0), _deriv_rows(deg, 1, 1.0)])
     if constraint == PieceConstraint.KNOTS:
-        rows = np.array([_deriv_rows(deg, 1, 0.0), _deriv_rows(deg, 1, 1.0)])
-        b.add_le(idx, np.vstack([rows, -rows]), np.full(4, beta))
+        Me = ends @ Bq
+        b.add_le(w_idx, np.vstack([Me, -Me]), np.concatenate([beta - ends @ q0, beta + ends @ q0]))
         return
     use_monotone = constraint == PieceConstraint.MONOTONE and deg >= 4 and sign != 0
     if use_monotone:
         # a fixed boundary acceleration of the other sign would make the certificate infeasible
-        pcs = prob.pieces
         if i == 0 and prob.order >= 2 and prob.start[1] * sign < 0:
             use_monotone = False
-        if i == pcs.n - 1 and prob.order >= 2 and prob.end[1] * sign < 0:
+        if i == prob.pieces.n - 1 and prob.order >= 2 and prob.end[1] * sign < 0:
             use_monotone = False
     if use_monotone:
         M2 = _deriv_coeff_matrix(deg, 2)
-        add_nonneg_poly(b, idx, sign * M2, np.zeros(M2.shape[0]), PieceConstraint.MONOTONE)
-        rows = np.array([_deriv_rows(deg, 1, 0.0), _deriv_rows(deg, 1, 1.0)])
-        b.add_le(idx, np.vstack([rows, -rows]), np.full(4, beta))
+        roots = (_rest_order(prob.start, prob.order) if i == 0 else 0,
+                 _rest_order(prob.end, prob.order) if i == prob.pieces.n - 1 else 0)
+        add_nonneg_poly(b, w_idx, sign * (M2 @ Bq), sign * (M2 @ q0), PieceConstraint.MONOTONE, roots)
+        Me = ends @ Bq
+        b.add_le(w_idx, np.vstack([Me, -Me]), np.concatenate([beta - ends @ q0, beta + ends @ q0]))
         return
     kind = PieceConstraint.BOX if constraint in (PieceConstraint.MONOTONE, PieceConstraint.BOX) else constraint
     c0 = np.zeros(M1.shape[0])
     c0[0] = beta
-    add_nonneg_poly(b, idx, -M1, c0, kind)  # β − q' ≥ 0
-    add_nonneg_poly(b, idx, M1, c0, kind)  # β + q' ≥ 0
+    add_nonneg_poly(b, w_idx, -(M1 @ Bq), c0 - M1 @ q0, kind)  # β − q' ≥ 0
+    add_nonneg_poly(b, w_idx, M1 @ Bq, c0 + M1 @ q0, kind)  # β + q' ≥ 0
 
 
-def extract_axis(x: np.ndarray, av: AxisVariables, pieces: AxisPieces) -> np.ndarray:
+def _rest_order(bd: np.ndarray, order: int) -> int:
+    """Multiplicity of the root of S̈ at a boundary: the leading run of zero derivatives ≥ 2."""
+    k = 0
+    for n in range(2, order + 1):
+        if bd[n - 1] != 0.0:
+            break
+        k += 1
+    return k
+
+
+def extract_axis(x: np.ndarray | None, av: AxisVariables, pieces: AxisPieces) -> np.ndarray:
     """(n, 10) physical coefficients (ascending powers of t − t0, seconds), zero padded."""
     out = np.zeros((pieces.n, 10))
     for i, d in enumerate(pieces.degrees):
-        q = x[av.piece_idx[i]]
+        q = av.q_unconstrained[i] if x is None else av.q0[i] + av.B[i] @ x[av.w_idx]
         out[i, : d + 1] = av.L * q / pieces.durations_s[i] ** np.arange(d + 1)
     out[:, 0] += av.p0
     return out
 
 
-def equality_qp(prob: AxisProblem, t_ref: float) -> tuple[float, np.ndarray, AxisVariables]:
-    """The equality-constrained minimum-crackle optimum (no velocity limit), by a sparse KKT solve.
+def equality_qp(prob: AxisProblem, t_ref: float) -> tuple[float, None, AxisVariables]:
+    """The equality-constrained minimum-crackle optimum (no velocity limit), in closed form.
 
-    Returns (cost in the normalised units of :func:`build_axis` with ``cost_scale=1``, x, layout).
+    Returns (normalised cost, None, layout); ``extract_axis(None, layout, pieces)`` gives it.
     """
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
-
     b = ConicBuilder()
     av = build_axis(b, prob, PieceConstraint.NONE, t_ref)
-    P, _, A, rhs, _ = b.assemble()
-    Pf = (P + P.T - sp.diags(P.diagonal())).tocsc()
-    m = A.shape[0]
-    K = sp.bmat([[Pf, A.T], [A, None]], format="csc")
-    rhs_full = np.concatenate([np.zeros(b.n), rhs])
-    lu = spla.splu(K)
-    sol = lu.solve(rhs_full)
-    for _ in range(3):  # iterative refinement: the KKT matrix is badly scaled by nature
-        res = rhs_full - K @ sol
-        if np.max(np.abs(res)) <= 1e-14 * max(1.0, np.max(np.abs(rhs_full))):
-            break
-        sol = sol + lu.solve(res)
-    x = sol[: b.n]
-    return float(0.5 * x @ (Pf @ x)), x, av
+    return av.unconstrained_cost, None, av
