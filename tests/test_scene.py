@@ -254,6 +254,7 @@ def test_newer_edits_supersede_older_ones(scene_factory):
     for k in range(6):
         s.move_waypoint(1, 0.8, 0.02 * (k + 1))
     assert s.wait_idle(60)
+    assert s.last_error is None, s.last_error
     assert s.view.request["waypoints"][1]["y"] == pytest.approx(0.12)
     assert s.view.request == s.state.to_request(
         sample_rate_hz=s.view.request["options"]["sample_rate"]
@@ -356,6 +357,7 @@ def test_limit_sliders_and_replan_button(scene_factory):
     drawn = s.plans_drawn
     s._replan_button.value = True
     assert s.wait_idle(60)
+    assert s.last_error is None, s.last_error
     assert s.plans_drawn == drawn + 1
     assert "Duration" in s._status_md.content and "certified" in s._status_md.content
     assert "Solve (ms)" in s._status_md.content
@@ -540,3 +542,14 @@ def test_ghost_shows_the_simulated_tvlqr_robot_beside_the_planned_one(scene_fact
     assert "RMS position error" in s._ghost_md.content
     s._ghost_box.value = False
     assert not ghost_root.visible
+
+
+def test_scene_does_not_import_the_http_api():
+    import subprocess
+    import sys
+
+    code = "import sys, server.scene; print('server.api' in sys.modules, 'server.scene' in sys.modules)"
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    )
+    assert out.stdout.split() == ["False", "True"]
