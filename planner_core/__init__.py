@@ -13,9 +13,13 @@ from ._errors import (
     RequestError,
     SolverError,
 )
+from ._flatmap import FlatModelConstants, ModelSamples
+from ._model import RobotModel, RobotModelError, WheelSpec, default_model
 from ._piecewise import PiecewisePolynomial, Trajectory
 from ._plan import plan, robot_singularity_rad_s
 from ._result import Diagnostics, FlatSamples, PlanResult
+from ._simulate import STATE_NAMES, SimulationOptions, SimulationResult, SimulationStatus, simulate
+from ._tvlqr import DEFAULT_Q_DIAG, PAPER_Q_DIAG
 from ._types import (
     AXES,
     AccelLimit,
@@ -29,6 +33,19 @@ from ._types import (
 )
 
 __all__ = [
+    "DEFAULT_Q_DIAG",
+    "PAPER_Q_DIAG",
+    "STATE_NAMES",
+    "FlatModelConstants",
+    "ModelSamples",
+    "RobotModel",
+    "RobotModelError",
+    "SimulationOptions",
+    "SimulationResult",
+    "SimulationStatus",
+    "WheelSpec",
+    "default_model",
+    "simulate",
     "Diagnostics",
     "FlatSamples",
     "PiecewisePolynomial",

@@ -130,7 +130,7 @@ def allocate(
     start_velocity: np.ndarray,
     end_velocity: np.ndarray,
     *,
-    accel_weight: float = 1e-3,
+    accel_weight: float = 1e-2,
     fixed_durations: np.ndarray | None = None,
     coupled_xy: bool = False,
     warm_start: Allocation | None = None,
@@ -211,13 +211,34 @@ def allocate(
         args["lam_x0"] = warm_start.lam_x
         args["lam_g0"] = warm_start.lam_g
         use = solver_warm
+    # Attempts: the warm start (if any), the trapezoid guess, then a slower cruise-only guess.
+    # IPOPT can report local infeasibility from a poor start on this bilinear NLP; only
+    # when every start fails is the request called infeasible.
+    attempts = [(use, args)]
+    if use is solver_warm:
+        attempts.append((solver, {**args, "x0": x0}))
+    alt = x0.copy()
+    if fixed_durations is None:
+        alt[T_off:] = 2.0 * T0
+    for a in range(3):
+        base = a * per_axis
+        for j in range(n_seg):
+            sgi = base + j * _SEG_VARS
+            Tj = alt[T_off + j]
+            alt[sgi : sgi + 6] = [0.0, Tj, 0.0, 0.0, 0.0, float(np.clip(dp[j, a] / Tj, -v_max[a], v_max[a]))]
+    attempts.append((solver, {**{k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}, "x0": alt}))
     t0 = time.perf_counter()
-    with _LOCK:  # casadi function objects are not re-entrant across threads
-        sol = use(**args)
-        stats = use.stats()
+    iters = 0
+    for use, a_args in attempts:
+        with _LOCK:  # casadi function objects are not re-entrant across threads
+            sol = use(**a_args)
+            stats = use.stats()
+        iters += int(stats.get("iter_count", 0))
+        status = stats.get("return_status", "unknown")
+        outcome = map_ipopt_status(status)
+        if outcome == "ok":
+            break
     ms = (time.perf_counter() - t0) * 1e3
-    status = stats.get("return_status", "unknown")
-    outcome = map_ipopt_status(status)
     if outcome == "infeasible":
         raise InfeasibleError(
             "the time allocation found no trajectory within the limits"
@@ -244,7 +265,7 @@ def allocate(
         phase_durations_s=phases,
         phase_accel=acc,
         knot_velocity=kv,
-        iterations=int(stats.get("iter_count", 0)),
+        iterations=iters,
         solve_ms=ms,
         x=xs,
         lam_x=np.asarray(sol["lam_x"]).ravel(),
