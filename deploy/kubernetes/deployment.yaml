@@ -1,7 +1,8 @@
 # cmd-planner: stateless planning service. Each replica runs one solver worker per
 # requested core (--workers 2 with cpu: "2"); scale with replicas behind the Service.
-# Sizing from tests/bench/bench_http.py (docs/service.md): one worker sustains roughly
-# 10 narrow-gap plans/s, so a 2-core replica handles about 20 plans/s.
+# Sizing from tests/bench/bench_http.py (docs/service.md): a narrow-gap plan takes about
+# 38 ms of one core (about 26 plans/s per worker), plus about 4 ms of HTTP overhead, so a
+# 2-core replica serves roughly 40 to 50 such plans/s. Add replicas beyond that.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
