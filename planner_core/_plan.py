@@ -14,7 +14,7 @@ from ._errors import DeadlineError, FieldError, InfeasibleError, PlanError, Requ
 from ._piecewise import PiecewisePolynomial, Trajectory, batch_abs_max, max_planar_norm
 from ._result import CERTIFY_TOL, Diagnostics, PlanResult
 from ._sos import AxisPieces, AxisProblem, PieceConstraint, build_axis, extract_axis
-from ._types import AccelLimit, PlanRequest, SpeedLimit, VelocityConstraint
+from ._types import AXES, AccelLimit, PlanRequest, SpeedLimit, VelocityConstraint
 
 FALLBACK_SINGULARITY_RAD_S = 8.78
 """The paper prototype's flatness singularity, used only when no robot model is available."""
@@ -238,7 +238,7 @@ def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResul
     for stretch in stretches:
         if deadline is not None and time.perf_counter() > deadline:
             raise DeadlineError(f"no certified plan within options.timeout_ms = {opts.timeout_ms:g} ms")
-        axes, statuses, pieces_n = [], [], []
+        axes, statuses, pieces_n, fallbacks = [], [], [], []
         try:
             for a in range(3):
                 pcs = _axis_pieces(alloc, a, stretch, amax[a])
@@ -252,7 +252,15 @@ def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResul
                     a_max=amax[a] if opts.accel_limit == AccelLimit.GUARANTEED else None,
                 )
                 limit_s = None if deadline is None else max(1e-3, deadline - time.perf_counter())
-                coeffs, status, it, bms, sms = _solve_axis(prob, kind, opts.solver, limit_s)
+                try:
+                    coeffs, status, it, bms, sms = _solve_axis(prob, kind, opts.solver, limit_s)
+                except (SolverError, InfeasibleError):
+                    if kind != PieceConstraint.MONOTONE:
+                        raise
+                    # The allocation's acceleration signs do not always admit a monotone
+                    # certificate; the box certificate is a strict relaxation of it.
+                    coeffs, status, it, bms, sms = _solve_axis(prob, PieceConstraint.BOX, opts.solver, limit_s)
+                    fallbacks.append(AXES[a])
                 build_ms += bms
                 solve_ms += sms
                 iters.append(it)
@@ -303,6 +311,10 @@ def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResul
                 "certification": cert_ms,
                 "total": total,
             },
+            warnings=tuple(
+                f"{ax}: the monotone certificate was infeasible for the allocation's acceleration signs; "
+                "the box certificate was used" for ax in fallbacks
+            ),
         )
         return PlanResult(req, traj, diag, alloc)
     assert last_err is not None

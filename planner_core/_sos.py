@@ -26,7 +26,7 @@ from ._conic import ConicBuilder
 GRAM_BASIS = "chebyshev"
 """Basis of the Gram vectors z(τ)."""
 
-MARGIN = 1e-6
+MARGIN = 1e-5
 """Relative tightening of every certified limit, so the solver's own tolerance cannot
 push the certified plan past the 1 + 1e-6 acceptance threshold."""
 

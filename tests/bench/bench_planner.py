@@ -1,0 +1,224 @@
+"""Planner benchmark: the paper's scenarios and seeded random waypoint sets (paper fig. 6).
+
+    python tests/bench/bench_planner.py            # full run (100 random sets per count)
+    python tests/bench/bench_planner.py --n 20     # quicker
+    python tests/bench/bench_planner.py --write    # also write docs/benchmarks.md and the plot
+
+Prints medians and p95 per stage (time allocation, SDP build, SDP solve, certification,
+total) for each mode, the cold (first call in the process for that problem size: CasADi
+builds its NLP) and warm figures, and the trajectory duration against a baseline: the
+unconstrained minimum-crackle plan uniformly time-scaled until its exact peak speed meets
+the same limits (``velocity_constraint = none``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import platform
+import statistics
+import sys
+import time
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+import planner_core as pc  # noqa: E402
+from tests._scenarios import SCENARIOS  # noqa: E402
+
+STAGES = ("time_allocation", "sdp_build", "sdp_solve", "certification", "total")
+LIMITS = {"speed": 1.0, "yaw_rate": 6.0, "accel": 1.1, "yaw_accel": 5.4}
+
+
+def random_request(rng: np.random.Generator, n: int) -> dict:
+    """n waypoints, each 0.2–2 m from the last in a random direction, half with a yaw."""
+    wps = [{"x": 0.0, "y": 0.0, "yaw": 0.0}]
+    x = y = yaw = 0.0
+    for _ in range(n - 1):
+        d, ang = rng.uniform(0.2, 2.0), rng.uniform(-np.pi, np.pi)
+        x, y = x + d * np.cos(ang), y + d * np.sin(ang)
+        wp = {"x": round(x, 4), "y": round(y, 4)}
+        if rng.random() < 0.5:
+            yaw += rng.uniform(-2.0, 2.0)
+            wp["yaw"] = round(yaw, 4)
+        wps.append(wp)
+    return {"waypoints": wps, "limits": LIMITS}
+
+
+def q(values, p):
+    return float(np.percentile(values, p)) if values else float("nan")
+
+
+def run_plan(req: dict, mode: str):
+    req = {**req, "options": {**req.get("options", {}), "velocity_constraint": mode}}
+    t0 = time.perf_counter()
+    res = pc.plan(req)
+    wall = (time.perf_counter() - t0) * 1e3
+    t = dict(res.diagnostics.timings_ms)
+    t["total"] = wall
+    return res, t
+
+
+def scenarios_table(modes, repeats):
+    rows = []
+    for name in ("fig4_three_waypoints", "narrow_gap", "two_turns", "square_twice"):
+        sc = json.loads((SCENARIOS / f"{name}.json").read_text())
+        for mode in modes:
+            res, cold = run_plan(sc["request"], mode)
+            warm = [run_plan(sc["request"], mode)[1] for _ in range(repeats)]
+            base, _ = run_plan(sc["request"], "none")
+            rows.append(
+                {
+                    "scenario": name,
+                    "mode": mode,
+                    "duration_s": res.duration,
+                    "paper_s": sc["paper"].get("duration_s"),
+                    "paper_ms": sc["paper"].get("solve_ms"),
+                    "baseline_s": base.duration,
+                    "cold_ms": cold["total"],
+                    **{f"warm_{k}": statistics.median(w[k] for w in warm) for k in STAGES},
+                    "warm_p95": q([w["total"] for w in warm], 95),
+                    "certified": res.diagnostics.certified,
+                }
+            )
+    return rows
+
+
+def random_table(modes, n_sets, counts, seed):
+    rows = []
+    for mode in modes:
+        for n in counts:
+            rng = np.random.default_rng(seed + n)
+            times = {k: [] for k in STAGES}
+            ratios, failures, first = [], 0, None
+            for i in range(n_sets):
+                req = random_request(rng, n)
+                try:
+                    res, t = run_plan(req, mode)
+                except pc.PlanError:
+                    failures += 1
+                    continue
+                if i == 0:
+                    first = t["total"]
+                    continue  # the first of a size builds its NLP: reported as cold
+                for k in STAGES:
+                    times[k].append(t.get(k, 0.0))
+                if mode != "none":
+                    base, _ = run_plan(req, "none")
+                    ratios.append(res.duration / base.duration)
+            rows.append(
+                {
+                    "mode": mode,
+                    "waypoints": n,
+                    "sets": n_sets,
+                    "failures": failures,
+                    "cold_ms": first,
+                    **{f"median_{k}": q(times[k], 50) for k in STAGES},
+                    "p95_total": q(times["total"], 95),
+                    "duration_vs_baseline": q(ratios, 50) if ratios else float("nan"),
+                }
+            )
+            print(
+                f"  {mode:8s} n={n:2d}: median {rows[-1]['median_total']:7.1f} ms  p95 {rows[-1]['p95_total']:7.1f} ms"
+                f"  duration/baseline {rows[-1]['duration_vs_baseline']:.3f}  failures {failures}",
+                flush=True,
+            )
+    return rows
+
+
+def unconstrained_qp_timing(n_wp=11, repeats=200, seed=3):
+    """The closed-form QP alone (fixed durations), the paper's §III solve."""
+    from planner_core._plan import _plan_unconstrained
+
+    rng = np.random.default_rng(seed)
+    req = pc.PlanRequest.from_dict({**random_request(rng, n_wp), "options": {"velocity_constraint": "none", "durations": [1.0] * (n_wp - 1)}})
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        _plan_unconstrained(req, t0, 8.9)
+        ts.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(ts), q(ts, 95)
+
+
+def markdown(sc_rows, rnd_rows, qp):
+    out = []
+    out.append(f"Machine: {platform.processor() or platform.machine()}, {platform.python_version()}, "
+               f"numpy {np.__version__}. Times in ms; warm = median of repeated in-process calls.\n")
+    out.append("### Paper scenarios\n")
+    out.append("| scenario | mode | duration s (paper) | baseline s | cold ms | warm total ms (p95) | alloc | SDP build | SDP solve | certify | paper ms |")
+    out.append("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in sc_rows:
+        paper = f" ({r['paper_s']})" if r["paper_s"] else ""
+        out.append(
+            f"| {r['scenario']} | {r['mode']} | {r['duration_s']:.3f}{paper} | {r['baseline_s']:.3f} | {r['cold_ms']:.1f} | "
+            f"{r['warm_total']:.1f} ({r['warm_p95']:.1f}) | {r['warm_time_allocation']:.1f} | {r['warm_sdp_build']:.1f} | "
+            f"{r['warm_sdp_solve']:.1f} | {r['warm_certification']:.1f} | {r['paper_ms'] or ''} |"
+        )
+    out.append("\n### Random waypoint sets (paper fig. 6)\n")
+    out.append("| mode | waypoints | sets | failures | median total ms | p95 ms | alloc | SDP build | SDP solve | certify | duration / baseline |")
+    out.append("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rnd_rows:
+        out.append(
+            f"| {r['mode']} | {r['waypoints']} | {r['sets']} | {r['failures']} | {r['median_total']:.1f} | {r['p95_total']:.1f} | "
+            f"{r['median_time_allocation']:.1f} | {r['median_sdp_build']:.1f} | {r['median_sdp_solve']:.1f} | "
+            f"{r['median_certification']:.1f} | {r['duration_vs_baseline']:.3f} |"
+        )
+    out.append(f"\nUnconstrained closed-form QP, 11 waypoints, fixed durations: median {qp[0]:.3f} ms (p95 {qp[1]:.3f} ms).\n")
+    return "\n".join(out)
+
+
+def plot(rnd_rows, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for mode in sorted({r["mode"] for r in rnd_rows}):
+        rows = [r for r in rnd_rows if r["mode"] == mode]
+        n = [r["waypoints"] for r in rows]
+        ax.plot(n, [r["median_total"] for r in rows], "o-", label=f"{mode}: median total")
+        ax.plot(n, [r["median_time_allocation"] for r in rows], "x--", label=f"{mode}: time allocation", alpha=0.7)
+        ax.plot(n, [r["median_sdp_solve"] for r in rows], "s:", label=f"{mode}: SDP solve", alpha=0.7)
+    ax.set_xlabel("waypoints")
+    ax.set_ylabel("ms (warm, in process)")
+    ax.set_title("Solve time vs waypoint count (cf. paper fig. 6)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=100, help="random sets per waypoint count")
+    ap.add_argument("--counts", default="2,3,4,5,6,7,8,9,10,11,12")
+    ap.add_argument("--modes", default="monotone,box,none")
+    ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=2019)
+    ap.add_argument("--write", action="store_true", help="write docs/benchmarks.md and docs/bench_waypoints.png")
+    args = ap.parse_args(argv)
+    modes = args.modes.split(",")
+    counts = [int(c) for c in args.counts.split(",")]
+    print("paper scenarios …", flush=True)
+    sc = scenarios_table([m for m in modes if m != "none"], args.repeats)
+    for r in sc:
+        print(f"  {r['scenario']:22s} {r['mode']:8s} T={r['duration_s']:.3f}s cold {r['cold_ms']:.1f} ms warm {r['warm_total']:.1f} ms")
+    print("random sets …", flush=True)
+    rnd = random_table(modes, args.n, counts, args.seed)
+    qp = unconstrained_qp_timing()
+    md = markdown(sc, rnd, qp)
+    print()
+    print(md)
+    if args.write:
+        (ROOT / "docs").mkdir(exist_ok=True)
+        (ROOT / "docs" / "benchmarks.md").write_text("# Planner benchmark\n\nGenerated by `python tests/bench/bench_planner.py --write`.\n\n" + md)
+        plot(rnd, ROOT / "docs" / "bench_waypoints.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
