@@ -3,6 +3,7 @@ loopback port, and small raw-socket / http.client clients. (No tests in this mod
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import http.client
 import json
@@ -67,6 +68,7 @@ class ServerProcess:
                "--viser-port", "0", *self.args]
         self.proc = subprocess.Popen(cmd, cwd=REPO, env=self.env, stdout=subprocess.DEVNULL,
                                      stderr=subprocess.PIPE, text=True, bufsize=1)
+        atexit.register(self.kill)  # never leave a server behind if the caller dies
         threading.Thread(target=self._drain, daemon=True).start()
         if not self._listening.wait(60):
             self.kill()
