@@ -100,10 +100,20 @@ def _solver(n_seg: int, coupled_xy: bool):
             g.append(v1 - vc - a3 * t3)
             g.append(p1 - p0 - (v0 * t1 + 0.5 * a1 * t1**2 + vc * (t2 + t3) + 0.5 * a3 * t3**2))
             obj += ka[0] * ka[1 + a] * (a1**2 * t1 + a3**2 * t3)
+    n_eq = len(g)
     if coupled_xy:
         for j in range(n_seg):
             s0, s1 = seg(0, j), seg(1, j)
             g.extend([s0[0] - s1[0], s0[1] - s1[1], s0[2] - s1[2]])
+        n_eq = len(g)
+        # planar norms: cruise and waypoint speeds, and the two accelerations (≤ limit²)
+        for j in range(n_seg):
+            s0, s1 = seg(0, j), seg(1, j)
+            g.append(s0[5] ** 2 + s1[5] ** 2)
+            g.append(s0[3] ** 2 + s1[3] ** 2)
+            g.append(s0[4] ** 2 + s1[4] ** 2)
+        for j in range(n_seg + 1):
+            g.append(knot(0, j)[1] ** 2 + knot(1, j)[1] ** 2)
     nlp = {"x": x, "p": ka, "f": obj, "g": ca.vertcat(*g)}
     opts = {
         "ipopt.print_level": 0,
@@ -118,9 +128,9 @@ def _solver(n_seg: int, coupled_xy: bool):
     }
     solver = ca.nlpsol("trapezoid", "ipopt", nlp, opts)
     solver_warm = ca.nlpsol(
-        "trapezoid_warm", "ipopt", nlp, {**opts, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6}
+        "trapezoid_warm", "ipopt", nlp, {**opts, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3}
     )
-    return solver, solver_warm, nx, len(g)
+    return solver, solver_warm, nx, n_eq, len(g) - n_eq
 
 
 def allocate(
@@ -133,13 +143,14 @@ def allocate(
     accel_weight: float = 1e-2,
     fixed_durations: np.ndarray | None = None,
     coupled_xy: bool = False,
+    planar_speed_factor: float = 1.0,
     warm_start: Allocation | None = None,
     max_iter_s: float | None = None,
 ) -> Allocation:
     """Solve eq. (15). ``knots``: (n_wp, 3) waypoint flat positions, NaN = free."""
     n_wp = knots.shape[0]
     n_seg = n_wp - 1
-    solver, solver_warm, nx, ng = _solver(n_seg, coupled_xy)
+    solver, solver_warm, nx, ng, n_norm = _solver(n_seg, coupled_xy)
     inf = np.inf
     lbx = np.full(nx, -inf)
     ubx = np.full(nx, inf)
@@ -204,7 +215,17 @@ def allocate(
         ubx[T_off:] = 1e4
     x0[T_off:] = T0
     p = np.concatenate([[accel_weight], 1.0 / np.asarray(a_max, float) ** 2])
-    args = {"x0": x0, "lbx": lbx, "ubx": ubx, "lbg": np.zeros(ng), "ubg": np.zeros(ng), "p": p}
+    lbg = np.concatenate([np.zeros(ng), np.full(n_norm, -np.inf)])
+    ubg = np.zeros(ng + n_norm)
+    if n_norm:
+        v_pl = v_max[0] * planar_speed_factor
+        a_pl = a_max[0]
+        per_seg = np.tile([v_pl**2, a_pl**2, a_pl**2], n_seg)
+        ubg[ng:] = np.concatenate([per_seg, np.full(n_seg + 1, v_pl**2)])
+        # the start/end speeds are fixed; keep the knot bounds feasible for them
+        ubg[ng + 3 * n_seg] = max(ubg[ng + 3 * n_seg], float(np.sum(start_velocity[:2] ** 2)))
+        ubg[-1] = max(ubg[-1], float(np.sum(end_velocity[:2] ** 2)))
+    args = {"x0": x0, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg, "p": p}
     use = solver
     if warm_start is not None and warm_start.x.shape == (nx,):
         args["x0"] = np.clip(warm_start.x, lbx, ubx)
@@ -239,6 +260,14 @@ def allocate(
         if outcome == "ok":
             break
     ms = (time.perf_counter() - t0) * 1e3
+    if outcome != "ok" and fixed_durations is not None:
+        # Fixed durations the trapezoid cannot realise (it is accel-limited, the nonics are
+        # not) still define the pieces: a plain nonic–cubic–nonic split, no monotone signs.
+        # Whether a smooth plan exists is then the SDP's question.
+        T = np.asarray(fixed_durations, float)
+        phases = np.tile(np.array([0.25, 0.5, 0.25])[None, None, :], (3, n_seg, 1)) * T[None, :, None]
+        return Allocation(T, phases, np.zeros((3, n_seg, 2)), np.zeros((3, n_wp)), iters, ms,
+                          np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
     if outcome == "infeasible":
         raise InfeasibleError(
             "the time allocation found no trajectory within the limits"

@@ -73,8 +73,10 @@ class ConicBuilder:
 
     def add_quadratic(self, idx: np.ndarray, Q: np.ndarray) -> None:
         """Add ``½ x[idx]ᵀ Q x[idx]`` to the cost (Q symmetric)."""
-        r, c = np.meshgrid(idx, idx, indexing="ij")
-        self._P.append((r.ravel(), c.ravel(), np.asarray(Q, float).ravel()))
+        Q = np.asarray(Q, float)
+        rr, cc = np.nonzero(Q)  # explicit zeros would make the KKT factorisation dense
+        idx = np.asarray(idx)
+        self._P.append((idx[rr], idx[cc], Q[rr, cc]))
 
     def add_linear(self, idx: np.ndarray, q: np.ndarray) -> None:
         self._q.append((np.asarray(idx), np.asarray(q, float)))

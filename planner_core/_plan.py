@@ -13,7 +13,7 @@ from ._conic import BACKENDS, ConicBuilder, ConicStatus
 from ._errors import DeadlineError, FieldError, InfeasibleError, PlanError, RequestError, SolverError
 from ._piecewise import PiecewisePolynomial, Trajectory, batch_abs_max, max_planar_norm
 from ._result import CERTIFY_TOL, Diagnostics, PlanResult
-from ._sos import AxisPieces, AxisProblem, PieceConstraint, build_axis, extract_axis
+from ._sos import AxisPieces, AxisProblem, PieceConstraint, build_axis, extract_axis, prepare_axis, reweighted
 from ._types import AXES, AccelLimit, PlanRequest, SpeedLimit, VelocityConstraint
 
 FALLBACK_SINGULARITY_RAD_S = 8.78
@@ -166,7 +166,23 @@ def _is_stationary(prob: AxisProblem) -> bool:
     return bool(np.all(k == k[0]) and not np.any(prob.start) and not np.any(prob.end))
 
 
+ACTIVE_SET_ROUNDS = 6
+"""Rounds of the active-set certificate strategy before certifying every piece at once."""
+
+ACTIVE_SET_NEAR = 0.98
+"""A piece whose exact peak reaches this fraction of its limit gets a certificate next round."""
+
+
 def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_limit_s: float | None):
+    """Solve one axis. Returns (coefficients, status, iterations, build ms, solve ms).
+
+    For the box family (box, sdsos, dsos) certificates are added by an active set: start
+    with the piece-end velocity bounds only, find every piece whose *exact* peak (root
+    finding) exceeds or nears the limit, certify those, re-solve. The final solution
+    satisfies the limit on every piece (checked exactly) and is optimal for a relaxation of
+    the all-pieces program, hence optimal for it too; it is just cheaper to find. The
+    monotone mode changes the shape of every nonic, so it certifies all of them at once.
+    """
     if _is_stationary(prob):  # the constant is optimal (zero crackle) and trivially within limits
         coeffs = np.zeros((prob.pieces.n, 10))
         coeffs[:, 0] = prob.knot_values[0]
@@ -174,27 +190,50 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
     nonic = prob.pieces.durations_s[np.array(prob.pieces.degrees) >= 5]
     t_ref = float(np.median(nonic)) if len(nonic) else float(np.median(prob.pieces.durations_s))
     tb = time.perf_counter()
-    b = ConicBuilder()
-    unconstrained = kind == PieceConstraint.NONE and prob.a_max is None
-    av = build_axis(b, prob, kind, t_ref)
+    prep = prepare_axis(prob, t_ref)
     build_ms = (time.perf_counter() - tb) * 1e3
-    if unconstrained:
+    solve_ms = 0.0
+    iterations = 0
+    if kind == PieceConstraint.NONE and prob.a_max is None:
+        b = ConicBuilder()
+        av = build_axis(b, prob, kind, t_ref, prep=prep)
         return extract_axis(None, av, prob.pieces), "closed_form", 0, build_ms, 0.0
-    sol = BACKENDS[backend].solve(b, time_limit_s=time_limit_s)
-    if sol.status == ConicStatus.INFEASIBLE:
-        raise InfeasibleError(
-            f"the velocity-constrained program is infeasible ({backend}: {sol.solver_status})",
-            [FieldError("/limits", "no smooth trajectory meets these limits with these durations")],
-        )
-    if sol.status == ConicStatus.TIME_LIMIT:
-        raise DeadlineError(f"the SDP hit its time budget ({backend}: {sol.solver_status})")
-    if sol.status != ConicStatus.OPTIMAL:
-        raise SolverError(
-            f"the SDP solver did not reach an optimal solution ({backend}: {sol.solver_status})",
-            solver=backend,
-            solver_status=sol.solver_status,
-        )
-    return extract_axis(sol.x, av, prob.pieces), sol.solver_status, sol.iterations, build_ms, sol.solve_ms
+    active_set = kind in (PieceConstraint.BOX, PieceConstraint.SDSOS, PieceConstraint.DSOS)
+    sos: frozenset[int] | None = frozenset() if active_set else None
+    T = prob.pieces.durations_s
+    for round_ in range(ACTIVE_SET_ROUNDS + 1):
+        if round_ == ACTIVE_SET_ROUNDS:
+            sos = None  # give up on the active set: certify everything
+        tb = time.perf_counter()
+        b = ConicBuilder()
+        av = build_axis(b, prob, kind, t_ref, prep=prep, sos_pieces=sos)
+        build_ms += (time.perf_counter() - tb) * 1e3
+        sol = BACKENDS[backend].solve(b, time_limit_s=time_limit_s)
+        solve_ms += sol.solve_ms
+        iterations += sol.iterations
+        if sol.status == ConicStatus.INFEASIBLE:
+            raise InfeasibleError(
+                f"the velocity-constrained program is infeasible ({backend}: {sol.solver_status})",
+                [FieldError("/limits", "no smooth trajectory meets these limits with these durations")],
+            )
+        if sol.status == ConicStatus.TIME_LIMIT:
+            raise DeadlineError(f"the SDP hit its time budget ({backend}: {sol.solver_status})")
+        if sol.status != ConicStatus.OPTIMAL:
+            raise SolverError(
+                f"the SDP solver did not reach an optimal solution ({backend}: {sol.solver_status})",
+                solver=backend,
+                solver_status=sol.solver_status,
+            )
+        coeffs = extract_axis(sol.x, av, prob.pieces)
+        if sos is None:
+            break
+        dc = coeffs[:, 1:] * np.arange(1, 10)
+        peaks = batch_abs_max(dc, T) / prob.v_max
+        need = frozenset(np.nonzero(peaks > ACTIVE_SET_NEAR)[0].tolist())
+        if not (need - sos) and np.all(peaks <= 1.0 + CERTIFY_TOL):
+            break
+        sos = sos | need
+    return coeffs, sol.solver_status, iterations, build_ms, solve_ms
 
 
 def _certify(axes, req: PlanRequest):
@@ -210,26 +249,53 @@ def _certify(axes, req: PlanRequest):
     return speed_ratio, yaw_ratio, norm, acc
 
 
+ACCEL_SCALES = (2.2, 2.8, 3.6, 4.6)
+"""``accel_limit=guaranteed``: the time allocation runs with accel / κ for these κ in turn.
+A smooth rest-to-rest velocity change peaks at 35/16 ≈ 2.19× its mean acceleration, so the
+trapezoid's own limit is never feasible for the nonics; each infeasible SDP grows κ."""
+
+
 def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResult:
     _check_boundaries(req)
+    opts = req.options
+    guaranteed = opts.accel_limit == AccelLimit.GUARANTEED
+    scales = ACCEL_SCALES if guaranteed else (1.0,)
+    alloc = None if warm_start is None else warm_start.allocation
+    last_err: PlanError | None = None
+    t_alloc = 0.0
+    for kappa in scales:
+        t0 = time.perf_counter()
+        alloc = allocate(
+            req.positions(),
+            req.limits.velocity_vector(),
+            req.limits.accel_vector() / kappa,
+            req.start.derivatives()[0],
+            req.end.derivatives()[0],
+            accel_weight=opts.accel_weight,
+            fixed_durations=None if opts.durations is None else np.array(opts.durations),
+            coupled_xy=opts.speed_limit == SpeedLimit.ISOTROPIC,
+            planar_speed_factor=float(np.cos(np.pi / (2 * opts.isotropic_directions))),
+            warm_start=alloc,
+        )
+        t_alloc += (time.perf_counter() - t0) * 1e3
+        try:
+            return _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kappa)
+        except (SolverError, InfeasibleError) as exc:
+            last_err = exc
+            if not guaranteed or opts.durations is not None:
+                raise
+    assert last_err is not None
+    raise last_err
+
+
+def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kappa) -> PlanResult:
     opts = req.options
     knots = req.positions()
     vmax, amax = req.limits.velocity_vector(), req.limits.accel_vector()
     start_d, end_d = req.start.derivatives(), req.end.derivatives()
     r = opts.continuity_order
-    t0 = time.perf_counter()
-    alloc = allocate(
-        knots,
-        vmax,
-        amax,
-        start_d[0],
-        end_d[0],
-        accel_weight=opts.accel_weight,
-        fixed_durations=None if opts.durations is None else np.array(opts.durations),
-        coupled_xy=opts.speed_limit == SpeedLimit.ISOTROPIC,
-        warm_start=None if warm_start is None else warm_start.allocation,
-    )
-    t_alloc = (time.perf_counter() - t0) * 1e3
+    guaranteed = opts.accel_limit == AccelLimit.GUARANTEED
+    isotropic = opts.speed_limit == SpeedLimit.ISOTROPIC
     kind = _constraint_kind(opts.velocity_constraint)
     stretches = (1.0,) if opts.durations is not None else TIME_STRETCHES
     last_err: PlanError | None = None
@@ -238,20 +304,41 @@ def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResul
     for stretch in stretches:
         if deadline is not None and time.perf_counter() > deadline:
             raise DeadlineError(f"no certified plan within options.timeout_ms = {opts.timeout_ms:g} ms")
-        axes, statuses, pieces_n, fallbacks = [], [], [], []
+        axes: list = [None, None, None]
+        statuses, pieces_n, fallbacks = [], [0, 0, 0], []
         try:
+            probs = []
             for a in range(3):
-                pcs = _axis_pieces(alloc, a, stretch, amax[a])
-                prob = AxisProblem(
-                    pcs,
-                    knots[:, a],
-                    start_d[:r, a],
-                    end_d[:r, a],
-                    vmax[a],
-                    order=r,
-                    a_max=amax[a] if opts.accel_limit == AccelLimit.GUARANTEED else None,
+                pcs = _axis_pieces(alloc, a, stretch, amax[a] / kappa)
+                if isotropic and a == 1:  # the coupled allocation gives S1 and S2 the same phases
+                    pcs = dataclasses.replace(probs[0].pieces, accel_sign=pcs.accel_sign) if pcs.n != probs[0].pieces.n else pcs
+                probs.append(
+                    AxisProblem(
+                        pcs,
+                        knots[:, a],
+                        start_d[:r, a],
+                        end_d[:r, a],
+                        vmax[a],
+                        order=r,
+                        a_max=amax[a] if guaranteed else None,
+                    )
                 )
-                limit_s = None if deadline is None else max(1e-3, deadline - time.perf_counter())
+            limit_s = None if deadline is None else max(1e-3, deadline - time.perf_counter())
+            todo = [2] if isotropic else [0, 1, 2]
+            if isotropic:
+                planar_kind = PieceConstraint.BOX if kind == PieceConstraint.MONOTONE else kind
+                (c0, c1), status, it, bms, sms = _solve_planar(
+                    probs[0], probs[1], opts.isotropic_directions, planar_kind, opts.solver, limit_s
+                )
+                axes[0] = PiecewisePolynomial(_breaks(probs[0].pieces), c0, probs[0].pieces.degrees)
+                axes[1] = PiecewisePolynomial(_breaks(probs[1].pieces), c1, probs[1].pieces.degrees)
+                pieces_n[0], pieces_n[1] = probs[0].pieces.n, probs[1].pieces.n
+                build_ms += bms
+                solve_ms += sms
+                iters.append(it)
+                statuses.append(status)
+            for a in todo:
+                prob = probs[a]
                 try:
                     coeffs, status, it, bms, sms = _solve_axis(prob, kind, opts.solver, limit_s)
                 except (SolverError, InfeasibleError):
@@ -265,22 +352,21 @@ def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResul
                 solve_ms += sms
                 iters.append(it)
                 statuses.append(status)
-                pieces_n.append(pcs.n)
-                axes.append(PiecewisePolynomial(_breaks(pcs), coeffs, pcs.degrees))
+                pieces_n[a] = prob.pieces.n
+                axes[a] = PiecewisePolynomial(_breaks(prob.pieces), coeffs, prob.pieces.degrees)
         except (SolverError, InfeasibleError) as exc:
             last_err = exc
             continue
         tc = time.perf_counter()
         speed_ratio, yaw_ratio, norm, acc = _certify(axes, req)
-        acc_ok = True
-        if opts.accel_limit == AccelLimit.GUARANTEED:
-            acc_ok = max(acc[0] / amax[0], acc[1] / amax[1], acc[2] / amax[2]) <= 1 + CERTIFY_TOL
+        acc_ratio = max(acc[0] / amax[0], acc[1] / amax[1], acc[2] / amax[2])
+        acc_ok = acc_ratio <= 1 + CERTIFY_TOL if guaranteed else True
         cert_ms += (time.perf_counter() - tc) * 1e3
         certified = speed_ratio <= 1 + CERTIFY_TOL and yaw_ratio <= 1 + CERTIFY_TOL and acc_ok
         if not certified:
             last_err = SolverError(
                 f"the solution failed certification (speed ratio {speed_ratio:.9f}, "
-                f"yaw-rate ratio {yaw_ratio:.9f})",
+                f"yaw-rate ratio {yaw_ratio:.9f}, acceleration ratio {acc_ratio:.9f})",
                 solver=opts.solver,
                 solver_status="certification_failed",
             )
@@ -289,6 +375,13 @@ def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResul
         wt = np.concatenate([[0.0], np.cumsum(seg_T)])
         traj = Trajectory(tuple(axes), wt)
         total = (time.perf_counter() - t_start) * 1e3
+        warnings = [
+            f"{ax}: the monotone certificate was infeasible for the allocation's acceleration signs; "
+            "the box certificate was used"
+            for ax in fallbacks
+        ]
+        if isotropic and kind == PieceConstraint.MONOTONE:
+            warnings.append("isotropic speed limit: S1 and S2 are certified with the box family (direction certificates)")
         diag = Diagnostics(
             mode=opts.velocity_constraint.value,
             certified=True,
@@ -300,7 +393,7 @@ def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResul
             time_stretch=float(stretch),
             allocation_duration_s=float(alloc.segment_durations_s.sum()),
             pieces_per_axis=tuple(pieces_n),
-            solver_status=statuses[-1],
+            solver_status=statuses[-1] if statuses else "stationary",
             allocation_iterations=alloc.iterations,
             sdp_iterations=tuple(iters),
             yaw_rate_margin=float(1.0 - yaw_ratio * vmax[2] / singular),
@@ -311,19 +404,93 @@ def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResul
                 "certification": cert_ms,
                 "total": total,
             },
-            warnings=tuple(
-                f"{ax}: the monotone certificate was infeasible for the allocation's acceleration signs; "
-                "the box certificate was used" for ax in fallbacks
-            ),
+            warnings=tuple(warnings),
+            allocation_accel_scale=float(kappa),
         )
         return PlanResult(req, traj, diag, alloc)
     assert last_err is not None
     raise last_err
 
 
+def _solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstraint, backend: str, time_limit_s):
+    """S1 and S2 in one program with ‖(Ṡ1, Ṡ2)‖ ≤ speed certified in continuous time.
+
+    For K directions α_k = kπ/K over a half-turn, |cos α_k Ṡ1 + sin α_k Ṡ2| ≤ speed·cos(π/2K):
+    each two-sided, together a regular 2K-gon with circumradius ``speed``, inscribed in the
+    circle, so ‖(Ṡ1, Ṡ2)‖ ≤ speed is guaranteed, not approximated (conservative by at most
+    1 − cos(π/2K): 1.9 % for K = 8). Certificates enter by the same exact active set as box.
+    """
+    from ._sos import MARGIN, _deriv_coeff_matrix, add_nonneg_poly
+
+    pcs = p1.pieces
+    T = pcs.durations_s
+    nonic = T[np.array(pcs.degrees) >= 5]
+    t_ref = float(np.median(nonic)) if len(nonic) else float(np.median(T))
+    tb = time.perf_counter()
+    prep1, prep2 = prepare_axis(p1, t_ref), prepare_axis(p2, t_ref)
+    # one objective, J1 + J2 in physical units (normalised layouts carry L² each)
+    w1, w2 = prep1.L**2, prep2.L**2
+    norm = w1 * prep1.j_star + w2 * prep2.j_star
+    prep1, prep2 = reweighted(prep1, w1, norm), reweighted(prep2, w2, norm)
+    build_ms = (time.perf_counter() - tb) * 1e3
+    solve_ms, iterations = 0.0, 0
+    alphas = np.arange(K) * np.pi / K
+    bound = p1.v_max * np.cos(np.pi / (2 * K)) * (1.0 - MARGIN)
+    active: set[tuple[int, int]] = set()
+    for round_ in range(ACTIVE_SET_ROUNDS + 1):
+        if round_ == ACTIVE_SET_ROUNDS:
+            active = {(i, k) for i in range(pcs.n) for k in range(K)}
+        tb = time.perf_counter()
+        b = ConicBuilder()
+        av1 = build_axis(b, p1, PieceConstraint.KNOTS, t_ref, prep=prep1, sos_pieces=frozenset())
+        av2 = build_axis(b, p2, PieceConstraint.KNOTS, t_ref, prep=prep2, sos_pieces=frozenset())
+        for i, k in sorted(active):
+            d = pcs.degrees[i]
+            M1 = _deriv_coeff_matrix(d, 1)
+            # physical velocity along α_k, times T_i: c L1 q1' + s L2 q2'
+            c, s_ = np.cos(alphas[k]), np.sin(alphas[k])
+            Mw = np.hstack([c * av1.L * (M1 @ av1.maps[i]), s_ * av2.L * (M1 @ av2.maps[i])])
+            idx = np.concatenate([av1.piece_idx[i], av2.piece_idx[i]])
+            scale = 1.0 / max(av1.L, av2.L)
+            c0 = np.zeros(Mw.shape[0])
+            c0[0] = bound * T[i] * scale
+            kind_i = PieceConstraint.BOX if kind in (PieceConstraint.BOX, PieceConstraint.MONOTONE) else kind
+            add_nonneg_poly(b, idx, -Mw * scale, c0, kind_i)
+            add_nonneg_poly(b, idx, Mw * scale, c0, kind_i)
+        build_ms += (time.perf_counter() - tb) * 1e3
+        sol = BACKENDS[backend].solve(b, time_limit_s=time_limit_s)
+        solve_ms += sol.solve_ms
+        iterations += sol.iterations
+        if sol.status == ConicStatus.INFEASIBLE:
+            raise InfeasibleError(
+                f"the isotropic speed limit is infeasible with these durations ({backend}: {sol.solver_status})",
+                [FieldError("/limits/speed", "no smooth planar path meets this speed with these durations")],
+            )
+        if sol.status != ConicStatus.OPTIMAL:
+            raise SolverError(
+                f"the SDP solver did not reach an optimal solution ({backend}: {sol.solver_status})",
+                solver=backend,
+                solver_status=sol.solver_status,
+            )
+        c1 = extract_axis(sol.x, av1, p1.pieces)
+        c2 = extract_axis(sol.x, av2, p2.pieces)
+        if round_ == ACTIVE_SET_ROUNDS:
+            break
+        d1 = c1[:, 1:] * np.arange(1, 10)
+        d2 = c2[:, 1:] * np.arange(1, 10)
+        need = set()
+        for k, al in enumerate(alphas):
+            peaks = batch_abs_max(np.cos(al) * d1 + np.sin(al) * d2, T) / (p1.v_max * np.cos(np.pi / (2 * K)))
+            need |= {(int(i), k) for i in np.nonzero(peaks > ACTIVE_SET_NEAR)[0]}
+        if need <= active:
+            break
+        active |= need
+    return (c1, c2), sol.solver_status, iterations, build_ms, solve_ms
+
+
 def _plan_unconstrained(req: PlanRequest, t_start: float, singular: float) -> PlanResult:
     """Paper §III: one nonic per segment, closed-form equality QP, eq. (13) durations."""
-    from ._unconstrained import unconstrained_durations
+    from ._unconstrained import closed_form_axes, unconstrained_durations
 
     opts = req.options
     knots = req.positions()
@@ -337,12 +504,15 @@ def _plan_unconstrained(req: PlanRequest, t_start: float, singular: float) -> Pl
         T = unconstrained_durations(req)
     t_alloc = (time.perf_counter() - t0) * 1e3
     tb = time.perf_counter()
-    axes = []
-    for a in range(3):
-        pcs = _single_nonic_pieces(T)
-        prob = AxisProblem(pcs, knots[:, a], start_d[:r, a], end_d[:r, a], vmax[a], order=r)
-        coeffs, *_ = _solve_axis(prob, PieceConstraint.NONE, "clarabel", None)
-        axes.append(PiecewisePolynomial(_breaks(pcs), coeffs, pcs.degrees))
+    if r == 4:
+        axes = closed_form_axes(req, T)
+    else:  # lower continuity orders leave end derivatives free per nonic: the general form
+        axes = []
+        for a in range(3):
+            pcs = _single_nonic_pieces(T)
+            prob = AxisProblem(pcs, knots[:, a], start_d[:r, a], end_d[:r, a], vmax[a], order=r)
+            coeffs, *_ = _solve_axis(prob, PieceConstraint.NONE, "clarabel", None)
+            axes.append(PiecewisePolynomial(_breaks(pcs), coeffs, pcs.degrees))
     qp_ms = (time.perf_counter() - tb) * 1e3
     tc = time.perf_counter()
     speed_ratio, yaw_ratio, norm, acc = _certify(axes, req)

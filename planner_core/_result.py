@@ -8,10 +8,14 @@ from typing import Any
 
 import numpy as np
 
+from ._errors import FieldError, RequestError
 from ._piecewise import Trajectory
 from ._types import PlanRequest
 
 CERTIFY_TOL = 1e-6
+
+MAX_SAMPLES = 200_000
+"""Most samples one plan returns (duration × sample_rate); more is a request error."""
 """A plan is certified when every exact velocity peak is within (1 + CERTIFY_TOL) × its limit."""
 
 
@@ -54,6 +58,8 @@ class Diagnostics:
     (sampling, model when sampled) and total."""
     warnings: tuple[str, ...] = ()
     """Anything a user should know (e.g. an uncertified unconstrained plan)."""
+    allocation_accel_scale: float = 1.0
+    """κ: the time allocation ran with accel / κ (κ > 1 only with ``accel_limit=guaranteed``)."""
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
@@ -109,6 +115,11 @@ class PlanResult:
     def sample(self, rate: float | None = None) -> FlatSamples:
         """Uniform samples at ``rate`` Hz (default: the request's sample_rate)."""
         rate = self.request.options.sample_rate if rate is None else float(rate)
+        if self.duration * rate > MAX_SAMPLES:
+            raise RequestError(
+                f"{self.duration:.1f} s at {rate:g} Hz would be more than {MAX_SAMPLES} samples",
+                [FieldError("/options/sample_rate", f"must be at most {MAX_SAMPLES / self.duration:.3g} Hz for this plan")],
+            )
         t = self.trajectory.sample_times(rate)
         return FlatSamples(t, self.trajectory.derivatives(t))
 

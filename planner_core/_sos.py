@@ -265,22 +265,20 @@ def _add_gram_cone(b: ConicBuilder, g: np.ndarray, size: int, kind: PieceConstra
 class AxisVariables:
     """Where one axis lives in the builder, and its scaling.
 
-    Piece i's normalised monomial coefficients are ``q_i = q0[i] + B[i] @ x[w_idx]``.
+    Piece i's normalised monomial coefficients are ``q_i = maps[i] @ x[piece_idx[i]]``.
     """
 
-    q0: tuple[np.ndarray, ...]
-    """Per piece: coefficients of the equality-constrained minimum-crackle solution."""
-    B: tuple[np.ndarray, ...]
-    """Per piece: (deg + 1, n_w) sensitivity of the coefficients to the whitened unknowns."""
-    w_idx: np.ndarray
-    """Builder indices of the whitened unknowns w (cost ‖w‖²)."""
+    piece_idx: tuple[np.ndarray, ...]
+    """Builder indices of the knot unknowns each piece depends on."""
+    maps: tuple[np.ndarray, ...]
+    """(deg + 1, len(piece_idx[i])) Hermite maps from those unknowns to coefficients."""
     p0: float
     """Position offset (the first waypoint's value)."""
     L: float
     """Position scale."""
     unconstrained_cost: float
     """Normalised crackle cost of the equality-constrained optimum."""
-    q_unconstrained: tuple[np.ndarray, ...] = ()
+    q_unconstrained: tuple[np.ndarray, ...]
     """Per piece: coefficients of the equality-constrained optimum (no velocity limits)."""
 
 
@@ -364,98 +362,115 @@ def _hermite_layout(prob: AxisProblem, t_ref: float):
     return pieces, P, E, e, p0, L
 
 
+@dataclasses.dataclass(frozen=True)
+class AxisPrep:
+    """The solver-independent part of one axis's program (reused across active-set rounds)."""
+
+    pieces: tuple
+    """Per piece: (knot-unknown indices, Hermite map to normalised coefficients)."""
+    E: np.ndarray
+    """Equality rows on the knot unknowns (waypoints, boundary derivatives, cruise cubics)."""
+    e: np.ndarray
+    R: np.ndarray
+    """Upper-triangular factor of the (normalised) crackle Hessian: cost = ‖R v‖²."""
+    p0: float
+    L: float
+    j_star: float
+    v_star: np.ndarray
+    """Knot unknowns of the equality-constrained optimum."""
+    P: np.ndarray
+    """The normalised crackle Hessian on the knot unknowns."""
+
+
+def prepare_axis(prob: AxisProblem, t_ref: float) -> AxisPrep:
+    pieces, P, E, e, p0, L = _hermite_layout(prob, t_ref)
+    v_star, j_star = _equality_optimum(P, E, e)
+    return AxisPrep(tuple(pieces), E, e, _factor(P, j_star), p0, L, j_star, v_star, P)
+
+
+def reweighted(prep: AxisPrep, weight: float, norm: float) -> AxisPrep:
+    """The same axis with cost ``weight · J / norm`` (programs that couple axes share one norm)."""
+    return dataclasses.replace(prep, R=_factor(prep.P * weight, norm))
+
+
+def _factor(P: np.ndarray, norm: float) -> np.ndarray:
+    """Upper-triangular R with RᵀR = P / norm (+ a 1e-12 relative ridge), band kept exact."""
+    nv = P.shape[0]
+    d = np.diag(P)
+    if norm <= 1e-12 * max(float(d.max(initial=0.0)), 1e-300):
+        norm = max(float(d.max(initial=0.0)), 1e-300)  # a stationary axis: any O(1) scale will do
+    Pr = P / norm
+    lam = max(float(np.max(np.diag(Pr))) if nv else 1.0, 1e-300)
+    R = np.linalg.cholesky(Pr + 1e-12 * lam * np.eye(nv)).T
+    R[np.abs(R) < 1e-14 * np.sqrt(lam)] = 0.0
+    return R
+
+
 def build_axis(
-    b: ConicBuilder, prob: AxisProblem, constraint: PieceConstraint, t_ref: float, cost_scale: float = 1.0
+    b: ConicBuilder,
+    prob: AxisProblem,
+    constraint: PieceConstraint,
+    t_ref: float,
+    *,
+    prep: AxisPrep | None = None,
+    sos_pieces: frozenset[int] | None = None,
 ) -> AxisVariables:
-    """Add one axis: its whitened unknowns, the cost ‖w‖² and the velocity certificates.
+    """Add one axis: knot unknowns, the factored crackle cost and the velocity certificates.
 
     Formulation (each step is what keeps an interior-point solver accurate here):
     1. Unknowns are the derivatives 0..r at every piece junction (knot), in units of L and a
        global time unit t_ref; each piece is the Hermite interpolant of its two knots, so
        C^r continuity holds by construction (the knot-derivative form of Richter, Bry &
-       Roy). A coefficient formulation chains C⁴ rows through every piece instead.
-    2. The remaining equalities (waypoints, boundary derivatives, cruise cubics) are
-       eliminated exactly: v = v* + N z, with v* the closed-form equality-constrained
-       optimum and N a null-space basis.
-    3. The reduced crackle Hessian NᵀPN = VΛVᵀ is whitened: z = VΛ^(−½) w, so the cost is
-       exactly ‖w‖² + J*. Crackle Hessians are stiff by nature (T⁻⁹ weights, high-order
-       derivatives): unwhitened, Clarabel stalls at "AlmostSolved" on long plans.
-    ``cost_scale`` is unused (the whitened cost is O(1) by construction).
+       Roy). A coefficient formulation chains C⁴ rows through every piece, and its KKT
+       system stalls Clarabel ("AlmostSolved") on plans of a few dozen pieces.
+    2. The crackle cost, normalised by the equality-constrained optimum J*, enters as
+       ‖y‖² with y = R v, R the banded Cholesky factor: the objective the solver sees is
+       perfectly conditioned, and the program stays sparse.
+    3. ``sos_pieces`` (None: all) are the pieces that get a continuous-time certificate;
+       the others get their end velocities bounded only (an active-set relaxation, see
+       :func:`planner_core._plan._solve_axis`).
     """
-    pieces, P, E, e, p0, L = _hermite_layout(prob, t_ref)
-    if SPARSE_FACTOR:
-        return _build_sparse(b, prob, constraint, t_ref, pieces, P, E, e, p0, L)
-    v_star, N, Bw, j_star = _whiten(P, E, e)
-    nw = Bw.shape[1]
-    w_idx = b.add_vars(nw)
-    if nw:
-        b.add_quadratic(w_idx, 2.0 * np.eye(nw))
-    q0s, Bs = [], []
-    for cols, G in pieces:
-        q0s.append(G @ v_star[cols])
-        Bs.append(G @ Bw[cols, :])
-    pcs = prob.pieces
-    T = pcs.durations_s
-    if constraint != PieceConstraint.NONE:
-        for i, d in enumerate(pcs.degrees):
-            beta = prob.v_max * T[i] / L * (1.0 - MARGIN)
-            _velocity_limit(b, w_idx, q0s[i], Bs[i], d, beta, constraint, int(pcs.accel_sign[i]), prob, i)
-    if prob.a_max is not None:
-        for i, d in enumerate(pcs.degrees):
-            alpha = prob.a_max * T[i] ** 2 / L * (1.0 - MARGIN)
-            M2 = _deriv_coeff_matrix(d, 2)
-            kind = constraint if constraint in (PieceConstraint.SDSOS, PieceConstraint.DSOS) else PieceConstraint.BOX
-            c0 = np.zeros(M2.shape[0])
-            c0[0] = alpha
-            add_nonneg_poly(b, w_idx, -M2 @ Bs[i], c0 - M2 @ q0s[i], kind)
-            add_nonneg_poly(b, w_idx, M2 @ Bs[i], c0 + M2 @ q0s[i], kind)
-    return AxisVariables(tuple(q0s), tuple(Bs), w_idx, p0, L, j_star, tuple(q0s))
-
-
-SPARSE_FACTOR = True
-
-
-def _build_sparse(b, prob, constraint, t_ref, pieces, P, E, e, p0, L):
-    """Knot unknowns v kept sparse; the cost ‖Rv‖² through y = R v (R: Cholesky factor of P)."""
-    v_star, N, Bw, j_star = _whiten(P, E, e)
-    nv = P.shape[0]
-    scale = 1.0 / max(j_star, 1e-300)
-    Pr = P * scale
-    lam_max = float(np.max(np.diag(Pr))) if nv else 1.0
-    R = np.linalg.cholesky(Pr + 1e-12 * lam_max * np.eye(nv)).T
+    prep = prep or prepare_axis(prob, t_ref)
+    R = prep.R
+    nv = R.shape[0]
     v = b.add_vars(nv)
     y = b.add_vars(nv)
     b.add_quadratic(y, 2.0 * np.eye(nv))
     b.add_eq(np.concatenate([v, y]), np.hstack([R, -np.eye(nv)]), np.zeros(nv))
-    if E.shape[0]:
-        b.add_eq(v, E, e)
+    if prep.E.shape[0]:
+        b.add_eq(v, prep.E, prep.e)
     pcs = prob.pieces
     T = pcs.durations_s
-    q0s, Bs, idxs = [], [], []
-    for cols, G in pieces:
-        q0s.append(np.zeros(G.shape[0]))
-        Bs.append(G)
-        idxs.append(v[cols])
+    L = prep.L
+    idxs = tuple(v[cols] for cols, _ in prep.pieces)
+    maps = tuple(G for _, G in prep.pieces)
+    zero = None
     if constraint != PieceConstraint.NONE:
         for i, d in enumerate(pcs.degrees):
             beta = prob.v_max * T[i] / L * (1.0 - MARGIN)
-            _velocity_limit(b, idxs[i], q0s[i], Bs[i], d, beta, constraint, int(pcs.accel_sign[i]), prob, i)
-    # extraction through the whitened fields: q_i = G_i v[cols]
-    full_B = []
-    for cols, G in pieces:
-        Bi = np.zeros((G.shape[0], nv))
-        Bi[:, cols] = G
-        full_B.append(Bi)
-    q_unc = tuple(G @ v_star[cols] for cols, G in pieces)
-    return AxisVariables(tuple(q0s), tuple(full_B), v, p0, L, j_star, q_unc)
+            zero = np.zeros(d + 1)
+            kind = constraint
+            if sos_pieces is not None and i not in sos_pieces:
+                kind = PieceConstraint.KNOTS
+            _velocity_limit(b, idxs[i], zero, maps[i], d, beta, kind, int(pcs.accel_sign[i]), prob, i)
+    if prob.a_max is not None:
+        for i, d in enumerate(pcs.degrees):
+            alpha = prob.a_max * T[i] ** 2 / L * (1.0 - MARGIN)
+            M2 = _deriv_coeff_matrix(d, 2) @ maps[i]
+            kind = constraint if constraint in (PieceConstraint.SDSOS, PieceConstraint.DSOS) else PieceConstraint.BOX
+            c0 = np.zeros(M2.shape[0])
+            c0[0] = alpha
+            add_nonneg_poly(b, idxs[i], -M2, c0, kind)
+            add_nonneg_poly(b, idxs[i], M2, c0, kind)
+    q_unc = tuple(G @ prep.v_star[cols] for cols, G in prep.pieces)
+    return AxisVariables(idxs, maps, prep.p0, L, prep.j_star, q_unc)
 
 
-def _whiten(P: np.ndarray, E: np.ndarray, e: np.ndarray):
-    """(v*, N, B, J*): equality-constrained optimum, null space, whitened map, optimal cost."""
+def _equality_optimum(P: np.ndarray, E: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, float]:
+    """argmin vᵀPv s.t. Ev = e, through a null-space basis (robust to a singular P)."""
     import scipy.linalg as sla
 
     nv = P.shape[0]
-    # null space of E and a particular solution, from one SVD
     if E.shape[0]:
         U, sv, Vt = np.linalg.svd(E, full_matrices=True)
         rank = int(np.sum(sv > 1e-12 * max(1.0, sv.max())))
@@ -465,20 +480,14 @@ def _whiten(P: np.ndarray, E: np.ndarray, e: np.ndarray):
         N = np.eye(nv)
         v_p = np.zeros(nv)
     if N.shape[1] == 0:
-        return v_p, N, np.zeros((nv, 0)), float(v_p @ P @ v_p)
+        return v_p, float(v_p @ P @ v_p)
     H = N.T @ P @ N
     H = 0.5 * (H + H.T)
     lam, V = sla.eigh(H)
-    lam_max = max(float(lam.max()), 1e-300)
-    lam_c = np.maximum(lam, WHITEN_FLOOR * lam_max)
-    # optimum of v_pᵀPv_p + 2 zᵀNᵀP v_p + zᵀHz (floored Hessian)
-    g = N.T @ (P @ v_p)
-    z_star = -V @ ((V.T @ g) / lam_c)
-    v_star = v_p + N @ z_star
-    j_star = float(v_star @ P @ v_star)
-    scale = np.sqrt(max(j_star, 1e-12 * lam_max))  # w = O(1) when the constrained cost is O(J*)
-    Bw = N @ (V / np.sqrt(lam_c)) * scale
-    return v_star, N, Bw, j_star
+    lam_c = np.maximum(lam, WHITEN_FLOOR * max(float(lam.max()), 1e-300))
+    z = -V @ ((V.T @ (N.T @ (P @ v_p))) / lam_c)
+    v = v_p + N @ z
+    return v, float(v @ P @ v)
 
 
 def _velocity_limit(b, w_idx, q0, Bq, deg, beta, constraint, sign, prob: AxisProblem, i: int) -> None:
@@ -522,10 +531,13 @@ def _rest_order(bd: np.ndarray, order: int) -> int:
 
 
 def extract_axis(x: np.ndarray | None, av: AxisVariables, pieces: AxisPieces) -> np.ndarray:
-    """(n, 10) physical coefficients (ascending powers of t − t0, seconds), zero padded."""
+    """(n, 10) physical coefficients (ascending powers of t − t0, seconds), zero padded.
+
+    ``x=None`` gives the equality-constrained (unconstrained-velocity) optimum.
+    """
     out = np.zeros((pieces.n, 10))
     for i, d in enumerate(pieces.degrees):
-        q = av.q_unconstrained[i] if x is None else av.q0[i] + av.B[i] @ x[av.w_idx]
+        q = av.q_unconstrained[i] if x is None else av.maps[i] @ x[av.piece_idx[i]]
         out[i, : d + 1] = av.L * q / pieces.durations_s[i] ** np.arange(d + 1)
     out[:, 0] += av.p0
     return out

@@ -139,7 +139,8 @@ class PlanOptions:
     speed_limit: SpeedLimit = SpeedLimit.PER_AXIS
     """Which norm ``limits.speed`` bounds."""
     isotropic_directions: int = 8
-    """K, the number of directions of the inscribed polygon for an isotropic speed limit."""
+    """K: directions over a half-turn, each bounded both ways (a regular 2K-gon inscribed in
+    the speed circle) for an isotropic speed limit."""
     accel_limit: AccelLimit = AccelLimit.ALLOCATION
     """Whether ``limits.accel`` is only a time-allocation knob or a guaranteed bound."""
     solver: str = "clarabel"

@@ -1,26 +1,136 @@
-"""Segment durations for the unconstrained mode (paper §III, eq. 13).
+"""The unconstrained mode (paper §III): one nonic per segment, solved in closed form, and
+segment durations from eq. (13).
 
-Eq. (13) minimises ``Σ crackle + K_t Σ T``. Under a uniform time scaling T → αT of a
-rest-to-rest plan the crackle cost scales as α⁻⁹ and every velocity as α⁻¹, so the
-optimal scale has a closed form in both cases the API offers:
-- ``time_weight`` given: α¹⁰ = 9 J(T₀) / (K_t Σ T₀);
-- ``time_weight`` omitted: the α at which the exact continuous-time peak velocity meets
-  the limits (the classic "slow the min-crackle plan down until it is legal" baseline).
-With non-rest boundary derivatives the scaling is not homogeneous; a bounded bisection
-on α handles that case.
+Closed form. With C⁴ continuity a nonic is fixed by its derivatives 0..4 at both ends, so
+the unknowns are those derivatives at every waypoint (positions only where a yaw is free),
+and the crackle cost is a banded quadratic in them (Richter, Bry & Roy's unconstrained
+formulation): one small symmetric solve per axis, no KKT system, no iterative solver.
+
+Eq. (13). Minimise ``Σ_axes J(T) + K_t Σ T``. The envelope theorem gives the exact gradient
+of the optimal crackle J*(T) with respect to each duration (the free derivatives are at
+their optimum), so L-BFGS-B converges in a few dozen cheap evaluations. Under a uniform
+scaling T → αT a rest-to-rest plan's crackle scales as α⁻⁹ and its velocities as α⁻¹: the
+optimal *shape* does not depend on K_t, only its scale does. ``time_weight`` omitted picks
+the scale at which the exact peak velocity meets the limits.
 """
 
 from __future__ import annotations
 
+import functools
+import math
+
 import numpy as np
 
-from ._piecewise import PiecewisePolynomial
-from ._sos import AxisPieces, AxisProblem, equality_qp, extract_axis
+from ._piecewise import PiecewisePolynomial, batch_abs_max
 from ._types import PlanRequest
+
+ORDERS = 5
+"""Derivative orders 0..4 per knot."""
+
+
+@functools.lru_cache(maxsize=None)
+def _hermite9() -> tuple[np.ndarray, np.ndarray]:
+    """(Hinv, Qh): nonic coefficients q = Hinv u from normalised end data u (orders 0..4 at τ=0,
+    then τ=1), and Qh with uᵀQh u = ∫₀¹ (q⁽⁵⁾)² dτ."""
+    H = np.zeros((10, 10))
+    for side, tau in ((0, 0.0), (1, 1.0)):
+        for n in range(ORDERS):
+            for k in range(n, 10):
+                H[side * ORDERS + n, k] = math.factorial(k) / math.factorial(k - n) * tau ** (k - n)
+    Hinv = np.linalg.inv(H)
+    Q = np.zeros((10, 10))
+    for k in range(5, 10):
+        for m in range(5, 10):
+            Q[k, m] = (math.factorial(k) / math.factorial(k - 5)) * (math.factorial(m) / math.factorial(m - 5)) / (k + m - 9)
+    Qh = Hinv.T @ Q @ Hinv
+    Qh = 0.5 * (Qh + Qh.T)
+    Hinv.setflags(write=False)
+    Qh.setflags(write=False)
+    return Hinv, Qh
+
+
+_ORDER_OF = np.tile(np.arange(ORDERS), 2)  # derivative order of each end datum
+
+
+def _segment_hessians(T: np.ndarray) -> np.ndarray:
+    """(n, 10, 10): crackle of segment j as a quadratic form in its physical end derivatives."""
+    _, Qh = _hermite9()
+    s = T[:, None] ** _ORDER_OF[None, :]  # u = s · d (normalised from physical)
+    return (T[:, None, None] ** -9.0) * Qh[None] * s[:, :, None] * s[:, None, :]
+
+
+def solve_axes(T: np.ndarray, knots: np.ndarray, start: np.ndarray, end: np.ndarray):
+    """Closed-form minimum-crackle nonics through the knots.
+
+    T: (n,) durations; knots: (n+1, A) positions (NaN = free); start, end: (4, A)
+    derivatives 1..4. Returns (d, J): d (n+1, 5, A) the knot derivatives, J (A,) the crackle.
+    """
+    n = len(T)
+    A = knots.shape[1]
+    M = _segment_hessians(T)
+    nv = (n + 1) * ORDERS
+    H = np.zeros((nv, nv))
+    for j in range(n):
+        H[ORDERS * j : ORDERS * j + 10, ORDERS * j : ORDERS * j + 10] += M[j]
+    d = np.zeros((n + 1, ORDERS, A))
+    known = np.zeros((n + 1, ORDERS), dtype=bool)
+    known[0, 1:] = known[n, 1:] = True
+    d[0, 1:] = start
+    d[n, 1:] = end
+    J = np.zeros(A)
+    # group axes by their pattern of free knots (S1, S2 always share one solve)
+    patterns: dict[bytes, list[int]] = {}
+    for a in range(A):
+        patterns.setdefault(np.isnan(knots[:, a]).tobytes(), []).append(a)
+    for key, axes in patterns.items():
+        free_pos = np.frombuffer(key, dtype=bool)
+        kn = known.copy()
+        kn[:, 0] = ~free_pos
+        dd = d[:, :, axes].copy()
+        dd[~free_pos, 0, :] = knots[~free_pos][:, axes]
+        flat_known = kn.ravel()
+        x = dd.reshape(nv, len(axes))
+        f = ~flat_known
+        if f.any():
+            Hff = H[np.ix_(f, f)]
+            rhs = -H[np.ix_(f, flat_known)] @ x[flat_known]
+            # Jacobi scaling: derivative orders and T⁻⁹ weights spread the diagonal widely
+            dg = np.sqrt(np.maximum(np.diag(Hff), 1e-300))
+            Hs = Hff / dg[:, None] / dg[None, :]
+            try:
+                x[f] = np.linalg.solve(Hs, rhs / dg[:, None]) / dg[:, None]
+            except np.linalg.LinAlgError:
+                x[f] = np.linalg.lstsq(Hs, rhs / dg[:, None], rcond=None)[0] / dg[:, None]
+        d[:, :, axes] = x.reshape(n + 1, ORDERS, len(axes))
+        J[axes] = np.einsum("va,vw,wa->a", x, H, x)
+    return d, J
+
+
+def coefficients(T: np.ndarray, d: np.ndarray, a: int) -> np.ndarray:
+    """(n, 10) physical coefficients (powers of t − t0) of axis a's nonics."""
+    Hinv, _ = _hermite9()
+    n = len(T)
+    u = np.concatenate([d[:-1, :, a], d[1:, :, a]], axis=1) * T[:, None] ** _ORDER_OF[None, :]
+    q = u @ Hinv.T
+    return q / T[:, None] ** np.arange(10)[None, :]
+
+
+def crackle_and_gradient(T: np.ndarray, knots, start, end) -> tuple[float, np.ndarray]:
+    """Σ_axes J*(T) and its exact gradient dJ*/dT (envelope theorem)."""
+    d, J = solve_axes(T, knots, start, end)
+    M = _segment_hessians(T)
+    D = _ORDER_OF.astype(float)
+    g = np.zeros(len(T))
+    for j in range(len(T)):
+        Mj = M[j]
+        dM = (-9.0 * Mj + D[:, None] * Mj + Mj * D[None, :]) / T[j]
+        h = np.concatenate([d[j], d[j + 1]], axis=0)  # (10, A)
+        g[j] = float(np.einsum("va,vw,wa->", h, dM, h))
+    return float(J.sum()), g
 
 
 def shape_durations(req: PlanRequest) -> np.ndarray:
-    """Relative segment durations: per segment, the slowest axis's rest-to-rest trapezoid."""
+    """Initial durations: per segment, the slowest axis's rest-to-rest trapezoid."""
     knots = req.positions()
     filled = knots.copy()
     idx = np.arange(len(knots))
@@ -34,58 +144,70 @@ def shape_durations(req: PlanRequest) -> np.ndarray:
     return np.maximum(t.max(axis=1), 1e-2)
 
 
-def _axes_for(req: PlanRequest, T: np.ndarray):
-    knots = req.positions()
-    r = req.options.continuity_order
-    sd, ed = req.start.derivatives(), req.end.derivatives()
-    n = len(T)
-    pcs = AxisPieces(np.asarray(T, float), (9,) * n, np.arange(n), np.zeros(n, dtype=int))
+def _boundaries(req: PlanRequest):
+    return req.positions(), req.start.derivatives(), req.end.derivatives()
+
+
+def eq13_durations(req: PlanRequest, K: float, T0: np.ndarray) -> np.ndarray:
+    """argmin_T Σ J*(T) + K Σ T, by L-BFGS-B on log T with the exact gradient."""
+    from scipy.optimize import minimize
+
+    knots, sd, ed = _boundaries(req)
+
+    # durations stay within [T0/20, 20·T0]: beyond that the plan is degenerate anyway
+    lo, hi = np.log(T0 / 20.0), np.log(T0 * 20.0)
+
+    def f(logT):
+        T = np.exp(np.clip(logT, lo, hi))
+        J, g = crackle_and_gradient(T, knots, sd, ed)
+        return J + K * T.sum(), T * (g + K)
+
+    # unbounded (bounds made L-BFGS-B stop after one step here); the clip guards the range
+    res = minimize(f, np.log(T0), jac=True, method="L-BFGS-B", options={"maxiter": 300})
+    return np.exp(np.clip(res.x, lo, hi))
+
+
+def peak_ratio(req: PlanRequest, T: np.ndarray) -> float:
+    """Exact max over t and axes of |Ṡ_a| / limit_a for the closed-form plan with durations T."""
+    knots, sd, ed = _boundaries(req)
+    d, _ = solve_axes(T, knots, sd, ed)
     vmax = req.limits.velocity_vector()
-    cost, axes = 0.0, []
+    worst = 0.0
     for a in range(3):
-        prob = AxisProblem(pcs, knots[:, a], sd[:r, a], ed[:r, a], vmax[a], order=r)
-        t_ref = float(np.median(T))
-        j, x, av = equality_qp(prob, t_ref)
-        # equality_qp's cost is normalised by t_ref^9 / L²
-        cost += j * av.L**2 / t_ref**9
-        axes.append(PiecewisePolynomial(np.concatenate([[0.0], np.cumsum(T)]), extract_axis(x, av, pcs), pcs.degrees))
-    return cost, axes
-
-
-def _peak_ratio(req: PlanRequest, axes) -> float:
-    vmax = req.limits.velocity_vector()
-    return max(ax.max_abs(1)[0] / vmax[a] for a, ax in enumerate(axes))
+        c = coefficients(T, d, a)
+        dc = c[:, 1:] * np.arange(1, 10)
+        worst = max(worst, float(np.max(batch_abs_max(dc, T))) / vmax[a])
+    return worst
 
 
 def unconstrained_durations(req: PlanRequest) -> np.ndarray:
-    """Eq. (13) durations along the shape of :func:`shape_durations`."""
+    """Eq. (13) durations; with ``time_weight`` omitted, scaled so the peak velocity meets the limits."""
+    knots, sd, ed = _boundaries(req)
     T0 = shape_durations(req)
-    cost0, axes0 = _axes_for(req, T0)
-    rest = req.start.is_rest and req.end.is_rest
+    J0, _ = crackle_and_gradient(T0, knots, sd, ed)
     K = req.options.time_weight
-    if rest:
-        if K is not None:
-            alpha = (9.0 * cost0 / (K * T0.sum())) ** 0.1 if cost0 > 0 else 1.0
+    k_shape = K if K is not None else max(9.0 * J0 / T0.sum(), 1e-12)
+    T = eq13_durations(req, k_shape, T0)
+    if K is not None:
+        return T
+    rest = req.start.is_rest and req.end.is_rest
+    if rest:  # homogeneous: the optimal shape is K-independent; scale it onto the limits
+        return T * peak_ratio(req, T)
+    lo, hi = 1e-2, 1e2  # non-homogeneous: bisection on the scale of the eq. (13) shape
+    for _ in range(50):
+        mid = math.sqrt(lo * hi)
+        if peak_ratio(req, T * mid) > 1.0:
+            lo = mid
         else:
-            alpha = _peak_ratio(req, axes0)
-        return T0 * max(alpha, 1e-3)
-    # non-rest boundaries: bounded bisection / golden search on α
-    if K is None:
-        lo, hi = 1e-2, 1e2
-        for _ in range(40):
-            mid = np.sqrt(lo * hi)
-            if _peak_ratio(req, _axes_for(req, T0 * mid)[1]) > 1.0:
-                lo = mid
-            else:
-                hi = mid
-        return T0 * hi
-    f = lambda al: _axes_for(req, T0 * al)[0] + K * al * T0.sum()  # noqa: E731
-    lo, hi = np.log(1e-2), np.log(1e2)
-    g = (np.sqrt(5) - 1) / 2
-    for _ in range(40):
-        a, b = hi - g * (hi - lo), lo + g * (hi - lo)
-        if f(np.exp(a)) < f(np.exp(b)):
-            hi = b
-        else:
-            lo = a
-    return T0 * np.exp(0.5 * (lo + hi))
+            hi = mid
+        if hi / lo < 1 + 1e-9:
+            break
+    return T * hi
+
+
+def closed_form_axes(req: PlanRequest, T: np.ndarray) -> list[PiecewisePolynomial]:
+    """The three flat outputs of the unconstrained plan with segment durations T."""
+    knots, sd, ed = _boundaries(req)
+    d, _ = solve_axes(T, knots, sd, ed)
+    breaks = np.concatenate([[0.0], np.cumsum(T)])
+    return [PiecewisePolynomial(breaks, coefficients(T, d, a), (9,) * len(T)) for a in range(3)]

@@ -2,8 +2,8 @@
 a real scene server on an ephemeral loopback port with the real planner.
 
 It waits for the GUI, clicks Play and Pause, clicks the ground to add a waypoint (and checks
-the server saw it, in a second tab too), takes a screenshot (saved to
-``docs/screenshot_scene.png``) and checks that the robot's pixels are in the 3D view by
+the server saw it, in a second tab too), takes a screenshot (copied to
+``docs/screenshot_scene.png`` when CMD_PLANNER_WRITE_DOCS=1) and checks that the robot's pixels are in the 3D view by
 hiding the robot and comparing.
 
 Nothing is installed at run time: Chromium comes from the system (``apt-get install -y
@@ -160,7 +160,9 @@ def test_scene_in_headless_chromium(scene, tmp_path):
     blue = (view_a[..., 2] > view_a[..., 0] + 60) & changed
     assert blue.sum() > 100, "the robot's blue body panels are not visible"
 
-    DOCS.mkdir(exist_ok=True)
     out = tmp_path / "screenshot_scene.png"
     out.write_bytes(shot)
-    shutil.copyfile(out, DOCS / "screenshot_scene.png")
+    print(f"\nscreenshot: {out} ({changed.sum()} robot pixels)")
+    if os.environ.get("CMD_PLANNER_WRITE_DOCS") == "1":  # refresh docs/ on request only
+        DOCS.mkdir(exist_ok=True)
+        shutil.copyfile(out, DOCS / "screenshot_scene.png")

@@ -65,7 +65,7 @@ def _fig4_split_qp(req):
     prob = AxisProblem(pcs, r.positions()[:, 0], np.zeros(4), np.zeros(4), r.limits.speed)
     j0, _, _ = equality_qp(prob, float(np.median(durs)))
     b = ConicBuilder()
-    av = build_axis(b, prob, PieceConstraint.KNOTS, float(np.median(durs)), 1.0 / j0)
+    av = build_axis(b, prob, PieceConstraint.KNOTS, float(np.median(durs)))
     sol = BACKENDS["clarabel"].solve(b)
     assert sol.status.value == "optimal"
     return PiecewisePolynomial(np.concatenate([[0], np.cumsum(durs)]), extract_axis(sol.x, av, pcs), pcs.degrees)

@@ -1,0 +1,159 @@
+"""Beyond the paper: isotropic speed, guaranteed acceleration, DSOS/SDSOS, replanning, yaw margin."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import planner_core as pc
+from tests._scenarios import request
+
+LIMITS = {"speed": 1.0, "yaw_rate": 3.0, "accel": 1.1, "yaw_accel": 5.4}
+
+
+@st.composite
+def planar_requests(draw, max_waypoints=6):
+    n = draw(st.integers(2, max_waypoints))
+    wps = [{"x": 0.0, "y": 0.0, "yaw": 0.0}]
+    x = y = 0.0
+    for _ in range(n - 1):
+        d = draw(st.floats(0.3, 2.0))
+        ang = draw(st.floats(-np.pi, np.pi))
+        x, y = x + d * np.cos(ang), y + d * np.sin(ang)
+        wps.append({"x": round(x, 3), "y": round(y, 3)})
+    return {"waypoints": wps, "limits": LIMITS}
+
+
+def _dense(res, k, n=20001):
+    t = np.linspace(0, res.duration, n)
+    return res.at_time(t, k)
+
+
+def test_diagonal_move_exceeds_speed_per_axis_but_not_isotropic():
+    req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 2, "y": 2, "yaw": 0}], "limits": LIMITS}
+    per_axis = pc.plan({**req, "options": {"velocity_constraint": "box"}})
+    iso = pc.plan({**req, "options": {"velocity_constraint": "box", "speed_limit": "isotropic"}})
+    v_pa, v_iso = _dense(per_axis, 1), _dense(iso, 1)
+    # per axis, a diagonal move reaches ~√2 × speed; isotropic keeps the norm within it
+    assert np.hypot(v_pa[:, 0], v_pa[:, 1]).max() > 1.35
+    assert np.hypot(v_iso[:, 0], v_iso[:, 1]).max() <= 1.0 + 1e-6
+    assert iso.diagnostics.max_speed_norm <= 1.0 + 1e-6
+    assert iso.diagnostics.certified
+    assert iso.duration > per_axis.duration
+
+
+@settings(max_examples=8, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(req=planar_requests(), k=st.sampled_from([4, 8, 16]))
+def test_isotropic_limit_holds_exactly(req, k):
+    res = pc.plan({**req, "options": {"velocity_constraint": "box", "speed_limit": "isotropic", "isotropic_directions": k}})
+    assert res.diagnostics.certified
+    v = _dense(res, 1)
+    norm = np.hypot(v[:, 0], v[:, 1])
+    assert norm.max() <= 1.0 + 1e-6
+    # the exact peak (root finding on ‖v‖²) bounds every sample and is attained
+    assert res.diagnostics.max_speed_norm >= norm.max() - 1e-9
+    assert res.diagnostics.max_speed_norm == pytest.approx(norm.max(), rel=1e-4)
+
+
+@settings(max_examples=6, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(req=planar_requests(max_waypoints=5))
+def test_guaranteed_acceleration_holds_exactly(req):
+    free = pc.plan({**req, "options": {"velocity_constraint": "box"}})
+    res = pc.plan({**req, "options": {"velocity_constraint": "box", "accel_limit": "guaranteed"}})
+    a = _dense(res, 2)
+    assert np.abs(a[:, :2]).max() <= LIMITS["accel"] * (1 + 1e-6)
+    assert np.abs(a[:, 2]).max() <= LIMITS["yaw_accel"] * (1 + 1e-6)
+    assert max(res.diagnostics.peak_accel[:2]) <= LIMITS["accel"] * (1 + 1e-6)
+    # the paper's mode exceeds accel (it is only an allocation knob) and is faster
+    assert max(free.diagnostics.peak_accel[:2]) > LIMITS["accel"]
+    assert res.duration >= free.duration
+    assert res.diagnostics.certified
+
+
+def test_guaranteed_acceleration_bounds_the_lean():
+    req = {**request("narrow_gap"), "options": {"velocity_constraint": "box", "accel_limit": "guaranteed"}}
+    res = pc.plan(req)
+    out = res.to_json()
+    m = pc.default_model().constants
+    lim = res.request.limits
+    # θ = (A n·S̈ + A_w φ̇ n⊥·Ṡ) / (D − E φ̇²), with |n·S̈| ≤ √2·accel, |n⊥·Ṡ| ≤ √2·speed
+    omega = res.diagnostics.max_yaw_rate_ratio * lim.yaw_rate
+    bound = (m.a_kg_m * np.sqrt(2) * lim.accel + m.a_wheel_kg_m * omega * np.sqrt(2) * lim.speed) / (
+        m.d_Nm_per_rad - m.e_kg_m2 * omega**2
+    )
+    assert max(abs(v) for v in out["samples"]["state"]["lean"]) <= bound
+    assert out["diagnostics"]["max_lean"] <= bound
+
+
+@pytest.mark.parametrize("mode", ["sdsos", "dsos"])
+def test_conservative_modes_are_certified_and_never_cheaper(mode):
+    req = request("narrow_gap")
+    box = pc.plan({**req, "options": {"velocity_constraint": "box"}})
+    res = pc.plan({**req, "options": {"velocity_constraint": mode}})
+    assert res.diagnostics.certified
+    v = _dense(res, 1)
+    assert np.abs(v[:, 0]).max() <= 1 + 1e-6
+    assert res.duration == pytest.approx(box.duration, rel=1e-9)  # same allocation
+
+    def crackle(r):
+        t = np.linspace(0, r.duration, 20001)
+        return float(np.sum(r.at_time(t, 5) ** 2) * (t[1] - t[0]))
+
+    # DD ⊂ SDD ⊂ PSD: a smaller certificate cone can only cost more crackle
+    assert crackle(res) >= crackle(box) * (1 - 1e-3)
+
+
+def test_replanning_from_the_plans_own_state_reproduces_the_remainder():
+    req = {**request("square_twice"), "options": {"velocity_constraint": "box"}}
+    first = pc.plan(req)
+    t_re = 1.0
+    k = int(np.searchsorted(first.waypoint_times, t_re))  # next waypoint after t_re
+    pos = first.at_time(t_re)
+    start = {name: first.at_time(t_re, i + 1).tolist() for i, name in enumerate(["velocity", "acceleration", "jerk", "snap"])}
+    wps = [{"x": float(pos[0]), "y": float(pos[1]), "yaw": float(pos[2])}] + req["waypoints"][k:]
+    remaining = np.diff(np.concatenate([[t_re], first.waypoint_times[k:]])).tolist()
+    second = pc.plan(
+        {"waypoints": wps, "limits": req["limits"], "start": start,
+         "options": {"velocity_constraint": "box", "durations": remaining}}
+    )
+    free = pc.plan({"waypoints": wps, "limits": req["limits"], "start": start, "options": {"velocity_constraint": "box"}})
+    assert second.diagnostics.certified and free.diagnostics.certified
+    assert free.duration + t_re == pytest.approx(first.duration, rel=0.05)
+    # it starts exactly where and how the robot is moving
+    for d in range(1, 5):
+        np.testing.assert_allclose(second.at_time(0.0, d), first.at_time(t_re, d), atol=1e-6 * 10**d)
+    # with the remaining segment times kept, it finishes the same route on the same path
+    assert second.duration + t_re == pytest.approx(first.duration, rel=1e-9)
+    # the path: every replanned point lies near the original remainder (and vice versa)
+    a_pts = first.at_time(np.linspace(t_re, first.duration, 4000))[:, :2]
+    b_pts = second.at_time(np.linspace(0, second.duration, 4000))[:, :2]
+    d_ab = np.sqrt(((b_pts[:, None, :] - a_pts[None, ::4, :]) ** 2).sum(-1)).min(axis=1)
+    d_ba = np.sqrt(((a_pts[:, None, :] - b_pts[None, ::4, :]) ** 2).sum(-1)).min(axis=1)
+    dev = max(d_ab.max(), d_ba.max())
+    print(f"\nreplan at {t_re} s: duration {second.duration + t_re:.3f} vs {first.duration:.3f} s, path deviation {dev:.3f} m")
+    assert dev < 0.08  # the fresh piece split of the first segment differs from the original
+
+
+def test_warm_start_reuses_the_allocation():
+    req = request("square_twice")
+    first = pc.plan(req)
+    nudged = {**req, "waypoints": [dict(w) for w in req["waypoints"]]}
+    nudged["waypoints"][3]["x"] += 0.01
+    cold = pc.plan(nudged)
+    warm = pc.plan(nudged, warm_start=first)
+    assert warm.duration == pytest.approx(cold.duration, rel=1e-6)
+    assert warm.diagnostics.allocation_iterations <= cold.diagnostics.allocation_iterations
+
+
+def test_yaw_rate_margin_and_refusal_near_the_singularity():
+    model = pc.default_model()
+    cap = model.max_yaw_rate_rad_s
+    sing = model.constants.singularity_yaw_rate_rad_s
+    assert 0.5 * sing < cap < sing
+    req = request("two_turns")
+    res = pc.plan(req)
+    peak = res.diagnostics.max_yaw_rate_ratio * req["limits"]["yaw_rate"]
+    assert res.diagnostics.yaw_rate_margin == pytest.approx(1 - peak / sing, rel=1e-9)
+    with pytest.raises(pc.RequestError) as err:
+        pc.plan({**req, "limits": {**req["limits"], "yaw_rate": cap * 1.01}})
+    assert err.value.errors[0].pointer == "/limits/yaw_rate"
