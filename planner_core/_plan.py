@@ -201,8 +201,8 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
     active_set = kind in (PieceConstraint.BOX, PieceConstraint.SDSOS, PieceConstraint.DSOS)
     sos: frozenset[int] | None = frozenset() if active_set else None
     T = prob.pieces.durations_s
-    for round_ in range(ACTIVE_SET_ROUNDS + 1):
-        if round_ == ACTIVE_SET_ROUNDS:
+    for round_ in range(ACTIVE_SET_ROUNDS + 2):
+        if round_ >= ACTIVE_SET_ROUNDS:
             sos = None  # give up on the active set: certify everything
         tb = time.perf_counter()
         b = ConicBuilder()
@@ -219,6 +219,9 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
         if sol.status == ConicStatus.TIME_LIMIT:
             raise DeadlineError(f"the SDP hit its time budget ({backend}: {sol.solver_status})")
         if sol.status != ConicStatus.OPTIMAL:
+            if sos is not None:  # an intermediate relaxation stalled: certify everything now
+                sos = None
+                continue
             raise SolverError(
                 f"the SDP solver did not reach an optimal solution ({backend}: {sol.solver_status})",
                 solver=backend,

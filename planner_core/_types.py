@@ -123,8 +123,10 @@ class BoundaryState:
 class PlanOptions:
     """How to plan."""
 
-    velocity_constraint: VelocityConstraint = VelocityConstraint.MONOTONE
-    """Velocity-constraint method; see :class:`VelocityConstraint`."""
+    velocity_constraint: VelocityConstraint = VelocityConstraint.BOX
+    """Velocity-constraint method; see :class:`VelocityConstraint`. The default, ``box``,
+    never costs more crackle than the paper's ``monotone`` (its feasible set contains
+    monotone's), needs no a-priori acceleration signs, and is the faster of the two."""
     sample_rate: float = 100.0
     """Rate of ``samples`` in the response, Hz."""
     durations: tuple[float, ...] | None = None

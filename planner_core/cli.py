@@ -39,6 +39,23 @@ def _fail(exc: PlanError) -> int:
     return _EXIT.get(exc.status, 4)
 
 
+def _with_overrides(data, args):
+    """The request with the command line's option overrides applied."""
+    over = {
+        "velocity_constraint": args.mode,
+        "speed_limit": args.speed_limit,
+        "accel_limit": args.accel_limit,
+        "sample_rate": args.sample_rate,
+    }
+    over = {k: v for k, v in over.items() if v is not None}
+    if not over or not isinstance(data, dict):
+        return data
+    req = data.get("request", data) if "waypoints" not in data else data
+    req = dict(req)
+    req["options"] = {**(req.get("options") or {}), **over}
+    return req
+
+
 def plan_main(argv: list[str] | None = None) -> int:
     from . import plan
 
@@ -47,6 +64,11 @@ def plan_main(argv: list[str] | None = None) -> int:
     ap.add_argument("--robot", action="store_true", help="print the robot's parameters (λ, singularity, limits) instead")
     ap.add_argument("--no-samples", action="store_true", help="omit samples (flat pieces and diagnostics only)")
     ap.add_argument("--indent", type=int, default=None, help="pretty-print with this indent")
+    ap.add_argument("--mode", choices=["monotone", "box", "sdsos", "dsos", "none"],
+                    help="override options.velocity_constraint")
+    ap.add_argument("--speed-limit", choices=["per_axis", "isotropic"], help="override options.speed_limit")
+    ap.add_argument("--accel-limit", choices=["allocation", "guaranteed"], help="override options.accel_limit")
+    ap.add_argument("--sample-rate", type=float, help="override options.sample_rate (Hz)")
     args = ap.parse_args(argv)
     if args.robot:
         from ._model import default_model
@@ -55,7 +77,7 @@ def plan_main(argv: list[str] | None = None) -> int:
         return 0
     if not args.request:
         ap.error("a request file is required (or --robot)")
-    data = _load(args.request)
+    data = _with_overrides(_load(args.request), args)
     try:
         result = plan(data)
         out = result.to_json(include_samples=not args.no_samples)

@@ -16,8 +16,14 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-MODES = ("monotone", "box", "none")
+MODES = ("box", "monotone", "sdsos", "dsos", "none")
 """Velocity-constraint modes offered in the GUI (``options.velocity_constraint``)."""
+
+OPTION_CHOICES = {
+    "speed_limit": ("per_axis", "isotropic"),
+    "accel_limit": ("allocation", "guaranteed"),
+}
+"""Other options the GUI sets, with their choices (the first is the default)."""
 
 LIMIT_NAMES = ("speed", "yaw_rate", "accel", "yaw_accel")
 """The four limits of the contract, in GUI order."""
@@ -49,7 +55,7 @@ class EditState:
     """The waypoint set, in order. The first one's yaw is always fixed."""
     limits: tuple[tuple[str, float], ...]
     """(name, value) for speed (m/s), yaw_rate (rad/s), accel (m/s²), yaw_accel (rad/s²)."""
-    mode: str = "monotone"
+    mode: str = "box"
     """The velocity-constraint mode, one of :data:`MODES`."""
     extra_options: tuple[tuple[str, Any], ...] = ()
     """Other ``options`` of an imported request, passed through unchanged (JSON values)."""
@@ -122,9 +128,9 @@ class EditState:
         oraw = data.get("options") or {}
         if not isinstance(oraw, Mapping):
             raise ValueError("/options: must be an object")
-        mode = oraw.get("velocity_constraint", "monotone")
+        mode = oraw.get("velocity_constraint", "box")
         if mode not in MODES:
-            mode = str(mode) if isinstance(mode, str) else "monotone"
+            mode = str(mode) if isinstance(mode, str) else "box"
         extra = tuple(
             sorted(
                 (k, v) for k, v in oraw.items() if k not in ("velocity_constraint", "sample_rate")
@@ -134,6 +140,15 @@ class EditState:
 
     def replace(self, **kw: Any) -> EditState:
         return dataclasses.replace(self, **kw)
+
+    def option(self, name: str, default: Any = None) -> Any:
+        """A pass-through option's value (e.g. ``speed_limit``)."""
+        return dict(self.extra_options).get(name, default)
+
+    def with_option(self, name: str, value: Any) -> EditState:
+        opts = dict(self.extra_options)
+        opts[name] = value
+        return self.replace(extra_options=tuple(sorted(opts.items())))
 
 
 DEFAULT_LIMITS = {"speed": 1.0, "yaw_rate": 6.0, "accel": 1.1, "yaw_accel": 5.4}

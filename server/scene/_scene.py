@@ -39,6 +39,7 @@ from ._edits import (
     DEFAULT_LIMITS,
     LIMIT_NAMES,
     MODES,
+    OPTION_CHOICES,
     EditHistory,
     EditState,
     EditWaypoint,
@@ -71,7 +72,7 @@ NARROW_GAP = EditState(
         EditWaypoint(2.0, 0.0, math.pi),
     ),
     limits=tuple((k, DEFAULT_LIMITS[k]) for k in LIMIT_NAMES),
-    mode="monotone",
+    mode="box",
 )
 """The scene's starting work when there is no autosave: the paper's narrow gap (§7)."""
 
@@ -411,8 +412,16 @@ class PlannerScene:
             lim[name] = float(value)
             return self._commit(st.replace(limits=tuple((k, lim[k]) for k in LIMIT_NAMES)))
 
+    def set_option(self, name: str, value: str) -> bool:
+        """Set ``options.speed_limit`` (per_axis / isotropic) or ``options.accel_limit``
+        (allocation / guaranteed) and replan."""
+        if value not in OPTION_CHOICES.get(name, ()):
+            return False
+        with self._lock:
+            return self._commit(self._history.current.with_option(name, value))
+
     def set_mode(self, mode: str) -> bool:
-        """Set the velocity-constraint mode (monotone / box / none) and replan."""
+        """Set the velocity-constraint mode (box / monotone / sdsos / dsos / none) and replan."""
         if mode not in MODES:
             return False
         with self._lock:
@@ -965,7 +974,14 @@ class PlannerScene:
             self._ghost_md = g.add_markdown("")
 
         with g.add_folder("Plan"):
-            self._mode_dropdown = g.add_dropdown("Constraint", MODES, initial_value="monotone")
+            self._mode_dropdown = g.add_dropdown("Constraint", MODES, initial_value="box")
+            self._option_dropdowns = {
+                name: g.add_dropdown(label, OPTION_CHOICES[name], initial_value=OPTION_CHOICES[name][0], hint=hint)
+                for name, label, hint in (
+                    ("speed_limit", "Speed limit", "per_axis: |Ṡ1|, |Ṡ2| ≤ speed (the paper); isotropic: ‖(Ṡ1, Ṡ2)‖ ≤ speed"),
+                    ("accel_limit", "Accel limit", "allocation: a time-allocation knob (the paper); guaranteed: |S̈| ≤ accel certified"),
+                )
+            }
             self._replan_button = g.add_button("Replan", icon=viser.Icon.REFRESH)
             self._limit_sliders: dict[str, Any] = {}
             for name in LIMIT_NAMES:
@@ -1137,6 +1153,15 @@ class PlannerScene:
             if not self._is_programmatic():
                 self.set_mode(str(self._mode_dropdown.value))
 
+        for name, handle in self._option_dropdowns.items():
+            def _wire(name: str = name, handle: Any = handle) -> None:
+                @handle.on_update
+                def _(_: Any) -> None:
+                    if not self._is_programmatic():
+                        self.set_option(name, str(handle.value))
+
+            _wire()
+
         @self._replan_button.on_click
         def _(_: Any) -> None:
             self.replan()
@@ -1213,6 +1238,10 @@ class PlannerScene:
                         self._yaw_number.value = deg
             if self._mode_dropdown.value != st.mode and st.mode in MODES:
                 self._mode_dropdown.value = st.mode
+            for name, handle in self._option_dropdowns.items():
+                want = st.option(name, OPTION_CHOICES[name][0])
+                if handle.value != want and want in OPTION_CHOICES[name]:
+                    handle.value = want
             for name, v in st.limits:
                 h = self._limit_sliders[name]
                 if abs(float(h.value) - v) > 1e-12:
