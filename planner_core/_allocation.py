@@ -119,7 +119,7 @@ def _solver(n_seg: int, coupled_xy: bool):
         "ipopt.print_level": 0,
         "print_time": False,
         "ipopt.sb": "yes",
-        "ipopt.tol": 1e-9,
+        "ipopt.tol": 1e-7,
         "ipopt.acceptable_tol": 1e-6,
         "ipopt.max_iter": 500,
         "ipopt.mu_strategy": "monotone",

@@ -143,7 +143,76 @@ def unconstrained_qp_timing(n_wp=11, repeats=200, seed=3):
     return statistics.median(ts), q(ts, 95)
 
 
-def markdown(sc_rows, rnd_rows, qp):
+def crackle(res) -> float:
+    """Σ over axes of ∫ (d⁵S/dt⁵)² dt, by Gauss–Legendre on every piece (exact for these degrees)."""
+    x, w = np.polynomial.legendre.leggauss(8)
+    total = 0.0
+    for ax in res.trajectory.axes:
+        c5 = ax.derivative_coeffs(5)
+        for i in range(ax.n_pieces):
+            T = ax.breaks[i + 1] - ax.breaks[i]
+            t = 0.5 * T * (x + 1)
+            total += 0.5 * T * float(np.sum(w * np.polynomial.polynomial.polyval(t, c5[i]) ** 2))
+    return total
+
+
+def options_table(n_sets, seed, n_wp=11):
+    """Each option against box on the same random 11-waypoint sets: time, duration, crackle."""
+    variants = [
+        ("box", {"velocity_constraint": "box"}),
+        ("monotone", {"velocity_constraint": "monotone"}),
+        ("sdsos", {"velocity_constraint": "sdsos"}),
+        ("dsos", {"velocity_constraint": "dsos"}),
+        ("isotropic (K=8)", {"velocity_constraint": "box", "speed_limit": "isotropic"}),
+        ("accel guaranteed", {"velocity_constraint": "box", "accel_limit": "guaranteed"}),
+    ]
+    rng = np.random.default_rng(seed)
+    reqs = [random_request(rng, n_wp) for _ in range(n_sets)]
+    base = {}
+    rows = []
+    for name, opts in variants:
+        times, dur, crk, fails, norms, accs = [], [], [], 0, [], []
+        for i, r in enumerate(reqs):
+            req = {**r, "options": opts}
+            try:
+                t0 = time.perf_counter()
+                res = pc.plan(req)
+                times.append((time.perf_counter() - t0) * 1e3)
+            except pc.PlanError:
+                fails += 1
+                continue
+            c = crackle(res)
+            if name == "box":
+                base[i] = (res.duration, c)
+            if i in base:
+                dur.append(res.duration / base[i][0])
+                crk.append(c / base[i][1] if base[i][1] > 0 else 1.0)
+            norms.append(res.diagnostics.max_speed_norm)
+            accs.append(max(res.diagnostics.peak_accel[:2]))
+        rows.append({"variant": name, "median_ms": q(times, 50), "p95_ms": q(times, 95), "duration_vs_box": q(dur, 50),
+                     "crackle_vs_box": q(crk, 50), "max_speed_norm": max(norms) if norms else float("nan"),
+                     "max_peak_accel": max(accs) if accs else float("nan"), "failures": fails})
+        print(f"  {name:18s} {rows[-1]['median_ms']:7.1f} ms  duration/box {rows[-1]['duration_vs_box']:.3f}  "
+              f"crackle/box {rows[-1]['crackle_vs_box']:.3f}  failures {fails}", flush=True)
+    # warm vs cold replanning: the same sets with one waypoint moved by 1 cm
+    cold_t, warm_t = [], []
+    for r in reqs:
+        first = pc.plan({**r, "options": {"velocity_constraint": "box"}})
+        moved = {**r, "waypoints": [dict(w) for w in r["waypoints"]], "options": {"velocity_constraint": "box"}}
+        moved["waypoints"][n_wp // 2]["x"] += 0.01
+        t0 = time.perf_counter()
+        pc.plan(moved)
+        cold_t.append((time.perf_counter() - t0) * 1e3)
+        t0 = time.perf_counter()
+        pc.plan(moved, warm_start=first)
+        warm_t.append((time.perf_counter() - t0) * 1e3)
+    rows.append({"variant": "replan, 1 cm moved: cold", "median_ms": q(cold_t, 50), "p95_ms": q(cold_t, 95)})
+    rows.append({"variant": "replan, 1 cm moved: warm", "median_ms": q(warm_t, 50), "p95_ms": q(warm_t, 95)})
+    print(f"  replan cold {q(cold_t, 50):.1f} ms, warm {q(warm_t, 50):.1f} ms", flush=True)
+    return rows
+
+
+def markdown(sc_rows, rnd_rows, qp, opt_rows=()):
     out = []
     out.append(f"Machine: {platform.processor() or platform.machine()}, {platform.python_version()}, "
                f"numpy {np.__version__}. Times in ms; warm = median of repeated in-process calls.\n")
@@ -167,6 +236,16 @@ def markdown(sc_rows, rnd_rows, qp):
             f"{r['median_certification']:.1f} | {r['duration_vs_baseline']:.3f} |"
         )
     out.append(f"\nUnconstrained closed-form QP, 11 waypoints, fixed durations: median {qp[0]:.3f} ms (p95 {qp[1]:.3f} ms).\n")
+    if opt_rows:
+        out.append("### Options on random 11-waypoint sets (against box on the same sets)\n")
+        out.append("| variant | median ms | p95 ms | duration / box | crackle / box | max ‖v‖ m/s | max peak accel m/s² | failures |")
+        out.append("|---|---|---|---|---|---|---|---|")
+        for r in opt_rows:
+            out.append(
+                f"| {r['variant']} | {r['median_ms']:.1f} | {r['p95_ms']:.1f} | {r.get('duration_vs_box', float('nan')):.3f} | "
+                f"{r.get('crackle_vs_box', float('nan')):.3f} | {r.get('max_speed_norm', float('nan')):.3f} | "
+                f"{r.get('max_peak_accel', float('nan')):.3f} | {r.get('failures', '')} |"
+            )
     return "\n".join(out)
 
 
@@ -199,6 +278,7 @@ def main(argv=None):
     ap.add_argument("--modes", default="monotone,box,none")
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--seed", type=int, default=2019)
+    ap.add_argument("--no-options", action="store_true", help="skip the options table")
     ap.add_argument("--write", action="store_true", help="write docs/benchmarks.md and docs/bench_waypoints.png")
     args = ap.parse_args(argv)
     modes = args.modes.split(",")
@@ -210,7 +290,9 @@ def main(argv=None):
     print("random sets …", flush=True)
     rnd = random_table(modes, args.n, counts, args.seed)
     qp = unconstrained_qp_timing()
-    md = markdown(sc, rnd, qp)
+    print("options …", flush=True)
+    opt = options_table(max(5, args.n // 2), args.seed + 100) if not args.no_options else []
+    md = markdown(sc, rnd, qp, opt)
     print()
     print(md)
     if args.write:
