@@ -393,15 +393,21 @@ def reweighted(prep: AxisPrep, weight: float, norm: float) -> AxisPrep:
     return dataclasses.replace(prep, R=_factor(prep.P * weight, norm))
 
 
+RIDGE = 1e-7
+"""Absolute ridge on the normalised cost (whose optimum is O(1) in O(1) unknowns): it
+perturbs the optimal cost by ~1e-5 relative and keeps directions the crackle cannot see
+(e.g. a free yaw between cruise cubics) from leaving the solver a flat objective."""
+
+
 def _factor(P: np.ndarray, norm: float) -> np.ndarray:
-    """Upper-triangular R with RᵀR = P / norm (+ a 1e-12 relative ridge), band kept exact."""
+    """Upper-triangular R with RᵀR = P / norm + RIDGE·I, band kept exact."""
     nv = P.shape[0]
     d = np.diag(P)
     if norm <= 1e-12 * max(float(d.max(initial=0.0)), 1e-300):
         norm = max(float(d.max(initial=0.0)), 1e-300)  # a stationary axis: any O(1) scale will do
     Pr = P / norm
     lam = max(float(np.max(np.diag(Pr))) if nv else 1.0, 1e-300)
-    R = np.linalg.cholesky(Pr + 1e-12 * lam * np.eye(nv)).T
+    R = np.linalg.cholesky(Pr + (RIDGE + 1e-12 * lam) * np.eye(nv)).T
     R[np.abs(R) < 1e-14 * np.sqrt(lam)] = 0.0
     return R
 

@@ -68,11 +68,20 @@ def _check_plan(req: dict, res: pc.PlanResult, order: int = 4):
     assert np.all(np.isfinite(s.derivatives))
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
-@given(req=requests(), mode=st.sampled_from(["monotone", "box"]))
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
+@given(req=requests(), mode=st.sampled_from(["monotone", "box", "sdsos", "dsos"]))
 def test_constrained_plans_are_certified_and_meet_the_waypoints(req, mode):
     req = {**req, "options": {"velocity_constraint": mode}}
-    res = pc.plan(req)
+    if mode in ("sdsos", "dsos"):
+        # conservative cones may find no certificate where box does: that must be a typed
+        # outcome, and any plan they do return must be exactly certified
+        try:
+            res = pc.plan(req)
+        except (pc.InfeasibleError, pc.SolverError) as exc:
+            assert exc.detail and exc.status in (pc.PlanStatus.INFEASIBLE, pc.PlanStatus.SOLVER_FAILED)
+            return
+    else:
+        res = pc.plan(req)
     d = res.diagnostics
     assert d.certified
     assert d.max_speed_ratio <= 1 + 1e-6 and d.max_yaw_rate_ratio <= 1 + 1e-6
