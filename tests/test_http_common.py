@@ -17,9 +17,7 @@ import threading
 import time
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-SCENARIOS = pathlib.Path(os.environ.get("CMD_PLANNER_SCENARIOS", REPO.parent / "shared" / "scenarios"))
-if not SCENARIOS.is_dir():
-    SCENARIOS = pathlib.Path("/work/shared/scenarios")
+from tests._scenarios import SCENARIOS  # noqa: E402  (../shared/scenarios, or the vendored copy)
 
 NARROW_GAP = {
     "waypoints": [

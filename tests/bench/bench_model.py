@@ -19,6 +19,8 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 SCENARIOS = ROOT.parent / "shared" / "scenarios"
+if not SCENARIOS.is_dir():
+    SCENARIOS = ROOT / "tests" / "scenarios"
 
 
 def best_of(fn, repeat: int = 30) -> float:

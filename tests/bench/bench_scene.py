@@ -35,7 +35,7 @@ from server.scene import EditState, start_scene  # noqa: E402
 
 SCENARIOS = HERE.parents[3] / "shared" / "scenarios"
 if not SCENARIOS.exists():
-    SCENARIOS = pathlib.Path("/work/shared/scenarios")
+    SCENARIOS = HERE.parents[1] / "scenarios"
 
 
 def narrow_gap() -> EditState:

@@ -31,6 +31,8 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 SCENARIOS = ROOT.parent / "shared" / "scenarios"
+if not SCENARIOS.is_dir():
+    SCENARIOS = ROOT / "tests" / "scenarios"
 PAPER = {  # NOTES.md §6-7
     "narrow_gap": {"title": "Narrow gap (fig. 7)", "duration": 2.9, "solve_ms": 190.0,
                    "rms": None},
