@@ -169,6 +169,10 @@ def _is_stationary(prob: AxisProblem) -> bool:
 ACTIVE_SET_ROUNDS = 6
 """Rounds of the active-set certificate strategy before certifying every piece at once."""
 
+ACTIVE_SET_PRIOR = 0.9
+"""Pieces whose velocity-unconstrained optimum peaks above this fraction of the limit are
+certified from the first round."""
+
 ACTIVE_SET_NEAR = 0.98
 """A piece whose exact peak reaches this fraction of its limit gets a certificate next round."""
 
@@ -199,8 +203,16 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
         av = build_axis(b, prob, kind, t_ref, prep=prep)
         return extract_axis(None, av, prob.pieces), "closed_form", 0, build_ms, 0.0
     active_set = kind in (PieceConstraint.BOX, PieceConstraint.SDSOS, PieceConstraint.DSOS)
-    sos: frozenset[int] | None = frozenset() if active_set else None
     T = prob.pieces.durations_s
+    sos: frozenset[int] | None = None
+    if active_set:
+        # first guess of the active set: where the equality-constrained optimum (the plan
+        # without velocity limits) comes near or over the limit
+        b0 = ConicBuilder()
+        av0 = build_axis(b0, prob, PieceConstraint.NONE, t_ref, prep=prep)
+        c_unc = extract_axis(None, av0, prob.pieces)
+        peaks0 = batch_abs_max(c_unc[:, 1:] * np.arange(1, 10), T) / prob.v_max
+        sos = frozenset(np.nonzero(peaks0 > ACTIVE_SET_PRIOR)[0].tolist())
     for round_ in range(ACTIVE_SET_ROUNDS + 2):
         if round_ >= ACTIVE_SET_ROUNDS:
             sos = None  # give up on the active set: certify everything

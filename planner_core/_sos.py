@@ -473,26 +473,28 @@ def build_axis(
 
 
 def _equality_optimum(P: np.ndarray, E: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, float]:
-    """argmin vᵀPv s.t. Ev = e, through a null-space basis (robust to a singular P)."""
+    """argmin vᵀPv s.t. Ev = e: one dense KKT solve (a 1e-12 relative ridge makes directions
+    the crackle cannot see well defined), with iterative refinement; least squares if the
+    equalities are dependent."""
+    nv, m = P.shape[0], E.shape[0]
+    ridge = 1e-12 * max(float(np.max(np.diag(P), initial=0.0)), 1e-300)
+    K = np.zeros((nv + m, nv + m))
+    K[:nv, :nv] = P + ridge * np.eye(nv)
+    K[:nv, nv:] = E.T
+    K[nv:, :nv] = E
+    rhs = np.concatenate([np.zeros(nv), e])
     import scipy.linalg as sla
 
-    nv = P.shape[0]
-    if E.shape[0]:
-        U, sv, Vt = np.linalg.svd(E, full_matrices=True)
-        rank = int(np.sum(sv > 1e-12 * max(1.0, sv.max())))
-        N = Vt[rank:].T
-        v_p = Vt[:rank].T @ ((U[:, :rank].T @ e) / sv[:rank])
-    else:
-        N = np.eye(nv)
-        v_p = np.zeros(nv)
-    if N.shape[1] == 0:
-        return v_p, float(v_p @ P @ v_p)
-    H = N.T @ P @ N
-    H = 0.5 * (H + H.T)
-    lam, V = sla.eigh(H)
-    lam_c = np.maximum(lam, WHITEN_FLOOR * max(float(lam.max()), 1e-300))
-    z = -V @ ((V.T @ (N.T @ (P @ v_p))) / lam_c)
-    v = v_p + N @ z
+    try:
+        lu = sla.lu_factor(K, check_finite=False)
+        sol = sla.lu_solve(lu, rhs, check_finite=False)
+        for _ in range(2):
+            sol = sol + sla.lu_solve(lu, rhs - K @ sol, check_finite=False)
+        if not np.all(np.isfinite(sol)):
+            raise np.linalg.LinAlgError
+    except (np.linalg.LinAlgError, ValueError):
+        sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
+    v = sol[:nv]
     return v, float(v @ P @ v)
 
 

@@ -130,15 +130,16 @@ def random_table(modes, n_sets, counts, seed):
 
 
 def unconstrained_qp_timing(n_wp=11, repeats=200, seed=3):
-    """The closed-form QP alone (fixed durations), the paper's §III solve."""
-    from planner_core._plan import _plan_unconstrained
+    """The closed-form QP alone (paper §III): three axes, fixed durations, no certification."""
+    from planner_core._unconstrained import closed_form_axes
 
     rng = np.random.default_rng(seed)
-    req = pc.PlanRequest.from_dict({**random_request(rng, n_wp), "options": {"velocity_constraint": "none", "durations": [1.0] * (n_wp - 1)}})
+    req = pc.PlanRequest.from_dict({**random_request(rng, n_wp), "options": {"velocity_constraint": "none"}})
+    T = np.ones(n_wp - 1)
     ts = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        _plan_unconstrained(req, t0, 8.9)
+        closed_form_axes(req, T)
         ts.append((time.perf_counter() - t0) * 1e3)
     return statistics.median(ts), q(ts, 95)
 
@@ -235,7 +236,7 @@ def markdown(sc_rows, rnd_rows, qp, opt_rows=()):
             f"{r['median_time_allocation']:.1f} | {r['median_sdp_build']:.1f} | {r['median_sdp_solve']:.1f} | "
             f"{r['median_certification']:.1f} | {r['duration_vs_baseline']:.3f} |"
         )
-    out.append(f"\nUnconstrained closed-form QP, 11 waypoints, fixed durations: median {qp[0]:.3f} ms (p95 {qp[1]:.3f} ms).\n")
+    out.append(f"\nUnconstrained closed-form QP alone (three axes, 11 waypoints, fixed durations): median {qp[0]:.3f} ms (p95 {qp[1]:.3f} ms).\n")
     if opt_rows:
         out.append("### Options on random 11-waypoint sets (against box on the same sets)\n")
         out.append("| variant | median ms | p95 ms | duration / box | crackle / box | max ‖v‖ m/s | max peak accel m/s² | failures |")
