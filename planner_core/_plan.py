@@ -54,6 +54,11 @@ def plan(request: PlanRequest | Mapping, *, warm_start: PlanResult | None = None
             f"limit {yaw_cap:.3g} rad/s (flatness singularity at {singular:.3g} rad/s)",
             [FieldError("/limits/yaw_rate", f"must be below {yaw_cap:.4g} rad/s")],
         )
+    if req.start_state is not None:
+        from ._model import default_model
+        from ._replan import resolve_start_state
+
+        req = resolve_start_state(req, default_model().constants)
     deadline = None if req.options.timeout_ms is None else t_start + req.options.timeout_ms / 1e3
     if req.options.velocity_constraint == VelocityConstraint.NONE:
         result = _plan_unconstrained(req, t_start, singular)

@@ -120,6 +120,30 @@ class BoundaryState:
 
 
 @dataclasses.dataclass(frozen=True)
+class RobotState:
+    """The robot's measured state, to replan from its current motion (``start.state``)."""
+
+    x: float
+    """Base position, world frame, m."""
+    y: float
+    """Base position, world frame, m."""
+    yaw: float
+    """Yaw φ, rad (unwrapped)."""
+    lean: float
+    """Lean θp about the wheel axis y_b, rad; positive tips the body toward +x_b."""
+    vx: float = 0.0
+    """Base velocity, world frame, m/s."""
+    vy: float = 0.0
+    """Base velocity, world frame, m/s."""
+    yaw_rate: float = 0.0
+    """φ̇, rad/s."""
+    lean_rate: float = 0.0
+    """θ̇p, rad/s."""
+
+    FIELDS = ("x", "y", "yaw", "lean", "vx", "vy", "yaw_rate", "lean_rate")
+
+
+@dataclasses.dataclass(frozen=True)
 class PlanOptions:
     """How to plan."""
 
@@ -165,6 +189,9 @@ class PlanRequest:
     """Flat-output derivatives at the end; default rest."""
     options: PlanOptions = PlanOptions()
     """How to plan."""
+    start_state: RobotState | None = None
+    """The robot's measured state (``start.state``): replaces the first waypoint and the
+    start derivatives through the inverse flat map (see :mod:`planner_core._replan`)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "waypoints", tuple(self.waypoints))
@@ -354,7 +381,25 @@ def _parse_request(data: Any) -> PlanRequest:
             if all(v is not None for v in vals.values()):
                 limits = Limits(**vals)
 
-    start = _parse_boundary(c, data.get("start"), "/start")
+    start_state = None
+    sraw = data.get("start")
+    if isinstance(sraw, Mapping) and "state" in sraw:
+        st = sraw.get("state")
+        others = [k for k in sraw if k != "state"]
+        if others:
+            c.add(f"/start/{others[0]}", "cannot be combined with /start/state")
+        if not isinstance(st, Mapping):
+            c.add("/start/state", "must be an object {x, y, yaw, lean, vx, vy, yaw_rate, lean_rate}")
+        else:
+            c.unknown(st, set(RobotState.FIELDS), "/start/state")
+            vals = {
+                k: c.number(st, k, "/start/state", **({} if k in ("x", "y", "yaw", "lean") else {"default": 0.0}))
+                for k in RobotState.FIELDS
+            }
+            if all(v is not None for v in vals.values()):
+                start_state = RobotState(**vals)
+        sraw = None
+    start = _parse_boundary(c, sraw, "/start")
     end = _parse_boundary(c, data.get("end"), "/end")
 
     # options
@@ -406,7 +451,7 @@ def _parse_request(data: Any) -> PlanRequest:
             options = PlanOptions(**kw)
     if c.errors:
         raise RequestError(_summary(c.errors), c.errors)
-    return PlanRequest(tuple(wps), limits, start, end, options)
+    return PlanRequest(tuple(wps), limits, start, end, options, start_state)
 
 
 def c_fields(c: _Collector, prefix: str) -> set[str]:

@@ -157,3 +157,37 @@ def test_yaw_rate_margin_and_refusal_near_the_singularity():
     with pytest.raises(pc.RequestError) as err:
         pc.plan({**req, "limits": {**req["limits"], "yaw_rate": cap * 1.01}})
     assert err.value.errors[0].pointer == "/limits/yaw_rate"
+
+
+def test_replanning_from_a_measured_robot_state():
+    first = pc.plan(request("narrow_gap"))
+    t = np.array([0.9])
+    ms = pc.default_model().evaluate(first.trajectory.derivatives(t, 5))
+    state = {
+        "x": float(ms.x_m[0]), "y": float(ms.y_m[0]), "yaw": float(ms.yaw_rad[0]), "lean": float(ms.lean_rad[0]),
+        "vx": float(ms.vx_m_s[0]), "vy": float(ms.vy_m_s[0]),
+        "yaw_rate": float(ms.yaw_rate_rad_s[0]), "lean_rate": float(ms.lean_rate_rad_s[0]),
+    }
+    req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, *request("narrow_gap")["waypoints"][2:]],
+           "limits": request("narrow_gap")["limits"], "start": {"state": state}}
+    res = pc.plan(req)
+    assert res.diagnostics.certified
+    # the new plan starts at the flat output and velocity the robot is at (the flat map's inverse)
+    np.testing.assert_allclose(res.at_time(0.0), first.at_time(0.9), atol=1e-9)
+    np.testing.assert_allclose(res.at_time(0.0, 1), first.at_time(0.9, 1), atol=1e-9)
+    # along the lean direction the acceleration agrees too (the lean fixes it) …
+    phi = state["yaw"]
+    n = np.array([np.cos(phi), np.sin(phi)])
+    assert res.at_time(0.0, 2)[:2] @ n == pytest.approx(first.at_time(0.9, 2)[:2] @ n, abs=1e-6)
+    # … so the new plan starts at the measured lean and lean rate (through the forward map)
+    st0 = res.to_json()["samples"]["state"]
+    assert st0["lean"][0] == pytest.approx(state["lean"], abs=1e-6)
+    assert st0["lean_rate"][0] == pytest.approx(state["lean_rate"], abs=1e-6)
+
+
+def test_start_state_cannot_be_mixed_with_derivatives():
+    req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 1, "y": 0}],
+           "start": {"state": {"x": 0, "y": 0, "yaw": 0, "lean": 0}, "velocity": [0, 0, 0]}}
+    with pytest.raises(pc.RequestError) as err:
+        pc.plan(req)
+    assert err.value.errors[0].pointer == "/start/velocity"
