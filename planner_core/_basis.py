@@ -98,7 +98,7 @@ class BernsteinBasis(Basis):
         return poly(tau)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _bernstein_monomial(n: int) -> np.ndarray:
     out = np.zeros((n + 1, n + 1))
     for i in range(n + 1):
@@ -115,7 +115,7 @@ BASES: dict[str, type[Basis]] = {
 """Every basis by name; tests run over all of them."""
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def gram_to_monomial(basis_name: str, size: int) -> tuple[np.ndarray, np.ndarray]:
     """Linear map from a symmetric Gram matrix's upper triangle to monomial coefficients.
 
@@ -135,7 +135,7 @@ def gram_to_monomial(basis_name: str, size: int) -> tuple[np.ndarray, np.ndarray
     return Mg, (rows, cols)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def triu_colmajor(n: int) -> tuple[np.ndarray, np.ndarray]:
     """Row and column indices of an n×n upper triangle, column by column."""
     rows, cols = [], []

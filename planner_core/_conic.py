@@ -307,7 +307,7 @@ class CvxpyBackend(ConicBackend):
         iters = 0
         try:
             iters = int(prob.solver_stats.num_iters or 0)
-        except Exception:  # noqa: BLE001 - stats are optional
+        except Exception:
             iters = 0
         return ConicSolution(status, name, xv, iters, ms)
 

@@ -75,7 +75,7 @@ class FlatModelConstants:
     """A_w = A − A': the wheels' spin-inertia part of A (kg m)."""
     b_kg_m2: float
     """B: coefficient of θ̈p (kg m²)."""
-    d_Nm_per_rad: float  # noqa: N815 (unit in the name)
+    d_Nm_per_rad: float
     """D: gravity stiffness of the lean, ≈ m_body g l (N m / rad)."""
     k_kg_m2: float
     """K: centrifugal stiffness, the coefficient of −φ̇² θp (kg m² = N m s² / rad)."""
@@ -123,7 +123,7 @@ class ReducedDynamics:
     """(4,) w with wᵀH = 0, scaled so that its lean component is 1 (so wᵀ(…) is N m)."""
     wheel_rate_map: np.ndarray
     """(4, 4): wheel joint rates (rad/s, wheel order) = wheel_rate_map @ ζ̇_b."""
-    friction_Nm_s_per_rad: np.ndarray  # noqa: N815 (unit in the name)
+    friction_Nm_s_per_rad: np.ndarray
     """(4,) viscous friction of each motor on its rate relative to the body."""
     gravity_on: bool = True
     """Whether :meth:`bias` includes gravity by default (False only for checks)."""
@@ -267,20 +267,20 @@ class ModelSamples:
     accel_body: np.ndarray
     """(N, 4) ζ̈_b = [v̇_xb (m/s²), v̇_yb (m/s²), φ̈, θ̈p (rad/s²)], derivatives of the
     body-frame components."""
-    torque_Nm: np.ndarray  # noqa: N815 (unit in the name)
+    torque_Nm: np.ndarray
     """(N, 4) wheel motor torques τ = H⁺(M_ζ ζ̈ + h_ζ), in the documented wheel order (N m)."""
     wheel_rate_rad_s: np.ndarray
     """(N, 4) wheel joint rates ψ̇ (relative to the axle link), wheel order (rad/s)."""
-    residual_Nm: np.ndarray  # noqa: N815 (unit in the name)
+    residual_Nm: np.ndarray
     """(N,) unactuated residual wᵀ(M_ζ ζ̈ + h_ζ): the torque about the lean axis the
     flat map leaves unbalanced (N m, signed)."""
     residual_rel: np.ndarray
     """(N,) |residual_Nm| / residual_scale_Nm (dimensionless)."""
-    residual_scale_Nm: float  # noqa: N815 (unit in the name)
+    residual_scale_Nm: float
     """The generalised-force scale: the largest Σ_j |w_j (M_ζ ζ̈ + h_ζ)_j| along the
     trajectory, i.e. the size of the torques the internal equation balances (N m);
     at least 1e-6 × D × 1 rad."""
-    torque_limit_Nm: np.ndarray  # noqa: N815 (unit in the name)
+    torque_limit_Nm: np.ndarray
     """(4,) motor torque limits, wheel order (N m)."""
     singularity_yaw_rate_rad_s: float
     """The model's flatness singularity sqrt(D/E) (rad/s)."""

@@ -65,9 +65,9 @@ class WheelSpec:
     """s_i = ±1: roller handedness in ψ̇_i = (v_xb − l_i φ̇ + s_i v_yb cot γ)/r."""
     axis_sign: int
     """+1 if the joint axis is +y_b, −1 if −y_b (then a positive rate rolls backward)."""
-    torque_limit_Nm: float  # noqa: N815 (unit in the name)
+    torque_limit_Nm: float
     """Motor torque limit, URDF ``<limit effort>`` (N m)."""
-    friction_Nm_s_per_rad: float  # noqa: N815 (unit in the name)
+    friction_Nm_s_per_rad: float
     """Viscous friction on the motor rate relative to the body, URDF damping (N m s/rad)."""
 
 
@@ -231,7 +231,7 @@ class RobotModel:
         return tuple(w.joint_name for w in self.wheels)
 
     @property
-    def torque_limit_Nm(self) -> np.ndarray:  # noqa: N802
+    def torque_limit_Nm(self) -> np.ndarray:
         """(4,) motor torque limits in wheel order (N m)."""
         return np.array([w.torque_limit_Nm for w in self.wheels])
 

@@ -143,7 +143,7 @@ class Trajectory:
         return [ax.extrema(1) for ax in self.axes]
 
     def sample_times(self, rate: float) -> np.ndarray:
-        n = max(2, int(math.floor(self.duration * rate + 1e-9)) + 1)
+        n = max(2, math.floor(self.duration * rate + 1e-9) + 1)
         t = np.arange(n) / rate
         if t[-1] < self.duration - 1e-9:
             t = np.append(t, self.duration)
@@ -165,7 +165,7 @@ def batch_abs_max(coeffs: np.ndarray, T: np.ndarray) -> np.ndarray:
     """
     coeffs = np.atleast_2d(np.asarray(coeffs, float))
     T = np.asarray(T, float)
-    K, n = coeffs.shape
+    _, n = coeffs.shape
     ends = np.maximum(np.abs(coeffs[:, 0]), np.abs(np.polynomial.polynomial.polyval(T, coeffs.T, tensor=False)))
     best = ends.copy()
     dc = coeffs[:, 1:] * np.arange(1, n)
@@ -192,7 +192,7 @@ def batch_abs_max(coeffs: np.ndarray, T: np.ndarray) -> np.ndarray:
 def taylor_shift(coeffs: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Coefficients of p(t + s) for a batch (K, n) of polynomials and shifts (K,)."""
     coeffs = np.atleast_2d(coeffs)
-    K, n = coeffs.shape
+    _, n = coeffs.shape
     out = np.zeros_like(coeffs)
     binom = np.array([[math.comb(k, j) for k in range(n)] for j in range(n)], float)
     for j in range(n):

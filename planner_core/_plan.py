@@ -10,10 +10,25 @@ import numpy as np
 
 from ._allocation import Allocation, allocate
 from ._conic import BACKENDS, ConicBuilder, ConicStatus
-from ._errors import DeadlineError, FieldError, InfeasibleError, PlanError, RequestError, SolverError
+from ._errors import (
+    DeadlineError,
+    FieldError,
+    InfeasibleError,
+    PlanError,
+    RequestError,
+    SolverError,
+)
 from ._piecewise import PiecewisePolynomial, Trajectory, batch_abs_max, max_planar_norm
 from ._result import CERTIFY_TOL, Diagnostics, PlanResult
-from ._sos import AxisPieces, AxisProblem, PieceConstraint, build_axis, extract_axis, prepare_axis, reweighted
+from ._sos import (
+    AxisPieces,
+    AxisProblem,
+    PieceConstraint,
+    build_axis,
+    extract_axis,
+    prepare_axis,
+    reweighted,
+)
 from ._types import AXES, AccelLimit, PlanRequest, SpeedLimit, VelocityConstraint
 
 FALLBACK_SINGULARITY_RAD_S = 8.78
@@ -136,7 +151,7 @@ def _axis_pieces(alloc: Allocation, a: int, stretch: float, a_max: float) -> Axi
                     pieces[other][2] = 0
                     pieces[k][0] = 0.0
         kept = [p for p in pieces if p[0] > 0]
-        if kept and kept[0][1] == 3 and first_overall or kept and kept[-1][1] == 3 and last_overall:
+        if (kept and kept[0][1] == 3 and first_overall) or (kept and kept[-1][1] == 3 and last_overall):
             kept = [[T, 9, 0]]
         for d, deg, s in kept:
             durs.append(d)
@@ -169,6 +184,22 @@ def _is_stationary(prob: AxisProblem) -> bool:
     """The axis never moves: every given knot equals the first and both ends are at rest."""
     k = prob.knot_values[np.isfinite(prob.knot_values)]
     return bool(np.all(k == k[0]) and not np.any(prob.start) and not np.any(prob.end))
+
+
+def _raise_for(sol, backend: str, pointer: str, what: str):
+    """The typed error a non-optimal conic status means (inaccurate is a failure, never a plan)."""
+    if sol.status == ConicStatus.INFEASIBLE:
+        raise InfeasibleError(
+            f"{what} is infeasible ({backend}: {sol.solver_status})",
+            [FieldError(pointer, "no smooth trajectory meets these limits with these durations")],
+        )
+    if sol.status == ConicStatus.TIME_LIMIT:
+        raise DeadlineError(f"the SDP hit its time budget ({backend}: {sol.solver_status})")
+    raise SolverError(
+        f"the SDP solver did not reach an optimal solution ({backend}: {sol.solver_status})",
+        solver=backend,
+        solver_status=sol.solver_status,
+    )
 
 
 ACTIVE_SET_ROUNDS = 6
@@ -228,22 +259,12 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
         sol = BACKENDS[backend].solve(b, time_limit_s=time_limit_s)
         solve_ms += sol.solve_ms
         iterations += sol.iterations
-        if sol.status == ConicStatus.INFEASIBLE:
-            raise InfeasibleError(
-                f"the velocity-constrained program is infeasible ({backend}: {sol.solver_status})",
-                [FieldError("/limits", "no smooth trajectory meets these limits with these durations")],
-            )
-        if sol.status == ConicStatus.TIME_LIMIT:
-            raise DeadlineError(f"the SDP hit its time budget ({backend}: {sol.solver_status})")
         if sol.status != ConicStatus.OPTIMAL:
-            if sos is not None:  # an intermediate relaxation stalled: certify everything now
+            stalled = sol.status not in (ConicStatus.INFEASIBLE, ConicStatus.TIME_LIMIT)
+            if stalled and sos is not None:  # an intermediate relaxation stalled: certify all now
                 sos = None
                 continue
-            raise SolverError(
-                f"the SDP solver did not reach an optimal solution ({backend}: {sol.solver_status})",
-                solver=backend,
-                solver_status=sol.solver_status,
-            )
+            _raise_for(sol, backend, "/limits", "the velocity-constrained program")
         coeffs = extract_axis(sol.x, av, prob.pieces)
         if sos is None:
             break
@@ -481,17 +502,8 @@ def _solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstrain
         sol = BACKENDS[backend].solve(b, time_limit_s=time_limit_s)
         solve_ms += sol.solve_ms
         iterations += sol.iterations
-        if sol.status == ConicStatus.INFEASIBLE:
-            raise InfeasibleError(
-                f"the isotropic speed limit is infeasible with these durations ({backend}: {sol.solver_status})",
-                [FieldError("/limits/speed", "no smooth planar path meets this speed with these durations")],
-            )
         if sol.status != ConicStatus.OPTIMAL:
-            raise SolverError(
-                f"the SDP solver did not reach an optimal solution ({backend}: {sol.solver_status})",
-                solver=backend,
-                solver_status=sol.solver_status,
-            )
+            _raise_for(sol, backend, "/limits/speed", "the isotropic speed limit")
         c1 = extract_axis(sol.x, av1, p1.pieces)
         c2 = extract_axis(sol.x, av2, p2.pieces)
         if round_ == ACTIVE_SET_ROUNDS:
@@ -566,4 +578,4 @@ def _plan_unconstrained(req: PlanRequest, t_start: float, singular: float) -> Pl
     return PlanResult(req, Trajectory(tuple(axes), wt), diag, None)
 
 
-__all__ = ["plan", "robot_singularity_rad_s", "dataclasses"]
+__all__ = ["dataclasses", "plan", "robot_singularity_rad_s"]

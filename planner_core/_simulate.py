@@ -33,7 +33,7 @@ STATE_NAMES = ("x", "y", "yaw", "lean", "vx_body", "vy_body", "yaw_rate", "lean_
 """Names of the 8 simulated state components, in order."""
 
 
-class SimulationStatus(str, enum.Enum):  # noqa: UP042 (as PlanStatus)
+class SimulationStatus(str, enum.Enum):
     """Outcome of a simulation."""
 
     TRACKED = "tracked"
@@ -83,7 +83,7 @@ class SimulationOptions:
     """Standard deviation of white noise on each measured state component (SI units)."""
     push_time_s: float | None = None
     """When a horizontal impulse hits the body (s), or None for no push."""
-    push_impulse_N_s: tuple[float, float] = (0.0, 0.0)  # noqa: N815 (unit in the name)
+    push_impulse_N_s: tuple[float, float] = (0.0, 0.0)
     """The push, world frame [x, y] (N s)."""
     push_height_m: float | None = None
     """Height of the push above the lean axis along the body (m); None: the body COM."""
@@ -228,9 +228,9 @@ class SimulationResult:
     """(M, 8) simulated state at those instants (see ``STATE_NAMES``)."""
     reference: np.ndarray
     """(M, 8) planned state at those instants."""
-    torque_Nm: np.ndarray  # noqa: N815 (unit in the name)
+    torque_Nm: np.ndarray
     """(M, 4) torques applied over [t_k, t_k+1), wheel order (N m)."""
-    torque_ff_Nm: np.ndarray  # noqa: N815 (unit in the name)
+    torque_ff_Nm: np.ndarray
     """(M, 4) planned feed-forward torques (N m)."""
     rms_error_m: tuple[float, float]
     """RMS tracking error of the base position, world [x, y], over the plan (m)."""
@@ -244,7 +244,7 @@ class SimulationResult:
     """RMS lean error (rad)."""
     max_lean_rad: float
     """Largest |lean| reached (rad)."""
-    peak_torque_Nm: float  # noqa: N815 (unit in the name)
+    peak_torque_Nm: float
     """Largest |applied torque| (N m)."""
     saturated_fraction: float
     """Fraction of controller steps at which some torque was clipped."""

@@ -80,7 +80,7 @@ class AxisProblem:
     """Certified acceleration limit (``accel_limit=guaranteed``), units/s², or None."""
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _deriv_rows(deg: int, n: int, tau: float) -> np.ndarray:
     """Row r with r @ q = d^n/dτ^n (Σ q_k τ^k) at τ."""
     row = np.zeros(deg + 1)
@@ -90,7 +90,7 @@ def _deriv_rows(deg: int, n: int, tau: float) -> np.ndarray:
     return row
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _deriv_coeff_matrix(deg: int, n: int) -> np.ndarray:
     """(deg − n + 1, deg + 1) matrix mapping q to the monomial coefficients of q^(n)."""
     M = np.zeros((max(deg - n + 1, 1), deg + 1))
@@ -100,7 +100,7 @@ def _deriv_coeff_matrix(deg: int, n: int) -> np.ndarray:
     return M
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _crackle_gram(deg: int) -> np.ndarray:
     """Q with qᵀQq = ∫₀¹ (d⁵q/dτ⁵)² dτ."""
     Q = np.zeros((deg + 1, deg + 1))
@@ -113,7 +113,7 @@ def _crackle_gram(deg: int) -> np.ndarray:
     return Q
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def nonneg_certificate(degree: int) -> tuple[tuple[np.ndarray, int], ...]:
     """Multipliers and Gram sizes of the Lukács form of a degree-``degree`` polynomial ≥ 0."""
     if degree == 0:
@@ -127,7 +127,7 @@ def nonneg_certificate(degree: int) -> tuple[tuple[np.ndarray, int], ...]:
     return tuple(out)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def certificate_matrices(degree: int, basis: str = GRAM_BASIS) -> tuple[tuple[np.ndarray, int], ...]:
     """Per Gram block: ((degree+1, n_tri) map from its upper triangle to monomial coeffs, size)."""
     out = []
@@ -146,7 +146,7 @@ MATCH_BASIS = "chebyshev"
 """Basis in which the coefficient-matching equalities of a certificate are written."""
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _matching_transform(degree: int) -> np.ndarray:
     """W with W @ (monomial coefficients) = coefficients in MATCH_BASIS (degree ``degree``)."""
     from ._basis import BASES
@@ -159,7 +159,7 @@ def _matching_transform(degree: int) -> np.ndarray:
     return W
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _division(degree: int, k0: int, k1: int) -> tuple[np.ndarray, np.ndarray]:
     """(mult, D): mult = τ^k0 (1 − τ)^k1 and D with p = mult · (D @ p) for every p it divides."""
     mult = np.array([1.0])
@@ -291,7 +291,7 @@ def axis_scale(prob: AxisProblem) -> tuple[float, float]:
     return p0, L
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _hermite_inverse(deg: int) -> np.ndarray:
     """H⁻¹ with q = H⁻¹ u for end data u = [q⁽ⁿ⁾(0), n ≤ m] + [q⁽ⁿ⁾(1), n ≤ m], m = (deg − 1)/2."""
     m = (deg - 1) // 2

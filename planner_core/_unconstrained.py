@@ -28,7 +28,7 @@ ORDERS = 5
 """Derivative orders 0..4 per knot."""
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _hermite9() -> tuple[np.ndarray, np.ndarray]:
     """(Hinv, Qh): nonic coefficients q = Hinv u from normalised end data u (orders 0..4 at τ=0,
     then τ=1), and Qh with uᵀQh u = ∫₀¹ (q⁽⁵⁾)² dτ."""
@@ -109,7 +109,6 @@ def solve_axes(T: np.ndarray, knots: np.ndarray, start: np.ndarray, end: np.ndar
 def coefficients(T: np.ndarray, d: np.ndarray, a: int) -> np.ndarray:
     """(n, 10) physical coefficients (powers of t − t0) of axis a's nonics."""
     Hinv, _ = _hermite9()
-    n = len(T)
     u = np.concatenate([d[:-1, :, a], d[1:, :, a]], axis=1) * T[:, None] ** _ORDER_OF[None, :]
     q = u @ Hinv.T
     return q / T[:, None] ** np.arange(10)[None, :]

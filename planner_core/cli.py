@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import pathlib
 import sys
 
 from ._errors import PlanError, PlanStatus
@@ -24,7 +25,7 @@ _EXIT = {
 
 def _load(path: str):
     try:
-        text = sys.stdin.read() if path == "-" else open(path, encoding="utf-8").read()
+        text = sys.stdin.read() if path == "-" else pathlib.Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise SystemExit(f"cmd-plan: cannot read {path}: {exc.strerror}") from None
     try:

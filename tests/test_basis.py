@@ -47,4 +47,4 @@ def test_gram_map_matches_quadratic_form(name, size):
 
 def test_triangle_order_is_clarabels_column_major_upper():
     r, c = triu_colmajor(3)
-    assert list(zip(r.tolist(), c.tolist())) == [(0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2)]
+    assert list(zip(r.tolist(), c.tolist(), strict=True)) == [(0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2)]

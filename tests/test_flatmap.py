@@ -43,7 +43,7 @@ def test_chain_rule_matches_casadi():
     c = model.constants
     t = ca.SX.sym("t")
     s1, s2, phi = _symbolic(t)
-    d = lambda e: ca.jacobian(e, t)  # noqa: E731
+    d = lambda e: ca.jacobian(e, t)
     n = (ca.cos(phi), ca.sin(phi))
     a_n = n[0] * d(d(s1)) + n[1] * d(d(s2))
     v_perp = -n[1] * d(s1) + n[0] * d(s2)

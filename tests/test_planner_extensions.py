@@ -110,7 +110,7 @@ def test_replanning_from_the_plans_own_state_reproduces_the_remainder():
     k = int(np.searchsorted(first.waypoint_times, t_re))  # next waypoint after t_re
     pos = first.at_time(t_re)
     start = {name: first.at_time(t_re, i + 1).tolist() for i, name in enumerate(["velocity", "acceleration", "jerk", "snap"])}
-    wps = [{"x": float(pos[0]), "y": float(pos[1]), "yaw": float(pos[2])}] + req["waypoints"][k:]
+    wps = [{"x": float(pos[0]), "y": float(pos[1]), "yaw": float(pos[2])}, *req["waypoints"][k:]]
     remaining = np.diff(np.concatenate([[t_re], first.waypoint_times[k:]])).tolist()
     second = pc.plan(
         {"waypoints": wps, "limits": req["limits"], "start": start,

@@ -9,7 +9,13 @@ import planner_core as pc
 from planner_core._allocation import allocate
 from planner_core._conic import BACKENDS, ConicBuilder
 from planner_core._piecewise import PiecewisePolynomial
-from planner_core._sos import AxisPieces, AxisProblem, PieceConstraint, build_axis, equality_qp, extract_axis
+from planner_core._sos import (
+    AxisPieces,
+    AxisProblem,
+    PieceConstraint,
+    build_axis,
+    extract_axis,
+)
 from tests._scenarios import request, scenario
 
 SMOOTHSTEP9 = [0, 0, 0, 0, 0, 126, -420, 540, -315, 70]
@@ -63,7 +69,6 @@ def _fig4_split_qp(req):
     durs = np.repeat(T / 2, 2)
     pcs = AxisPieces(durs, (9,) * len(durs), np.repeat(np.arange(len(T)), 2), np.zeros(len(durs), int))
     prob = AxisProblem(pcs, r.positions()[:, 0], np.zeros(4), np.zeros(4), r.limits.speed)
-    j0, _, _ = equality_qp(prob, float(np.median(durs)))
     b = ConicBuilder()
     av = build_axis(b, prob, PieceConstraint.KNOTS, float(np.median(durs)))
     sol = BACKENDS["clarabel"].solve(b)

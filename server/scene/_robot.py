@@ -89,7 +89,7 @@ class RobotGeometry:
     """True if the wheel joints hang from the leaning body (then ψ̇_i includes −θ̇p)."""
     ground_offset_m: float
     """Height of the URDF root frame above the ground at upright, metres."""
-    torque_limits_Nm: tuple[float, ...]  # noqa: N815
+    torque_limits_Nm: tuple[float, ...]
     """Motor torque limit per wheel, N·m (empty if the parameter file gives none)."""
     moving_joints: tuple[MovingJoint, ...] = ()
     """The lean and wheel joints, for posing their frames directly."""

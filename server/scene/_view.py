@@ -41,7 +41,7 @@ class PlanView:
     """ψ̇_i from the rolling constraint, rad/s, (N, 4), wheel order."""
     wheel_angle_rad: np.ndarray
     """ψ_i integrated from 0 at t = 0, radians, (N, 4), wheel order."""
-    torque_Nm: np.ndarray | None  # noqa: N815
+    torque_Nm: np.ndarray | None
     """Wheel torques, N·m, (N, 4), wheel order; None if the plan carries none."""
     has_state: bool
     """False if the response had no ``samples.state`` (the base is then drawn at S, upright)."""
