@@ -308,12 +308,12 @@ class ModelSamples:
 
     def summary(self) -> dict:
         """Diagnostics: max |lean| (rad), max |torque| (N m) and whether a motor limit is
-        exceeded, the flatness residual (max relative, and max N m), and max |φ̇| as a
-        fraction of the singularity."""
+        exceeded, the flatness residual (max relative, and max N m), max |φ̇| as a
+        fraction of the singularity, and the base's peak planar speed over the samples (m/s)."""
         if self.n == 0:
             return {"max_lean": 0.0, "max_torque": 0.0, "torque_limit_exceeded": False,
                     "flatness_residual": 0.0, "flatness_residual_Nm": 0.0,
-                    "max_yaw_rate_singularity_ratio": 0.0}
+                    "max_yaw_rate_singularity_ratio": 0.0, "max_base_speed": 0.0}
         max_abs_torque = np.max(np.abs(self.torque_Nm), axis=0)
         return {
             "max_lean": float(np.max(np.abs(self.lean_rad))),
@@ -323,6 +323,8 @@ class ModelSamples:
             "flatness_residual_Nm": float(np.max(np.abs(self.residual_Nm))),
             "max_yaw_rate_singularity_ratio": float(
                 np.max(np.abs(self.yaw_rate_rad_s)) / self.singularity_yaw_rate_rad_s),
+            # the base, not the flat output: it swings ahead of S while the body leans
+            "max_base_speed": float(np.max(np.hypot(self.vx_m_s, self.vy_m_s))),
         }
 
 

@@ -191,3 +191,13 @@ def test_start_state_cannot_be_mixed_with_derivatives():
     with pytest.raises(pc.RequestError) as err:
         pc.plan(req)
     assert err.value.errors[0].pointer == "/start/velocity"
+
+
+def test_base_speed_is_reported_from_the_states():
+    out = pc.plan(request("narrow_gap")).to_json()
+    st = out["samples"]["state"]
+    expected = max(np.hypot(st["vx"], st["vy"]))
+    assert out["diagnostics"]["max_base_speed"] == pytest.approx(expected, rel=1e-12)
+    # the base moves with the flat output plus λ·d(θ n)/dt: it exceeds the flat speed limit
+    # when the lean changes quickly, which is why the diagnostic exists
+    assert out["diagnostics"]["max_base_speed"] > 0.5
