@@ -101,9 +101,13 @@ def simulate_main(argv: list[str] | None = None) -> int:
     except ImportError:
         print("cmd-simulate: the simulator is not available in this build", file=sys.stderr)
         return 4
+    if isinstance(data, dict) and "request" in data and "waypoints" not in data:
+        data = data["request"]  # a scenario file
+    sim_options = data.get("simulation") if isinstance(data, dict) else None
+    request = {k: v for k, v in data.items() if k != "simulation"} if isinstance(data, dict) else data
     try:
-        result = plan(data)
-        sim = simulate(result, data.get("simulation") if isinstance(data, dict) else None)
+        result = plan(request)
+        sim = simulate(result, sim_options)
         out = result.to_json()
         out["simulation"] = sim.to_json()
     except PlanError as exc:

@@ -56,3 +56,22 @@ def test_cmd_plan_robot():
     assert p.returncode == 0, p.stderr
     robot = json.loads(p.stdout)
     assert 8.0 < robot["singularity_yaw_rate_rad_s"] < 10.0
+
+
+def _run_sim(*args, stdin=None):
+    return subprocess.run(
+        [sys.executable, "-c", "import sys; from planner_core.cli import simulate_main; sys.exit(simulate_main())", *args],
+        capture_output=True, text=True, input=stdin, timeout=300,
+    )
+
+
+def test_cmd_simulate_tracks_the_plan_and_takes_simulation_options():
+    req = json.loads((SCENARIOS / "two_turns.json").read_text())["request"]
+    p = _run_sim("-", stdin=json.dumps({**req, "simulation": {"linearization": "trajectory"}}))
+    assert p.returncode == 0, p.stderr
+    sim = json.loads(p.stdout)["simulation"]
+    assert sim["status"] == "tracked" and not sim["fell"]
+    assert sim["options"]["linearization"] == "trajectory"
+    bad = _run_sim("-", stdin=json.dumps({**req, "simulation": {"sim_rate_hz": -5}}))
+    assert bad.returncode == 2
+    assert json.loads(bad.stderr)["errors"][0]["pointer"] == "/simulation/sim_rate_hz"
