@@ -200,9 +200,6 @@ def map_clarabel_status(status: str) -> ConicStatus:
     return _CLARABEL_STATUS.get(status, ConicStatus.NUMERICAL_ERROR)
 
 
-_SETTINGS_OVERRIDE: dict = {}
-
-
 class ClarabelBackend(ConicBackend):
     """Direct Clarabel: the assembled sparse matrices, no modelling layer."""
 
@@ -229,8 +226,6 @@ class ClarabelBackend(ConicBackend):
         settings.tol_gap_rel = 1e-8
         settings.tol_feas = 1e-8
         settings.max_iter = 200
-        for k, v in _SETTINGS_OVERRIDE.items():
-            setattr(settings, k, v)
         if time_limit_s is not None:
             settings.time_limit = max(1e-3, float(time_limit_s))
         t0 = time.perf_counter()

@@ -301,11 +301,6 @@ def _hermite_inverse(deg: int) -> np.ndarray:
     return Hi
 
 
-WHITEN_FLOOR = 1e-10
-"""Relative floor on the reduced Hessian's eigenvalues (directions the crackle cannot see,
-e.g. a chain of cruise cubics, get this tiny cost instead of none)."""
-
-
 def _hermite_layout(prob: AxisProblem, t_ref: float):
     """Knot-derivative unknowns v, per-piece maps q_i = G_i v[cols_i], cost P, equalities E v = e."""
     pcs = prob.pieces
