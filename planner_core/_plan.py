@@ -28,6 +28,7 @@ from ._sos import (
     extract_axis,
     prepare_axis,
     reweighted,
+    unconstrained_coeffs,
 )
 from ._types import AXES, AccelLimit, PlanRequest, SpeedLimit, VelocityConstraint
 
@@ -235,18 +236,14 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
     solve_ms = 0.0
     iterations = 0
     if kind == PieceConstraint.NONE and prob.a_max is None:
-        b = ConicBuilder()
-        av = build_axis(b, prob, kind, t_ref, prep=prep)
-        return extract_axis(None, av, prob.pieces), "closed_form", 0, build_ms, 0.0
+        return unconstrained_coeffs(prep, prob.pieces), "closed_form", 0, build_ms, 0.0
     active_set = kind in (PieceConstraint.BOX, PieceConstraint.SDSOS, PieceConstraint.DSOS)
     T = prob.pieces.durations_s
     sos: frozenset[int] | None = None
     if active_set:
         # first guess of the active set: where the equality-constrained optimum (the plan
         # without velocity limits) comes near or over the limit
-        b0 = ConicBuilder()
-        av0 = build_axis(b0, prob, PieceConstraint.NONE, t_ref, prep=prep)
-        c_unc = extract_axis(None, av0, prob.pieces)
+        c_unc = unconstrained_coeffs(prep, prob.pieces)
         peaks0 = batch_abs_max(c_unc[:, 1:] * np.arange(1, 10), T) / prob.v_max
         sos = frozenset(np.nonzero(peaks0 > ACTIVE_SET_PRIOR)[0].tolist())
     for round_ in range(ACTIVE_SET_ROUNDS + 2):
@@ -578,4 +575,4 @@ def _plan_unconstrained(req: PlanRequest, t_start: float, singular: float) -> Pl
     return PlanResult(req, Trajectory(tuple(axes), wt), diag, None)
 
 
-__all__ = ["dataclasses", "plan", "robot_singularity_rad_s"]
+__all__ = ["plan", "robot_singularity_rad_s"]

@@ -546,11 +546,10 @@ def extract_axis(x: np.ndarray | None, av: AxisVariables, pieces: AxisPieces) ->
     return out
 
 
-def equality_qp(prob: AxisProblem, t_ref: float) -> tuple[float, None, AxisVariables]:
-    """The equality-constrained minimum-crackle optimum (no velocity limit), in closed form.
-
-    Returns (normalised cost, None, layout); ``extract_axis(None, layout, pieces)`` gives it.
-    """
-    b = ConicBuilder()
-    av = build_axis(b, prob, PieceConstraint.NONE, t_ref)
-    return av.unconstrained_cost, None, av
+def unconstrained_coeffs(prep: AxisPrep, pieces: AxisPieces) -> np.ndarray:
+    """(n, 10) physical coefficients of the equality-constrained optimum (no velocity limits)."""
+    out = np.zeros((pieces.n, 10))
+    for i, ((cols, G), d) in enumerate(zip(prep.pieces, pieces.degrees, strict=True)):
+        out[i, : d + 1] = prep.L * (G @ prep.v_star[cols]) / pieces.durations_s[i] ** np.arange(d + 1)
+    out[:, 0] += prep.p0
+    return out

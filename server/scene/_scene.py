@@ -428,21 +428,15 @@ class PlannerScene:
             return self._commit(self._history.current.replace(mode=mode))
 
     def undo(self) -> bool:
-        with self._lock:
-            ok = self._history.undo()
-            if (
-                ok
-                and self.selected is not None
-                and self.selected >= len(self._history.current.waypoints)
-            ):
-                self.selected = None
-        if ok:
-            self._after_state_change()
-        return ok
+        return self._step_history(self._history.undo)
 
     def redo(self) -> bool:
+        return self._step_history(self._history.redo)
+
+    def _step_history(self, step: Any) -> bool:
+        """Undo or redo; a selection past the end of the restored waypoints is dropped."""
         with self._lock:
-            ok = self._history.redo()
+            ok = step()
             if (
                 ok
                 and self.selected is not None

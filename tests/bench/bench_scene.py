@@ -32,6 +32,7 @@ HERE = pathlib.Path(__file__).resolve()
 sys.path.insert(0, str(HERE.parents[2]))
 
 from server.scene import EditState, start_scene  # noqa: E402
+from tests.test_browser_scene import CHROMIUM, FLAGS  # noqa: E402  (one browser recipe)
 
 SCENARIOS = HERE.parents[3] / "shared" / "scenarios"
 if not SCENARIOS.exists():
@@ -119,20 +120,7 @@ def bench_cpu(seconds: float, browser: bool) -> dict:
             from playwright.sync_api import sync_playwright
 
             pw = sync_playwright().start()
-            b = pw.chromium.launch(
-                executable_path="/usr/bin/chromium",
-                headless=True,
-                args=[
-                    "--no-sandbox",
-                    "--disable-gpu",
-                    "--enable-unsafe-swiftshader",
-                    "--disable-quic",
-                    "--no-first-run",
-                    "--disable-background-networking",
-                    "--disable-component-update",
-                    "--disable-sync",
-                ],
-            )
+            b = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
             page = b.new_page(viewport={"width": 1280, "height": 800})
             page.goto(h.url)
             page.get_by_text("CMD planner").first.wait_for(timeout=60_000)
