@@ -2,8 +2,12 @@
 drive (CMD) balancing robot. Pure computation: no HTTP, no viser.
 
 The entry point is :func:`plan`; see ``README.md`` and ``../shared/design/NOTES.md``.
+
+Importing planner_core before numpy keeps BLAS single-threaded (see ``_threads``): set
+``OPENBLAS_NUM_THREADS`` yourself to override.
 """
 
+from . import _threads  # noqa: F401  (first: sets the BLAS thread default before numpy loads)
 from ._errors import (
     DeadlineError,
     FieldError,

@@ -200,6 +200,14 @@ def map_clarabel_status(status: str) -> ConicStatus:
     return _CLARABEL_STATUS.get(status, ConicStatus.NUMERICAL_ERROR)
 
 
+TOLERANCE = 1e-7
+"""Clarabel's gap and feasibility tolerances. The programs are normalised (optimal cost and
+unknowns O(1)), so 1e-7 is far below anything a plan can show, and the exact certification
+runs afterwards anyway. 1e-8 left one solve in seven of the 11-waypoint benchmark stalled at
+"AlmostSolved" (a retry with longer durations each time); 1e-7 rescues two thirds of them
+at no cost to the others (measured on 105 programs)."""
+
+
 class ClarabelBackend(ConicBackend):
     """Direct Clarabel: the assembled sparse matrices, no modelling layer."""
 
@@ -222,9 +230,9 @@ class ClarabelBackend(ConicBackend):
                 cl_cones.append(clarabel.PSDTriangleConeT(dim))
         settings = clarabel.DefaultSettings()
         settings.verbose = False
-        settings.tol_gap_abs = 1e-8
-        settings.tol_gap_rel = 1e-8
-        settings.tol_feas = 1e-8
+        settings.tol_gap_abs = TOLERANCE
+        settings.tol_gap_rel = TOLERANCE
+        settings.tol_feas = TOLERANCE
         settings.max_iter = 200
         if time_limit_s is not None:
             settings.time_limit = max(1e-3, float(time_limit_s))

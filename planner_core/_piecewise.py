@@ -157,8 +157,8 @@ class Trajectory:
         return {"axes": ["S1", "S2", "S3"], "pieces": [ax.to_json() for ax in self.axes]}
 
 
-def batch_abs_max(coeffs: np.ndarray, T: np.ndarray) -> np.ndarray:
-    """Exact max |p(t)| on [0, T_k] for a batch of polynomials (K, d+1) (ascending powers).
+def batch_extrema(coeffs: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact (min, max) of p(t) on [0, T_k] for a batch of polynomials (K, d+1) (ascending powers).
 
     Interior candidates are the real roots of p' from one batched companion-matrix
     eigenvalue call per effective degree; endpoints are always candidates.
@@ -166,8 +166,9 @@ def batch_abs_max(coeffs: np.ndarray, T: np.ndarray) -> np.ndarray:
     coeffs = np.atleast_2d(np.asarray(coeffs, float))
     T = np.asarray(T, float)
     _, n = coeffs.shape
-    ends = np.maximum(np.abs(coeffs[:, 0]), np.abs(np.polynomial.polynomial.polyval(T, coeffs.T, tensor=False)))
-    best = ends.copy()
+    end_vals = np.polynomial.polynomial.polyval(T, coeffs.T, tensor=False)
+    lo = np.minimum(coeffs[:, 0], end_vals)
+    hi = np.maximum(coeffs[:, 0], end_vals)
     dc = coeffs[:, 1:] * np.arange(1, n)
     nz = np.abs(dc) > 0
     eff = np.where(nz.any(axis=1), n - 2 - np.argmax(nz[:, ::-1], axis=1), -1)  # degree of p'
@@ -183,10 +184,16 @@ def batch_abs_max(coeffs: np.ndarray, T: np.ndarray) -> np.ndarray:
         Tr = T[rows][:, None]
         ok = (np.abs(roots.imag) <= 1e-8 * np.maximum(1.0, Tr)) & (roots.real > 0) & (roots.real < Tr)
         rr = np.where(ok, roots.real, 0.0)
-        vals = np.abs(np.polynomial.polynomial.polyval(rr.T, coeffs[rows].T, tensor=False).T)
-        vals = np.where(ok, vals, 0.0)
-        best[rows] = np.maximum(best[rows], vals.max(axis=1))
-    return best
+        vals = np.polynomial.polynomial.polyval(rr.T, coeffs[rows].T, tensor=False).T
+        lo[rows] = np.minimum(lo[rows], np.where(ok, vals, np.inf).min(axis=1))
+        hi[rows] = np.maximum(hi[rows], np.where(ok, vals, -np.inf).max(axis=1))
+    return lo, hi
+
+
+def batch_abs_max(coeffs: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """Exact max |p(t)| on [0, T_k] for a batch of polynomials (K, d+1) (ascending powers)."""
+    lo, hi = batch_extrema(coeffs, T)
+    return np.maximum(np.abs(lo), np.abs(hi))
 
 
 def taylor_shift(coeffs: np.ndarray, s: np.ndarray) -> np.ndarray:

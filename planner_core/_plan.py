@@ -18,7 +18,13 @@ from ._errors import (
     RequestError,
     SolverError,
 )
-from ._piecewise import PiecewisePolynomial, Trajectory, batch_abs_max, max_planar_norm
+from ._piecewise import (
+    PiecewisePolynomial,
+    Trajectory,
+    batch_abs_max,
+    batch_extrema,
+    max_planar_norm,
+)
 from ._result import CERTIFY_TOL, Diagnostics, PlanResult
 from ._sos import (
     AxisPieces,
@@ -219,7 +225,7 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
 
     For the box family (box, sdsos, dsos) certificates are added by an active set: start
     with the piece-end velocity bounds only, find every piece whose *exact* peak (root
-    finding) exceeds or nears the limit, certify those, re-solve. The final solution
+    finding) exceeds or nears the limit on either side, certify that side, re-solve. The final solution
     satisfies the limit on every piece (checked exactly) and is optimal for a relaxation of
     the all-pieces program, hence optimal for it too; it is just cheaper to find. The
     monotone mode changes the shape of every nonic, so it certifies all of them at once.
@@ -239,13 +245,12 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
         return unconstrained_coeffs(prep, prob.pieces), "closed_form", 0, build_ms, 0.0
     active_set = kind in (PieceConstraint.BOX, PieceConstraint.SDSOS, PieceConstraint.DSOS)
     T = prob.pieces.durations_s
-    sos: frozenset[int] | None = None
+    sos: frozenset[tuple[int, int]] | None = None
     if active_set:
         # first guess of the active set: where the equality-constrained optimum (the plan
-        # without velocity limits) comes near or over the limit
+        # without velocity limits) comes near or over the limit, on that side
         c_unc = unconstrained_coeffs(prep, prob.pieces)
-        peaks0 = batch_abs_max(c_unc[:, 1:] * np.arange(1, 10), T) / prob.v_max
-        sos = frozenset(np.nonzero(peaks0 > ACTIVE_SET_PRIOR)[0].tolist())
+        sos = _near_limit(c_unc, T, prob.v_max, ACTIVE_SET_PRIOR)
     for round_ in range(ACTIVE_SET_ROUNDS + 2):
         if round_ >= ACTIVE_SET_ROUNDS:
             sos = None  # give up on the active set: certify everything
@@ -265,13 +270,21 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
         coeffs = extract_axis(sol.x, av, prob.pieces)
         if sos is None:
             break
-        dc = coeffs[:, 1:] * np.arange(1, 10)
-        peaks = batch_abs_max(dc, T) / prob.v_max
-        need = frozenset(np.nonzero(peaks > ACTIVE_SET_NEAR)[0].tolist())
-        if not (need - sos) and np.all(peaks <= 1.0 + CERTIFY_TOL):
+        lo, hi = batch_extrema(coeffs[:, 1:] * np.arange(1, 10), T)
+        need = _near_limit(coeffs, T, prob.v_max, ACTIVE_SET_NEAR, (lo, hi))
+        if not (need - sos) and max(hi.max(), -lo.min()) <= prob.v_max * (1.0 + CERTIFY_TOL):
             break
         sos = sos | need
     return coeffs, sol.solver_status, iterations, build_ms, solve_ms
+
+
+def _near_limit(coeffs, T, v_max: float, fraction: float, extrema=None) -> frozenset[tuple[int, int]]:
+    """(piece, side) pairs whose exact velocity peak on that side exceeds ``fraction · v_max``
+    (side +1: v near +v_max, side −1: v near −v_max)."""
+    lo, hi = extrema if extrema is not None else batch_extrema(coeffs[:, 1:] * np.arange(1, 10), T)
+    up = np.nonzero(hi > fraction * v_max)[0]
+    down = np.nonzero(lo < -fraction * v_max)[0]
+    return frozenset([(int(i), 1) for i in up] + [(int(i), -1) for i in down])
 
 
 def _certify(axes, req: PlanRequest):

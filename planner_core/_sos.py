@@ -17,6 +17,7 @@ import dataclasses
 import enum
 import functools
 import math
+import warnings
 
 import numpy as np
 
@@ -414,7 +415,7 @@ def build_axis(
     t_ref: float,
     *,
     prep: AxisPrep | None = None,
-    sos_pieces: frozenset[int] | None = None,
+    sos_pieces: frozenset[tuple[int, int]] | None = None,
 ) -> AxisVariables:
     """Add one axis: knot unknowns, the factored crackle cost and the velocity certificates.
 
@@ -427,8 +428,10 @@ def build_axis(
     2. The crackle cost, normalised by the equality-constrained optimum J*, enters as
        ‖y‖² with y = R v, R the banded Cholesky factor: the objective the solver sees is
        perfectly conditioned, and the program stays sparse.
-    3. ``sos_pieces`` (None: all) are the pieces that get a continuous-time certificate;
-       the others get their end velocities bounded only (an active-set relaxation, see
+    3. ``sos_pieces`` (None: every piece, both sides) holds (piece, side) pairs that get a
+       continuous-time certificate: side +1 certifies v ≤ v_max, side −1 certifies
+       v ≥ −v_max. Every piece keeps both end velocities bounded; a side without a
+       certificate is bounded there only (an active-set relaxation, see
        :func:`planner_core._plan._solve_axis`).
     """
     prep = prep or prepare_axis(prob, t_ref)
@@ -450,10 +453,12 @@ def build_axis(
         for i, d in enumerate(pcs.degrees):
             beta = prob.v_max * T[i] / L * (1.0 - MARGIN)
             zero = np.zeros(d + 1)
-            kind = constraint
-            if sos_pieces is not None and i not in sos_pieces:
-                kind = PieceConstraint.KNOTS
-            _velocity_limit(b, idxs[i], zero, maps[i], d, beta, kind, int(pcs.accel_sign[i]), prob, i)
+            kind, sides = constraint, (1, -1)
+            if sos_pieces is not None:
+                sides = tuple(s for s in (1, -1) if (i, s) in sos_pieces)
+                if not sides:
+                    kind = PieceConstraint.KNOTS
+            _velocity_limit(b, idxs[i], zero, maps[i], d, beta, kind, int(pcs.accel_sign[i]), prob, i, sides)
     if prob.a_max is not None:
         for i, d in enumerate(pcs.degrees):
             alpha = prob.a_max * T[i] ** 2 / L * (1.0 - MARGIN)
@@ -481,26 +486,32 @@ def _equality_optimum(P: np.ndarray, E: np.ndarray, e: np.ndarray) -> tuple[np.n
     import scipy.linalg as sla
 
     try:
-        lu = sla.lu_factor(K, check_finite=False)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", sla.LinAlgWarning)  # singular: least squares below
+            lu = sla.lu_factor(K, check_finite=False)
         sol = sla.lu_solve(lu, rhs, check_finite=False)
         for _ in range(2):
             sol = sol + sla.lu_solve(lu, rhs - K @ sol, check_finite=False)
         if not np.all(np.isfinite(sol)):
             raise np.linalg.LinAlgError
-    except (np.linalg.LinAlgError, ValueError):
+    except (np.linalg.LinAlgError, ValueError, sla.LinAlgWarning):
         sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
     v = sol[:nv]
     return v, float(v @ P @ v)
 
 
-def _velocity_limit(b, w_idx, q0, Bq, deg, beta, constraint, sign, prob: AxisProblem, i: int) -> None:
-    """|q'(τ)| ≤ β on [0, 1] for q = q0 + Bq w."""
+def _velocity_limit(
+    b, w_idx, q0, Bq, deg, beta, constraint, sign, prob: AxisProblem, i: int, sides: tuple[int, ...] = (1, -1)
+) -> None:
+    """|q'(τ)| ≤ β on [0, 1] for q = q0 + Bq w (box family: certified on ``sides`` only,
+    the end values bounded on both)."""
     M1 = _deriv_coeff_matrix(deg, 1)
     ends = np.array([_deriv_rows(deg, 1, 0.0), _deriv_rows(deg, 1, 1.0)])
-    if constraint == PieceConstraint.KNOTS:
+    if constraint == PieceConstraint.KNOTS or len(sides) < 2:
         Me = ends @ Bq
         b.add_le(w_idx, np.vstack([Me, -Me]), np.concatenate([beta - ends @ q0, beta + ends @ q0]))
-        return
+        if constraint == PieceConstraint.KNOTS or not sides:
+            return
     use_monotone = constraint == PieceConstraint.MONOTONE and deg >= 4 and sign != 0
     if use_monotone:
         # a fixed boundary acceleration of the other sign would make the certificate infeasible
@@ -519,8 +530,10 @@ def _velocity_limit(b, w_idx, q0, Bq, deg, beta, constraint, sign, prob: AxisPro
     kind = PieceConstraint.BOX if constraint in (PieceConstraint.MONOTONE, PieceConstraint.BOX) else constraint
     c0 = np.zeros(M1.shape[0])
     c0[0] = beta
-    add_nonneg_poly(b, w_idx, -(M1 @ Bq), c0 - M1 @ q0, kind)  # β − q' ≥ 0
-    add_nonneg_poly(b, w_idx, M1 @ Bq, c0 + M1 @ q0, kind)  # β + q' ≥ 0
+    if 1 in sides:
+        add_nonneg_poly(b, w_idx, -(M1 @ Bq), c0 - M1 @ q0, kind)  # β − q' ≥ 0
+    if -1 in sides:
+        add_nonneg_poly(b, w_idx, M1 @ Bq, c0 + M1 @ q0, kind)  # β + q' ≥ 0
 
 
 def _rest_order(bd: np.ndarray, order: int) -> int:

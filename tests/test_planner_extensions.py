@@ -141,7 +141,8 @@ def test_warm_start_reuses_the_allocation():
     nudged["waypoints"][3]["x"] += 0.01
     cold = pc.plan(nudged)
     warm = pc.plan(nudged, warm_start=first)
-    assert warm.duration == pytest.approx(cold.duration, rel=1e-6)
+    # the same local optimum, to the allocation's IPOPT tolerance (1e-5)
+    assert warm.duration == pytest.approx(cold.duration, rel=2e-5)
     assert warm.diagnostics.allocation_iterations <= cold.diagnostics.allocation_iterations
 
 

@@ -10,6 +10,10 @@ for the paper's narrow gap and square scenarios sampled at 100 Hz (planned with
 
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the service runs: small BLAS, one thread
+
 import json
 import pathlib
 import sys

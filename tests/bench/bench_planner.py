@@ -13,6 +13,10 @@ the same limits (``velocity_constraint = none``).
 
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the service runs: small BLAS, one thread
+
 import argparse
 import json
 import pathlib

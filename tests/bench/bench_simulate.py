@@ -10,6 +10,10 @@ integrate (the whole closed loop as one mapped CasADi call).
 
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the service runs: small BLAS, one thread
+
 import json
 import pathlib
 import time

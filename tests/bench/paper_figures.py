@@ -17,6 +17,10 @@ tracking errors (the paper's hardware vs our simulation).
 
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the service runs: small BLAS, one thread
+
 import argparse
 import json
 import math
