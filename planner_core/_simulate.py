@@ -1,6 +1,11 @@
 """Closed-loop tracking in simulation (paper §VII): the full nonlinear reduced model from
 the URDF, the planned torques as feed-forward, TVLQR feedback.
 
+The reference states and feed-forward torques are the flat map's with the sample times
+(``RobotModel.evaluate(flat, t_s=...)``): the lean solves the full model's internal
+equation along the plan, so the reference is a trajectory of the plant itself and nothing
+is left unbalanced about the lean axis.
+
 The plant is ``M_ζ(θp) ζ̈_b + h_ζ(θp, ζ̇_b) = H τ`` exactly as pinocchio gives it (the
 closed form of ``planner_core._flatmap.ReducedDynamics``, no small-angle or dropped
 terms), integrated with fixed-step RK4 at ``sim_rate_hz``. The controller runs at
@@ -31,6 +36,9 @@ from ._tvlqr import DEFAULT_Q_DIAG, PAPER_Q_DIAG, PAPER_R_DIAG, casadi_dynamics,
 
 STATE_NAMES = ("x", "y", "yaw", "lean", "vx_body", "vy_body", "yaw_rate", "lean_rate")
 """Names of the 8 simulated state components, in order."""
+REFERENCE_SPACING_S = 0.005
+"""The reference and feed-forward come from the flat map on a grid at most this fine
+(s): it holds the controller instants and the mid-interval feed-forward instants."""
 
 
 class SimulationStatus(str, enum.Enum):
@@ -398,15 +406,21 @@ def simulate(plan: FlatTrajectory, options: SimulationOptions | Mapping | None =
     timings: dict[str, float] = {}
 
     # Reference states at the controller instants, feed-forward at mid-interval
-    # (second-order accurate for a held torque).
+    # (second-order accurate for a held torque), from one evaluation of the full flat map
+    # (the lean solves the full model's internal equation) on a grid holding both, no
+    # coarser than REFERENCE_SPACING_S.
     t0 = time.perf_counter()
-    ms_ref = model.evaluate(_flat_at(plan, t))
-    ms_ff = model.evaluate(_flat_at(plan, t[:-1] + 0.5 * dt))
-    x_ref = _state_of(ms_ref)
-    u_ff = ms_ff.torque_Nm
-    planned = ms_ref.summary()
+    per_half = max(1, math.ceil(0.5 * dt / REFERENCE_SPACING_S - 1e-9))
+    t_grid = np.arange(2 * per_half * n + 1) * (0.5 * dt / per_half)
+    ms_grid = model.evaluate(_flat_at(plan, t_grid), t_s=t_grid)
+    x_ref = _state_of(ms_grid)[:: 2 * per_half]
+    u_ff = ms_grid.torque_Nm[per_half :: 2 * per_half]
+    planned = ms_grid.summary()
     timings["reference"] = (time.perf_counter() - t0) * 1e3
     warnings: list[str] = []
+    if ms_grid.lean_map != "full":
+        warnings.append("the full lean equation did not converge along this plan: the "
+                        "reference is the first-order flat map")
     limit = model.torque_limit_Nm
     if planned["torque_limit_exceeded"]:
         warnings.append(f"planned torque {planned['max_torque']:.2f} N m exceeds the motor "
@@ -421,7 +435,7 @@ def simulate(plan: FlatTrajectory, options: SimulationOptions | Mapping | None =
             {**timings, "total": (time.perf_counter() - t_start) * 1e3})
 
     yaw_cap = model.max_yaw_rate_rad_s
-    max_rate = float(np.max(np.abs(ms_ref.yaw_rate_rad_s)))
+    max_rate = float(np.max(np.abs(ms_grid.yaw_rate_rad_s)))
     if max_rate >= yaw_cap:
         return empty(SimulationStatus.NOT_SIMULATED,
                      f"planned yaw rate {max_rate:.3f} rad/s reaches the robot's limit "

@@ -27,8 +27,9 @@ PAPER_R_DIAG = (0.5, 0.5, 0.5, 0.5)
 """The paper's R = 0.5 I₄, on the four wheel torques (N m)."""
 DEFAULT_Q_DIAG = (3.0e4, 3.0e4, 300.0, 10.0, 10.0, 10.0, 1.0, 0.1)
 """Our default Q: the paper's structure with much larger position weights. With the
-paper's Q our robot tracks the square to 15 cm (upright linearisation); the flat map's
-residual at full speed needs stiffer position feedback (docs/simulation.md)."""
+paper's Q our robot tracks the nominal square to 1 mm but drifts to 0.7 m with the
+"realistic" mismatch and noise; a mismatched plant needs stiffer position feedback
+(docs/simulation.md)."""
 
 
 def casadi_dynamics(dyn: ReducedDynamics, *, gravity: bool = True, friction: bool = True

@@ -7,6 +7,7 @@ import math
 
 import casadi as ca
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -108,3 +109,53 @@ def test_closed_form_reduced_model_matches_pinocchio():
         np.testing.assert_allclose(
             model.dynamics.bias(np.array([lean]), zd[None], friction=False)[0], h_ref,
             atol=1e-9)
+
+
+def test_full_lean_map_converges_under_grid_refinement():
+    """The full map's lean comes from differences of its correction on the sample grid:
+    sampled 4× and 16× finer, the same trajectory's lean, lean rate and lean acceleration
+    agree at the common instants, with the O(h²) error of three-point differences
+    (an independent check that the reported rates are the derivatives of the lean)."""
+    model = default_model()
+    out = {}
+    for k in (1, 4, 16):
+        tt = np.linspace(0.0, 8.0, 400 * k + 1)  # 20 ms, 5 ms, 1.25 ms
+        ms = model.evaluate(_numeric(tt), t_s=tt)
+        assert ms.lean_map == "full" and ms.summary()["flatness_residual"] < 1e-4
+        out[k] = np.stack([ms.lean_rad, ms.lean_rate_rad_s, ms.lean_accel_rad_s2])[:, ::k]
+    # inside; at the two end samples the differences are one-sided (θ̈p first order in h)
+    err_coarse = np.abs(out[1] - out[16])[:, 1:-1].max(axis=1)
+    err_mid = np.abs(out[4] - out[16])[:, 1:-1].max(axis=1)
+    assert np.abs(out[1] - out[16])[2, [0, -1]].max() < 0.05
+    first = model.evaluate(_numeric(np.linspace(0.0, 8.0, 401)))
+    corr = np.abs(out[16][0] - first.lean_rad).max()
+    print(f"lean correction {corr:.2e} rad; 20 ms vs 1.25 ms: {err_coarse}; 5 ms: {err_mid}")
+    assert corr > 1e-3  # the correction is real …
+    assert err_coarse[0] < 1e-3 * corr and err_coarse[2] < 0.005  # … and well resolved
+    assert np.all(err_mid < err_coarse / 10)  # second order: 16× per 4× refinement
+
+
+def test_full_lean_map_options_and_fallbacks():
+    model = default_model()
+    tt = np.linspace(0.0, 4.0, 81)
+    flat = _numeric(tt)
+    first = model.evaluate(flat)
+    assert first.lean_map == "first_order" and first.lean_correction_rad is None
+    # too few samples for a difference: the first-order map
+    two = model.evaluate(flat[:, :2], t_s=tt[:2])
+    assert two.lean_map == "first_order"
+    np.testing.assert_array_equal(two.lean_rad, first.lean_rad[:2])
+    # a non-uniform grid (a short last interval, as sample_times makes) is fine
+    t_odd = np.append(tt[:-1], tt[-2] + 1e-7)
+    odd = model.evaluate(_numeric(t_odd), t_s=t_odd)
+    assert odd.lean_map == "full" and np.all(np.isfinite(odd.torque_Nm))
+    assert odd.summary()["flatness_residual"] < 1e-3
+    for bad in (tt[::-1], np.append(tt[:-1], tt[-2]), tt[:-1]):
+        with pytest.raises(ValueError, match="t_s"):
+            model.evaluate(flat, t_s=bad)
+    # past the flatness singularity Newton cannot converge: the first-order map, flagged
+    rate = 1.01 * model.singularity_yaw_rate_rad_s
+    spin = 0.2 * flat
+    spin[0, :, 2], spin[1, :, 2], spin[2:, :, 2] = rate * tt, rate, 0.0
+    ms = model.evaluate(spin, t_s=tt)
+    assert ms.lean_map == "first_order" and ms.lean_newton_iterations == 0

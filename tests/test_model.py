@@ -135,6 +135,31 @@ def test_torques_match_pinocchio_rnea_on_full_model(full):
     print(f"max |tau - tau_rnea| = {worst:.2e} N m over {t.size} samples")
 
 
+def test_full_lean_map_balances_the_lean_on_pinocchio_rnea(full):
+    """With the sample times, the states, accelerations and torques satisfy the full model:
+    the generalised force that pinocchio's RNEA needs on the unreduced model (states and
+    accelerations from the map, random wheel angles) is exactly H τ, with nothing left about
+    the lean axis (the first-order map leaves up to 4 % of the force scale there)."""
+    model = default_model()
+    t = np.linspace(0.0, 8.0, 1601)
+    ms = model.evaluate(wander(t), t_s=t)
+    first = model.evaluate(wander(t))
+    assert ms.lean_map == "full" and first.lean_map == "first_order"
+    h_in = full.t_map.T @ full.b_map
+    w = np.array([model.wheel_radius_m, 0.0, 0.0, 1.0])
+    rng = np.random.default_rng(3)
+    worst, worst_first = 0.0, 0.0
+    for k in range(1, t.size - 1, 20):
+        g = rnea_generalized_force(full, ms, k, rng.uniform(-3, 3, 4))
+        np.testing.assert_allclose(h_in @ ms.torque_Nm[k], g, atol=1e-9)
+        worst = max(worst, abs(w @ g))
+        worst_first = max(worst_first, abs(w @ rnea_generalized_force(full, first, k)))
+    print(f"unbalanced lean torque on RNEA: full map {worst:.1e} N m, first order "
+          f"{worst_first:.2f} N m; max lean correction "
+          f"{np.degrees(np.abs(ms.lean_correction_rad).max()):.2f} deg")
+    assert worst < 1e-9 and worst_first > 0.5
+
+
 @settings(max_examples=40, deadline=None)
 @given(derivs=st.lists(st.floats(-2.0, 2.0), min_size=15, max_size=15),
        yaw=st.floats(-10.0, 10.0), yaw_rate=st.floats(-5.0, 5.0))
@@ -250,7 +275,7 @@ def test_torque_signs_and_wheel_order():
 # --------------------------------------------------------------------------- convergence
 def test_residual_vanishes_as_path_is_flown_slower():
     model = default_model()
-    rels, floor = [], []
+    rels, floor, full = [], [], []
     no_aw = dataclasses.replace(
         model.constants, a_wheel_kg_m=0.0,
         e_kg_m2=model.constants.b_kg_m2 - model.constants.k_kg_m2)
@@ -261,15 +286,30 @@ def test_residual_vanishes_as_path_is_flown_slower():
         rels.append(model.evaluate(flat).summary()["flatness_residual"])
         floor.append(evaluate_flat(flat, no_aw, model.dynamics,
                                    model.torque_limit_Nm).summary()["flatness_residual"])
+        ms = model.evaluate(flat, t_s=t)
+        assert ms.lean_map == "full"
+        full.append(ms.summary()["flatness_residual"])
     print("slowdown     1        2        4        8        16")
     print("with A_w    " + " ".join(f"{v:.1e}" for v in rels))
     print("without A_w " + " ".join(f"{v:.1e}" for v in floor))
+    print("full map    " + " ".join(f"{v:.1e}" for v in full))
     assert rels[0] < 0.1
     for k in range(len(rels) - 2):
         assert rels[k] / rels[k + 2] >= 100.0, (k, rels)
     # The paper's form (no wheel-spin term) stalls at a floor instead.
     assert floor[-1] > 100 * rels[-1]
     assert floor[2] / floor[4] < 10.0
+    # The full map (the lean solves the full internal equation between the first and the
+    # last sample) leaves nothing inside the window; what it reports comes from the two
+    # end samples, where it keeps the pointwise second-order correction. It is smaller
+    # than the first-order map's by far more than 1000× at every speed, and it vanishes
+    # faster (≥ 100× per halving, down to rounding).
+    for k in range(len(full)):
+        assert full[k] <= 1e-3 * rels[k], (k, full, rels)
+    assert full[0] < 1e-4
+    for k in range(3):
+        assert full[k] / full[k + 1] >= 100.0, (k, full)
+    assert full[-1] < 1e-13
 
 
 def test_shape_acceleration_fig3():

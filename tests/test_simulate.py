@@ -51,29 +51,37 @@ def _mm(v):
 def test_nominal_tracking_of_paper_scenarios(plans):
     for name, res in plans.items():
         sim = simulate(res)
-        print(f"{name}: {sim.status.value}, RMS x/y {_mm(sim.rms_error_m)} mm, max "
-              f"{sim.max_position_error_m * 1e3:.1f} mm, peak torque {sim.peak_torque_Nm:.2f} N m,"
-              f" flatness residual {sim.planned['flatness_residual']:.3f}, "
-              f"{sim.timings_ms['total']:.0f} ms")
+        print(f"{name}: {sim.status.value}, RMS x/y {sim.rms_error_m[0] * 1e3:.3f} / "
+              f"{sim.rms_error_m[1] * 1e3:.3f} mm, max {sim.max_position_error_m * 1e3:.3f} mm, "
+              f"peak torque {sim.peak_torque_Nm:.2f} N m, flatness residual "
+              f"{sim.planned['flatness_residual']:.1e}, {sim.timings_ms['total']:.0f} ms")
         assert sim.status is SimulationStatus.TRACKED
-        # The narrow gap's fast lean onset (0 → 17° in 0.3 s) leaves an 8 % flatness
-        # residual (the dropped θp² θ̈p term), so its floor is about a centimetre.
-        bound = 0.015 if name == "narrow_gap" else 0.005
-        assert max(sim.rms_error_m) < bound, (name, sim.rms_error_m)
+        # Issue 4: below 5 mm RMS on every paper scenario. The reference and feed-forward
+        # come from the full flat map (the lean solves the full internal equation), so
+        # nothing is left unbalanced about the lean axis. With the first-order map the
+        # narrow gap's fast lean onset (0 → 17° in 0.3 s) left 4.4 N m unbalanced and
+        # 12.6 mm RMS; now every scenario tracks to well under a millimetre.
+        assert sim.planned["flatness_residual"] < 1e-9, name
+        assert max(sim.rms_error_m) < 0.005, (name, sim.rms_error_m)
+        assert max(sim.rms_error_m) < 0.001, (name, sim.rms_error_m)
         assert sim.rms_yaw_error_rad < 0.03
 
 
 def test_tracking_error_vanishes_with_the_flatness_residual():
-    """Slower flights of the same path: the plan becomes exactly feasible, and the
-    nominal closed loop follows it ever more closely (an independent check of the
-    simulator, the feed-forward torques and the flat map together)."""
+    """Slower flights of the same path: the nominal closed loop follows it ever more
+    closely (an independent check of the simulator, the feed-forward torques and the flat
+    map together). With the first-order map the error went with its flatness residual
+    (2.3 mm, 0.03 mm, 0.0004 mm); the full map leaves no residual, so the error is at the
+    level of the discretisation (zero-order-held torques, RK4, differences of the lean's
+    correction) at every speed: some µm at full speed."""
     errs = []
     for s in (1.0, 2.0, 4.0):
         sim = simulate(Analytic(s))
         errs.append(max(sim.rms_error_m))
         print(f"slowdown {s:g}: residual {sim.planned['flatness_residual']:.1e}, "
               f"RMS error {errs[-1] * 1e3:.4f} mm")
-    assert errs[0] < 0.01 and errs[2] < 1e-5 and errs[0] / errs[2] > 100
+        assert sim.planned["flatness_residual"] < 1e-4
+    assert errs[0] < 5e-5 and errs[2] < 1e-6 and errs[0] > errs[1] > errs[2]
 
 
 def test_planned_accelerations_follow_from_planned_torques(plans):
@@ -89,7 +97,15 @@ def test_planned_accelerations_follow_from_planned_torques(plans):
         bound = np.linalg.norm(minv_w[:, :, 0], axis=1) * np.abs(ms.residual_Nm) / (w @ w)
         gap = np.linalg.norm(acc - ms.accel_body, axis=1)
         assert np.all(gap <= bound * (1 + 1e-6) + 1e-9), name
-        print(f"{name}: max |Δζ̈| {gap.max():.3f}, max residual {np.abs(ms.residual_Nm).max():.2f} N m")
+        # The full map (given the sample times) leaves no residual: the planned torques
+        # produce the planned accelerations exactly.
+        samples = res.sample(100.0)
+        full = model.evaluate(samples.derivatives[:5], t_s=samples.t)
+        acc_full = dyn.forward(full.lean_rad, full.velocity_body, full.torque_Nm)
+        gap_full = np.linalg.norm(acc_full - full.accel_body, axis=1)
+        assert gap_full.max() < 1e-9, name
+        print(f"{name}: max |Δζ̈| {gap.max():.3f}, max residual {np.abs(ms.residual_Nm).max():.2f} "
+              f"N m (first order); full map: max |Δζ̈| {gap_full.max():.1e}")
 
 
 def test_feedforward_alone_diverges_slowly_at_first(plans):
@@ -97,7 +113,11 @@ def test_feedforward_alone_diverges_slowly_at_first(plans):
     sim = simulate(res, SimulationOptions(feedback=False))
     err = np.linalg.norm(sim.state[:, 0:2] - sim.reference[:, 0:2], axis=1)
     k03 = round(0.3 * 100)
-    assert err[: k03 + 1].max() < 0.01
+    # The plant is open-loop unstable, so the feed-forward alone drifts off eventually;
+    # the first-order map was 0.25 mm off at 0.3 s and 65 mm at 1.0 s (4.4 N m left
+    # unbalanced); the full map's torques and states agree to a fraction of a millimetre.
+    assert err[: k03 + 1].max() < 0.001
+    assert err[: round(1.0 * 100) + 1].max() < 0.01
     marks = {t: float(err[min(len(err) - 1, round(t * 100))]) for t in (0.3, 0.6, 1.0)}
     print(f"feed-forward only: error {marks} m, status {sim.status.value} "
           f"(fell at {sim.fell_time_s})")

@@ -56,13 +56,19 @@ def main() -> None:
             res = planner_core.plan(req)
             s = res.sample(100.0)
             flat = s.derivatives[:5]
-            dt = best_of(lambda flat=flat: model.evaluate(flat))
-            summ = model.evaluate(flat).summary()
-            print(f"{name:13s} {flat.shape[1]:5d} samples at 100 Hz: {dt * 1e3:6.2f} ms "
-                  f"({dt / flat.shape[1] * 1e6:.2f} us/sample); max lean "
-                  f"{np.degrees(summ['max_lean']):.1f} deg, max torque {summ['max_torque']:.2f} "
-                  f"N m, flatness residual {summ['flatness_residual']:.2e} "
-                  f"({summ['flatness_residual_Nm']:.3f} N m)")
+            for label, t_s in (("first order", None), ("full map", s.t)):
+                dt = best_of(lambda flat=flat, t_s=t_s: model.evaluate(flat, t_s=t_s))
+                ms = model.evaluate(flat, t_s=t_s)
+                summ = ms.summary()
+                extra = (f", {ms.lean_newton_iterations} Newton steps, lean correction up to "
+                         f"{np.degrees(np.abs(ms.lean_correction_rad).max()):.2f} deg"
+                         if ms.lean_map == "full" else "")
+                print(f"{name:13s} {label:11s} {flat.shape[1]:5d} samples at 100 Hz: "
+                      f"{dt * 1e3:6.2f} ms ({dt / flat.shape[1] * 1e6:.2f} us/sample); max lean "
+                      f"{np.degrees(summ['max_lean']):.1f} deg, max torque "
+                      f"{summ['max_torque']:.2f} N m, flatness residual "
+                      f"{summ['flatness_residual']:.2e} ({summ['flatness_residual_Nm']:.3g} N m)"
+                      + extra)
     except Exception as exc:  # the planner is another module; keep the benchmark usable
         print(f"(paper scenarios skipped: {type(exc).__name__}: {exc})", file=sys.stderr)
 
@@ -71,6 +77,18 @@ def main() -> None:
         flat = rng.normal(size=(5, n, 3)) * 0.3
         dt = best_of(lambda flat=flat: model.evaluate(flat), repeat=10 if n > 1000 else 30)
         print(f"random      {n:6d} samples: {dt * 1e3:8.3f} ms ({dt / n * 1e6:8.2f} us/sample)")
+    # the full map needs a trajectory, not random samples: a smooth one at 100 Hz
+    for n in (100, 1000, 10000):
+        t_s = np.arange(n) * 0.01
+        w = 2 * np.pi / 4.0
+        flat = np.zeros((5, n, 3))
+        for k in range(5):
+            flat[k, :, 0] = 0.5 * w**k * np.sin(w * t_s + k * np.pi / 2)
+            flat[k, :, 1] = 0.3 * w**k * np.cos(0.7 * w * t_s + k * np.pi / 2) * 0.7**k
+        flat[0, :, 2], flat[1, :, 2] = 1.5 * t_s, 1.5
+        dt = best_of(lambda flat=flat, t_s=t_s: model.evaluate(flat, t_s=t_s),
+                     repeat=10 if n > 1000 else 30)
+        print(f"smooth full {n:6d} samples: {dt * 1e3:8.3f} ms ({dt / n * 1e6:8.2f} us/sample)")
 
 
 if __name__ == "__main__":

@@ -40,8 +40,8 @@ def main() -> None:
             wall = (time.perf_counter() - t0) * 1e3
             stages = ", ".join(f"{k} {v:.1f}" for k, v in sim.timings_ms.items() if k != "total")
             print(f"{name:13s} {label:16s} {res.duration:5.2f} s plan: {wall:7.1f} ms "
-                  f"({stages}); RMS x/y {sim.rms_error_m[0] * 1e3:.1f}/"
-                  f"{sim.rms_error_m[1] * 1e3:.1f} mm, {sim.status.value}")
+                  f"({stages}); RMS x/y {sim.rms_error_m[0] * 1e3:.3f}/"
+                  f"{sim.rms_error_m[1] * 1e3:.3f} mm, {sim.status.value}")
         t0 = time.perf_counter()
         sim = simulate(res, SimulationOptions(seed=123, body_mass_scale=0.9))
         print(f"{name:13s} cold (new plant)  {(time.perf_counter() - t0) * 1e3:7.1f} ms")

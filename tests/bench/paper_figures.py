@@ -152,7 +152,10 @@ def main() -> None:
             solve.append((time.perf_counter() - t0) * 1e3)
         nominal = simulate(res, SimulationOptions())
         real = simulate(res, SimulationOptions.realistic())
-        summ = model.evaluate(res.sample(100.0).derivatives[:5]).summary()
+        samples = res.sample(100.0)
+        summ = model.evaluate(samples.derivatives[:5], t_s=samples.t).summary()
+        summ["first_order_residual"] = model.evaluate(
+            samples.derivatives[:5]).summary()["flatness_residual"]
         plot_path(name, res, nominal, real, out / "figures" / f"{name}_path.png")
         plot_signals(name, res, model, nominal, real, out / "figures" / f"{name}_signals.png")
         rows.append((name, res.duration, min(solve), nominal, real, summ))
@@ -161,6 +164,9 @@ def main() -> None:
 
     def mm(v):
         return f"{v * 1e3:.1f}"
+
+    def mm3(v):
+        return f"{v * 1e3:.3f}"
 
     lines = [
         "# The paper's experiments, reproduced in simulation",
@@ -172,6 +178,9 @@ def main() -> None:
         "- It is tracked on the full nonlinear reduced model from the URDF: RK4 at 1 kHz, "
         "TVLQR at 100 Hz, the planned torques as feed-forward and saturation at the motor "
         "limits.",
+        "- The planned states and torques come from the full flat map: the lean solves the "
+        "full model's internal equation along the plan (docs/simulation.md). The flatness "
+        "residual column gives the first-order map's residual, then the full map's.",
         "- Nominal: the planner's own robot. Mismatch: the plant's body is 10 % heavier with "
         "its COM 10 % higher, and white sensor noise is added (`SimulationOptions.realistic()`).",
         "",
@@ -180,7 +189,7 @@ def main() -> None:
         "docs/simulation.md explains why Q is stiffer than the paper's.",
         "",
         "| scenario | duration paper (s) | ours (s) | solve paper (ms) | ours (ms) | max lean (deg) "
-        "| max torque (N m) | flatness residual | RMS x / y, paper hardware (mm) "
+        "| max torque (N m) | flatness residual: first order, full | RMS x / y, paper hardware (mm) "
         "| RMS x / y, sim nominal (mm) | RMS x / y, sim mismatch + noise (mm) | outcome |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -193,8 +202,9 @@ def main() -> None:
             f"| {p['title']} | {p['duration']:.1f} | {dur:.2f} | not reported |")
         lines[-1] += (
             f" {solve:.0f} | {math.degrees(summ['max_lean']):.1f} | {summ['max_torque']:.2f} | "
-            f"{summ['flatness_residual']:.3f} | {paper_rms} | {mm(nom.rms_error_m[0])} / "
-            f"{mm(nom.rms_error_m[1])} | {mm(real.rms_error_m[0])} / {mm(real.rms_error_m[1])} | "
+            f"{summ['first_order_residual']:.3f}, {summ['flatness_residual']:.0e} | {paper_rms} | "
+            f"{mm3(nom.rms_error_m[0])} / {mm3(nom.rms_error_m[1])} | "
+            f"{mm(real.rms_error_m[0])} / {mm(real.rms_error_m[1])} | "
             f"{real.status.value} |")
     lines += ["", "**Figures** (in `docs/figures/`):", ""]
     for name in PAPER:
