@@ -27,6 +27,7 @@ from ._piecewise import (
 )
 from ._result import CERTIFY_TOL, Diagnostics, PlanResult
 from ._sos import (
+    MARGIN,
     AxisPieces,
     AxisProblem,
     PieceConstraint,
@@ -212,9 +213,13 @@ def _raise_for(sol, backend: str, pointer: str, what: str):
 ACTIVE_SET_ROUNDS = 6
 """Rounds of the active-set certificate strategy before certifying every piece at once."""
 
-ACTIVE_SET_PRIOR = 0.9
-"""Pieces whose velocity-unconstrained optimum peaks above this fraction of the limit are
-certified from the first round."""
+ACTIVE_SET_PRIOR = 1.0
+"""Piece sides where the velocity-unconstrained optimum peaks above this fraction of the
+limit are certified from the first round (1: none; the first round is the sampled
+relaxation alone). With the sampled relaxation (``_sos.RELAXATION_SAMPLES``) the first
+round predicts the certified solution well, and guessing from the unconstrained optimum
+certified more than twice as many sides as needed: 1628 against 700 PSD-cone iterations per
+11-waypoint plan on 45 seeded sets, 60 against 46 ms mean solve time."""
 
 ACTIVE_SET_NEAR = 0.98
 """A piece whose exact peak reaches this fraction of its limit gets a certificate next round."""
@@ -246,11 +251,19 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
     active_set = kind in (PieceConstraint.BOX, PieceConstraint.SDSOS, PieceConstraint.DSOS)
     T = prob.pieces.durations_s
     sos: frozenset[tuple[int, int]] | None = None
+    c_unc = unconstrained_coeffs(prep, prob.pieces)
+    lo, hi = batch_extrema(c_unc[:, 1:] * np.arange(1, 10), T)
+    exact_equalities = not prep.E.shape[0] or np.abs(prep.E @ prep.v_star - prep.e).max() <= 1e-10 * (
+        1.0 + np.abs(prep.e).max()
+    )
+    if prob.a_max is None and exact_equalities and _meets_program(c_unc, (lo, hi), prob, kind):
+        # the equality-constrained optimum already satisfies every constraint of the
+        # program (checked exactly, by root finding): it is the constrained optimum too
+        return c_unc, "unconstrained_optimum", 0, build_ms, 0.0
     if active_set:
         # first guess of the active set: where the equality-constrained optimum (the plan
         # without velocity limits) comes near or over the limit, on that side
-        c_unc = unconstrained_coeffs(prep, prob.pieces)
-        sos = _near_limit(c_unc, T, prob.v_max, ACTIVE_SET_PRIOR)
+        sos = _near_limit(c_unc, T, prob.v_max, ACTIVE_SET_PRIOR, (lo, hi)) if ACTIVE_SET_PRIOR < 1.0 else frozenset()
     for round_ in range(ACTIVE_SET_ROUNDS + 2):
         if round_ >= ACTIVE_SET_ROUNDS:
             sos = None  # give up on the active set: certify everything
@@ -276,6 +289,26 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
             break
         sos = sos | need
     return coeffs, sol.solver_status, iterations, build_ms, solve_ms
+
+
+def _meets_program(coeffs, extrema, prob: AxisProblem, kind: PieceConstraint) -> bool:
+    """Whether these coefficients satisfy the axis program's constraints: the (margined)
+    velocity limit on every piece and, in monotone mode, a sign-definite acceleration on
+    every signed nonic."""
+    lo, hi = extrema
+    if max(hi.max(), -lo.min()) > prob.v_max * (1.0 - MARGIN):
+        return False
+    if kind != PieceConstraint.MONOTONE:
+        return True
+    pcs = prob.pieces
+    signed = np.nonzero((np.array(pcs.degrees) >= 4) & (pcs.accel_sign != 0))[0]
+    if len(signed) == 0:
+        return True
+    acc = coeffs[signed, 2:] * (np.arange(2, 10) * np.arange(1, 9))
+    alo, ahi = batch_extrema(acc, pcs.durations_s[signed])
+    sgn = pcs.accel_sign[signed]
+    worst = np.where(sgn > 0, alo, -ahi)  # the most negative value of sign · acceleration
+    return bool(np.all(worst >= 0.0))
 
 
 def _near_limit(coeffs, T, v_max: float, fraction: float, extrema=None) -> frozenset[tuple[int, int]]:
@@ -471,7 +504,7 @@ def _solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstrain
     circle, so ‖(Ṡ1, Ṡ2)‖ ≤ speed is guaranteed, not approximated (conservative by at most
     1 − cos(π/2K): 1.9 % for K = 8). Certificates enter by the same exact active set as box.
     """
-    from ._sos import MARGIN, _deriv_coeff_matrix, add_nonneg_poly
+    from ._sos import _deriv_coeff_matrix, add_nonneg_poly
 
     pcs = p1.pieces
     T = pcs.durations_s

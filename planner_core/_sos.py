@@ -101,6 +101,26 @@ def _deriv_coeff_matrix(deg: int, n: int) -> np.ndarray:
     return M
 
 
+RELAXATION_SAMPLES = 9
+"""Velocity samples per piece (Chebyshev–Lobatto points in τ, both ends included) that bound
+a piece side without a certificate in the active-set relaxation. Every sampled bound is
+implied by the continuous-time limit, so the program stays a relaxation of the certified
+one; the samples just make its solution land where the certified one does, so the first
+round already names nearly every piece side that needs a certificate."""
+
+
+@functools.cache
+def _velocity_sample_rows(deg: int, n_samples: int) -> np.ndarray:
+    """(n_samples, deg + 1): rows r with r @ q = q'(τ_k) at Chebyshev–Lobatto points τ_k."""
+    if n_samples <= 2:
+        taus = np.array([0.0, 1.0])
+    else:
+        taus = 0.5 * (1.0 - np.cos(np.pi * np.arange(n_samples) / (n_samples - 1)))
+    rows = np.array([_deriv_rows(deg, 1, float(t)) for t in taus])
+    rows.setflags(write=False)
+    return rows
+
+
 @functools.cache
 def _crackle_gram(deg: int) -> np.ndarray:
     """Q with qᵀQq = ∫₀¹ (d⁵q/dτ⁵)² dτ."""
@@ -281,6 +301,11 @@ class AxisVariables:
     """Normalised crackle cost of the equality-constrained optimum."""
     q_unconstrained: tuple[np.ndarray, ...]
     """Per piece: coefficients of the equality-constrained optimum (no velocity limits)."""
+    v_idx: np.ndarray | None = None
+    """Builder indices of all knot unknowns, in the layout's order."""
+    E: np.ndarray | None = None
+    """The layout's equalities ``E v = e`` (waypoints, boundary derivatives, cubic joints)."""
+    e: np.ndarray | None = None
 
 
 def axis_scale(prob: AxisProblem) -> tuple[float, float]:
@@ -453,12 +478,15 @@ def build_axis(
         for i, d in enumerate(pcs.degrees):
             beta = prob.v_max * T[i] / L * (1.0 - MARGIN)
             zero = np.zeros(d + 1)
-            kind, sides = constraint, (1, -1)
+            kind, sides, samples = constraint, (1, -1), 2
             if sos_pieces is not None:
                 sides = tuple(s for s in (1, -1) if (i, s) in sos_pieces)
+                samples = RELAXATION_SAMPLES if constraint != PieceConstraint.KNOTS else 2
                 if not sides:
                     kind = PieceConstraint.KNOTS
-            _velocity_limit(b, idxs[i], zero, maps[i], d, beta, kind, int(pcs.accel_sign[i]), prob, i, sides)
+            _velocity_limit(
+                b, idxs[i], zero, maps[i], d, beta, kind, int(pcs.accel_sign[i]), prob, i, sides, samples
+            )
     if prob.a_max is not None:
         for i, d in enumerate(pcs.degrees):
             alpha = prob.a_max * T[i] ** 2 / L * (1.0 - MARGIN)
@@ -469,7 +497,7 @@ def build_axis(
             add_nonneg_poly(b, idxs[i], -M2, c0, kind)
             add_nonneg_poly(b, idxs[i], M2, c0, kind)
     q_unc = tuple(G @ prep.v_star[cols] for cols, G in prep.pieces)
-    return AxisVariables(idxs, maps, prep.p0, L, prep.j_star, q_unc)
+    return AxisVariables(idxs, maps, prep.p0, L, prep.j_star, q_unc, v, prep.E, prep.e)
 
 
 def _equality_optimum(P: np.ndarray, E: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, float]:
@@ -495,21 +523,49 @@ def _equality_optimum(P: np.ndarray, E: np.ndarray, e: np.ndarray) -> tuple[np.n
         if not np.all(np.isfinite(sol)):
             raise np.linalg.LinAlgError
     except (np.linalg.LinAlgError, ValueError, sla.LinAlgWarning):
-        sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
+        # dependent equalities (e.g. a boundary derivative also fixed by a cubic joint):
+        # the null-space method, E v = e exactly and the cost minimised over the rest
+        U, sv, Vt = np.linalg.svd(E)
+        rank = int(np.sum(sv > 1e-12 * max(sv.max(initial=0.0), 1e-300)))
+        v_p = Vt[:rank].T @ ((U[:, :rank].T @ e) / sv[:rank])
+        N = Vt[rank:].T
+        H = N.T @ (P + ridge * np.eye(nv)) @ N
+        z = -np.linalg.solve(H, N.T @ (P @ v_p)) if N.shape[1] else np.zeros(0)
+        sol = np.concatenate([v_p + N @ z, np.zeros(m)])
     v = sol[:nv]
     return v, float(v @ P @ v)
 
 
 def _velocity_limit(
-    b, w_idx, q0, Bq, deg, beta, constraint, sign, prob: AxisProblem, i: int, sides: tuple[int, ...] = (1, -1)
+    b,
+    w_idx,
+    q0,
+    Bq,
+    deg,
+    beta,
+    constraint,
+    sign,
+    prob: AxisProblem,
+    i: int,
+    sides: tuple[int, ...] = (1, -1),
+    samples: int = 2,
 ) -> None:
     """|q'(τ)| ≤ β on [0, 1] for q = q0 + Bq w (box family: certified on ``sides`` only,
     the end values bounded on both)."""
     M1 = _deriv_coeff_matrix(deg, 1)
     ends = np.array([_deriv_rows(deg, 1, 0.0), _deriv_rows(deg, 1, 1.0)])
     if constraint == PieceConstraint.KNOTS or len(sides) < 2:
-        Me = ends @ Bq
-        b.add_le(w_idx, np.vstack([Me, -Me]), np.concatenate([beta - ends @ q0, beta + ends @ q0]))
+        # sides without a certificate: bounded at sample points (a relaxation)
+        rows = _velocity_sample_rows(deg, samples) if samples > 2 else ends
+        Ms = rows @ Bq
+        blocks, rhs = [], []
+        if 1 not in sides or constraint == PieceConstraint.KNOTS:
+            blocks.append(Ms)
+            rhs.append(beta - rows @ q0)
+        if -1 not in sides or constraint == PieceConstraint.KNOTS:
+            blocks.append(-Ms)
+            rhs.append(beta + rows @ q0)
+        b.add_le(w_idx, np.vstack(blocks), np.concatenate(rhs))
         if constraint == PieceConstraint.KNOTS or not sides:
             return
     use_monotone = constraint == PieceConstraint.MONOTONE and deg >= 4 and sign != 0
@@ -551,11 +607,29 @@ def extract_axis(x: np.ndarray | None, av: AxisVariables, pieces: AxisPieces) ->
 
     ``x=None`` gives the equality-constrained (unconstrained-velocity) optimum.
     """
+    if x is not None and av.v_idx is not None and av.E is not None and av.E.shape[0]:
+        x = polish_equalities(x, av)
     out = np.zeros((pieces.n, 10))
     for i, d in enumerate(pieces.degrees):
         q = av.q_unconstrained[i] if x is None else av.maps[i] @ x[av.piece_idx[i]]
         out[i, : d + 1] = av.L * q / pieces.durations_s[i] ** np.arange(d + 1)
     out[:, 0] += av.p0
+    return out
+
+
+def polish_equalities(x: np.ndarray, av: AxisVariables) -> np.ndarray:
+    """x with its knot unknowns moved by the least-norm step onto ``E v = e``.
+
+    An interior-point solution meets the equalities only to the solver's feasibility
+    tolerance (1e-7 of the normalised problem): waypoints and the C⁴ joints of the cubic
+    pieces would be off by that much. The step is of that size too, far inside the
+    certified limits' margin; the exact certification runs on the polished plan.
+    """
+    v = x[av.v_idx]
+    r = av.E @ v - av.e
+    step = np.linalg.lstsq(av.E, r, rcond=None)[0]
+    out = np.array(x, float, copy=True)
+    out[av.v_idx] = v - step
     return out
 
 
