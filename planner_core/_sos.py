@@ -627,6 +627,8 @@ def polish_equalities(x: np.ndarray, av: AxisVariables) -> np.ndarray:
     """
     v = x[av.v_idx]
     r = av.E @ v - av.e
+    if np.abs(r).max(initial=0.0) <= 1e-13:  # already exact (Clarabel's presolve often is)
+        return x
     step = np.linalg.lstsq(av.E, r, rcond=None)[0]
     out = np.array(x, float, copy=True)
     out[av.v_idx] = v - step
