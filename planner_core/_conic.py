@@ -104,6 +104,10 @@ class ConicBuilder:
         blk, _ = self._block(idx, M, b)
         self._nonneg.append(blk)
 
+    def add_le_triplets(self, rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, b: np.ndarray) -> None:
+        """A prebuilt block ``M x ≤ b`` as triplets (local rows, builder columns, values)."""
+        self._nonneg.append((np.asarray(rows), np.asarray(cols), np.asarray(vals, float), np.asarray(b, float)))
+
     def add_psd(self, idx: np.ndarray, n: int) -> None:
         """The variables ``idx`` (an n×n upper triangle, column by column) form a PSD matrix."""
         if n == 1:

@@ -222,7 +222,8 @@ certified more than twice as many sides as needed: 1628 against 700 PSD-cone ite
 11-waypoint plan on 45 seeded sets, 60 against 46 ms mean solve time."""
 
 ACTIVE_SET_NEAR = 0.98
-"""A piece whose exact peak reaches this fraction of its limit gets a certificate next round."""
+"""When a round ends with an uncertified side over the limit, every side whose exact peak
+reaches this fraction of the limit gets a certificate in the next round."""
 
 
 def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_limit_s: float | None):
@@ -284,10 +285,13 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
         if sos is None:
             break
         lo, hi = batch_extrema(coeffs[:, 1:] * np.arange(1, 10), T)
-        need = _near_limit(coeffs, T, prob.v_max, ACTIVE_SET_NEAR, (lo, hi))
-        if not (need - sos) and max(hi.max(), -lo.min()) <= prob.v_max * (1.0 + CERTIFY_TOL):
+        # Done when no uncertified side passes the (margined) limit: the solution is then
+        # feasible for the all-sides program (on an interval a nonnegative polynomial has
+        # a certificate, Lukács) and optimal for a relaxation of it, hence optimal for it.
+        over = _near_limit(coeffs, T, prob.v_max, (1.0 - MARGIN) * (1.0 + 1e-9), (lo, hi))
+        if not (over - sos) and max(hi.max(), -lo.min()) <= prob.v_max * (1.0 + CERTIFY_TOL):
             break
-        sos = sos | need
+        sos = sos | _near_limit(coeffs, T, prob.v_max, ACTIVE_SET_NEAR, (lo, hi))
     return coeffs, sol.solver_status, iterations, build_ms, solve_ms
 
 

@@ -401,6 +401,8 @@ class AxisPrep:
     """Knot unknowns of the equality-constrained optimum."""
     P: np.ndarray
     """The normalised crackle Hessian on the knot unknowns."""
+    blocks: dict = dataclasses.field(default_factory=dict, compare=False, repr=False)
+    """Memo of constraint blocks that every active-set round of this axis shares."""
 
 
 def prepare_axis(prob: AxisProblem, t_ref: float) -> AxisPrep:
@@ -411,7 +413,7 @@ def prepare_axis(prob: AxisProblem, t_ref: float) -> AxisPrep:
 
 def reweighted(prep: AxisPrep, weight: float, norm: float) -> AxisPrep:
     """The same axis with cost ``weight · J / norm`` (programs that couple axes share one norm)."""
-    return dataclasses.replace(prep, R=_factor(prep.P * weight, norm))
+    return dataclasses.replace(prep, R=_factor(prep.P * weight, norm), blocks={})
 
 
 RIDGE = 1e-7
@@ -474,7 +476,27 @@ def build_axis(
     idxs = tuple(v[cols] for cols, _ in prep.pieces)
     maps = tuple(G for _, G in prep.pieces)
     zero = None
-    if constraint != PieceConstraint.NONE:
+    if sos_pieces is not None and constraint in (PieceConstraint.BOX, PieceConstraint.SDSOS, PieceConstraint.DSOS):
+        # the active-set rounds: every side sampled (one memoised block), the chosen sides
+        # certified on top (their samples are implied by the certificate, so redundant)
+        rr, cc, vals, rhs, owner = _sampled_block(prep, prob)
+        if sos_pieces:  # drop the samples of certified sides (implied by the certificate)
+            n = pcs.n
+            certified = np.zeros(2 * n, bool)
+            certified[[2 * i + (0 if side > 0 else 1) for i, side in sos_pieces]] = True
+            keep_row = ~certified[owner]
+            new_row = np.cumsum(keep_row) - 1
+            keep = keep_row[rr]
+            rr, cc, vals, rhs = new_row[rr[keep]], cc[keep], vals[keep], rhs[keep_row]
+        b.add_le_triplets(rr, v[cc], vals, rhs)
+        kind = PieceConstraint.BOX if constraint == PieceConstraint.BOX else constraint
+        for i, side in sorted(sos_pieces):
+            d = pcs.degrees[i]
+            M1 = _deriv_coeff_matrix(d, 1) @ maps[i]
+            c0 = np.zeros(M1.shape[0])
+            c0[0] = prob.v_max * T[i] / L * (1.0 - MARGIN)
+            add_nonneg_poly(b, idxs[i], -side * M1, c0, kind)
+    elif constraint != PieceConstraint.NONE:
         for i, d in enumerate(pcs.degrees):
             beta = prob.v_max * T[i] / L * (1.0 - MARGIN)
             zero = np.zeros(d + 1)
@@ -498,6 +520,35 @@ def build_axis(
             add_nonneg_poly(b, idxs[i], M2, c0, kind)
     q_unc = tuple(G @ prep.v_star[cols] for cols, G in prep.pieces)
     return AxisVariables(idxs, maps, prep.p0, L, prep.j_star, q_unc, v, prep.E, prep.e)
+
+
+def _sampled_block(prep: AxisPrep, prob: AxisProblem):
+    """Triplets (rows, knot-unknown columns, values, rhs) of ±q'(τ_k) ≤ β at the
+    relaxation's sample points of every piece, both sides, and each row's owner
+    2·piece + (0 for the upper side, 1 for the lower) (memoised on ``prep``)."""
+    key = ("sampled", RELAXATION_SAMPLES)
+    hit = prep.blocks.get(key)
+    if hit is not None:
+        return hit
+    T = prob.pieces.durations_s
+    rr, cc, vals, rhs, owner = [], [], [], [], []
+    row = 0
+    for i, ((cols, G), d) in enumerate(zip(prep.pieces, prob.pieces.degrees, strict=True)):
+        Ms = _velocity_sample_rows(d, RELAXATION_SAMPLES) @ G
+        beta = prob.v_max * T[i] / prep.L * (1.0 - MARGIN)
+        ns, nc = Ms.shape
+        for k, sgn in enumerate((1.0, -1.0)):
+            rr.append(np.repeat(np.arange(row, row + ns), nc))
+            cc.append(np.tile(cols, ns))
+            vals.append(sgn * Ms.ravel())
+            rhs.append(np.full(ns, beta))
+            owner.append(np.full(ns, 2 * i + k))
+            row += ns
+    out = (np.concatenate(rr), np.concatenate(cc), np.concatenate(vals), np.concatenate(rhs), np.concatenate(owner))
+    keep = out[2] != 0.0
+    out = (out[0][keep], out[1][keep], out[2][keep], out[3], out[4])
+    prep.blocks[key] = out
+    return out
 
 
 def _equality_optimum(P: np.ndarray, E: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, float]:
