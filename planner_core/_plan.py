@@ -312,7 +312,9 @@ def _meets_program(coeffs, extrema, prob: AxisProblem, kind: PieceConstraint) ->
     alo, ahi = batch_extrema(acc, pcs.durations_s[signed])
     sgn = pcs.accel_sign[signed]
     worst = np.where(sgn > 0, alo, -ahi)  # the most negative value of sign · acceleration
-    return bool(np.all(worst >= 0.0))
+    # rounding-level negatives are the zeros a rest boundary puts at a piece's end
+    scale = float(np.max(np.maximum(np.abs(alo), np.abs(ahi)), initial=0.0))
+    return bool(np.all(worst >= -1e-9 * scale))
 
 
 def _near_limit(coeffs, T, v_max: float, fraction: float, extrema=None) -> frozenset[tuple[int, int]]:
