@@ -241,7 +241,9 @@ def test_drag_end_replans_through_the_moved_waypoint(scene_factory):
     tw = s.view.waypoint_times_s[1]
     k = int(np.argmin(np.abs(s.view.t_s - tw)))
     result = planner_core.plan(s.view.request)
-    np.testing.assert_allclose(result.trajectory.at_time(tw)[:2], [0.7, 0.25], atol=1e-6)
+    np.testing.assert_allclose(result.trajectory.at_time(result.waypoint_times[1])[:2], [0.7, 0.25], atol=1e-6)
+    # the scene's plan was warm-started: the same optimum to the allocation's tolerance
+    assert tw == pytest.approx(result.waypoint_times[1], abs=1e-3)
     assert abs(s.view.t_s[k] - tw) <= 0.011
     assert h.server.scene.get_handle_by_name("/waypoints/wp_1").position[:2] == pytest.approx(
         (0.7, 0.25)
