@@ -34,6 +34,7 @@ from ._types import (
     RobotState,
     SpeedLimit,
     VelocityConstraint,
+    WarmStart,
     Waypoint,
 )
 
@@ -69,6 +70,7 @@ __all__ = [
     "SpeedLimit",
     "Trajectory",
     "VelocityConstraint",
+    "WarmStart",
     "Waypoint",
     "WheelSpec",
     "default_model",

@@ -164,10 +164,14 @@ def allocate(
     fixed_durations: np.ndarray | None = None,
     coupled_xy: bool = False,
     planar_speed_factor: float = 1.0,
-    warm_start: Allocation | None = None,
+    warm_start=None,
     max_iter_s: float | None = None,
 ) -> Allocation:
-    """Solve eq. (15). ``knots``: (n_wp, 3) waypoint flat positions, NaN = free."""
+    """Solve eq. (15). ``knots``: (n_wp, 3) waypoint flat positions, NaN = free.
+
+    ``warm_start``: anything with ``x``, ``lam_x``, ``lam_g`` of this NLP's sizes (an
+    :class:`Allocation` or a :class:`~planner_core.WarmStart`); other sizes are ignored.
+    """
     n_wp = knots.shape[0]
     n_seg = n_wp - 1
     solver, solver_warm, nx, ng, n_norm, n_ineq = _solver(n_seg, coupled_xy)
@@ -244,7 +248,12 @@ def allocate(
         ubg[ng + n_norm - 1] = max(ubg[ng + n_norm - 1], float(np.sum(end_velocity[:2] ** 2)))
     args = {"x0": x0, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg, "p": p}
     use = solver
-    if warm_start is not None and warm_start.x.shape == (nx,):
+    if (
+        warm_start is not None
+        and warm_start.x.shape == (nx,)
+        and warm_start.lam_x.shape == (nx,)
+        and warm_start.lam_g.shape == (len(lbg),)
+    ):
         args["x0"] = np.clip(warm_start.x, lbx, ubx)
         args["lam_x0"] = warm_start.lam_x
         args["lam_g0"] = warm_start.lam_g

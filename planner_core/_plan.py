@@ -37,7 +37,7 @@ from ._sos import (
     reweighted,
     unconstrained_coeffs,
 )
-from ._types import AXES, AccelLimit, PlanRequest, SpeedLimit, VelocityConstraint
+from ._types import AXES, AccelLimit, PlanRequest, SpeedLimit, VelocityConstraint, WarmStart
 
 FALLBACK_SINGULARITY_RAD_S = 8.78
 """The paper prototype's flatness singularity, used only when no robot model is available."""
@@ -66,8 +66,12 @@ def robot_singularity_rad_s() -> tuple[float, float]:
         return FALLBACK_SINGULARITY_RAD_S, FALLBACK_SINGULARITY_RAD_S
 
 
-def plan(request: PlanRequest | Mapping, *, warm_start: PlanResult | None = None) -> PlanResult:
-    """Plan a trajectory. Raises a :class:`~planner_core.PlanError` subclass on failure."""
+def plan(request: PlanRequest | Mapping, *, warm_start: PlanResult | WarmStart | None = None) -> PlanResult:
+    """Plan a trajectory. Raises a :class:`~planner_core.PlanError` subclass on failure.
+
+    ``warm_start`` (or the request's ``previous``): the last plan, to seed the time
+    allocation and the certificates' active set. It never changes what is guaranteed.
+    """
     t_start = time.perf_counter()
     req = request if isinstance(request, PlanRequest) else PlanRequest.from_dict(request)
     singular, yaw_cap = robot_singularity_rad_s()
@@ -226,8 +230,15 @@ ACTIVE_SET_NEAR = 0.98
 reaches this fraction of the limit gets a certificate in the next round."""
 
 
-def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_limit_s: float | None):
-    """Solve one axis. Returns (coefficients, status, iterations, build ms, solve ms).
+def _solve_axis(
+    prob: AxisProblem,
+    kind: PieceConstraint,
+    backend: str,
+    time_limit_s: float | None,
+    initial_sides: frozenset[tuple[int, int]] | None = None,
+):
+    """Solve one axis. Returns (coefficients, status, iterations, build ms, solve ms,
+    certified sides: the final active set, or None when every piece was certified).
 
     For the box family (box, sdsos, dsos) certificates are added by an active set: start
     with the piece-end velocity bounds only, find every piece whose *exact* peak (root
@@ -239,7 +250,7 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
     if _is_stationary(prob):  # the constant is optimal (zero crackle) and trivially within limits
         coeffs = np.zeros((prob.pieces.n, 10))
         coeffs[:, 0] = prob.knot_values[0]
-        return coeffs, "stationary", 0, 0.0, 0.0
+        return coeffs, "stationary", 0, 0.0, 0.0, frozenset()
     nonic = prob.pieces.durations_s[np.array(prob.pieces.degrees) >= 5]
     t_ref = float(np.median(nonic)) if len(nonic) else float(np.median(prob.pieces.durations_s))
     tb = time.perf_counter()
@@ -248,7 +259,7 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
     solve_ms = 0.0
     iterations = 0
     if kind == PieceConstraint.NONE and prob.a_max is None:
-        return unconstrained_coeffs(prep, prob.pieces), "closed_form", 0, build_ms, 0.0
+        return unconstrained_coeffs(prep, prob.pieces), "closed_form", 0, build_ms, 0.0, frozenset()
     active_set = kind in (PieceConstraint.BOX, PieceConstraint.SDSOS, PieceConstraint.DSOS)
     T = prob.pieces.durations_s
     sos: frozenset[tuple[int, int]] | None = None
@@ -260,11 +271,13 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
     if prob.a_max is None and exact_equalities and _meets_program(c_unc, (lo, hi), prob, kind):
         # the equality-constrained optimum already satisfies every constraint of the
         # program (checked exactly, by root finding): it is the constrained optimum too
-        return c_unc, "unconstrained_optimum", 0, build_ms, 0.0
+        return c_unc, "unconstrained_optimum", 0, build_ms, 0.0, frozenset()
     if active_set:
         # first guess of the active set: where the equality-constrained optimum (the plan
         # without velocity limits) comes near or over the limit, on that side
         sos = _near_limit(c_unc, T, prob.v_max, ACTIVE_SET_PRIOR, (lo, hi)) if ACTIVE_SET_PRIOR < 1.0 else frozenset()
+        if initial_sides:  # the previous plan's certified sides (a warm start)
+            sos = sos | frozenset(q for q in initial_sides if q[0] < prob.pieces.n)
     for round_ in range(ACTIVE_SET_ROUNDS + 2):
         if round_ >= ACTIVE_SET_ROUNDS:
             sos = None  # give up on the active set: certify everything
@@ -292,7 +305,7 @@ def _solve_axis(prob: AxisProblem, kind: PieceConstraint, backend: str, time_lim
         if not (over - sos) and max(hi.max(), -lo.min()) <= prob.v_max * (1.0 + CERTIFY_TOL):
             break
         sos = sos | _near_limit(coeffs, T, prob.v_max, ACTIVE_SET_NEAR, (lo, hi))
-    return coeffs, sol.solver_status, iterations, build_ms, solve_ms
+    return coeffs, sol.solver_status, iterations, build_ms, solve_ms, sos
 
 
 def _meets_program(coeffs, extrema, prob: AxisProblem, kind: PieceConstraint) -> bool:
@@ -345,12 +358,31 @@ A smooth rest-to-rest velocity change peaks at 35/16 ≈ 2.19× its mean acceler
 trapezoid's own limit is never feasible for the nonics; each infeasible SDP grows κ."""
 
 
+def _usable_warm_start(req: PlanRequest, warm_start) -> tuple[WarmStart | None, list[str]]:
+    """The warm start to use (the argument, else the request's ``previous``) and a warning
+    when one was given but does not fit this request."""
+    ws = warm_start if warm_start is not None else req.previous
+    if isinstance(ws, PlanResult):
+        ws = ws.warm_start
+    if ws is None:
+        return None, []
+    why = None
+    if ws.n_segments != req.n_segments:
+        why = f"it has {ws.n_segments} segments, this request {req.n_segments}"
+    elif ws.speed_limit != req.options.speed_limit.value:
+        why = f"it was planned with speed_limit {ws.speed_limit!r}"
+    if why:
+        return None, [f"previous: not used ({why})"]
+    return ws, []
+
+
 def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResult:
     _check_boundaries(req)
     opts = req.options
     guaranteed = opts.accel_limit == AccelLimit.GUARANTEED
     scales = ACCEL_SCALES if guaranteed else (1.0,)
-    alloc = None if warm_start is None else warm_start.allocation
+    ws, ws_warnings = _usable_warm_start(req, warm_start)
+    alloc = ws
     last_err: PlanError | None = None
     t_alloc = 0.0
     for kappa in scales:
@@ -369,7 +401,7 @@ def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResul
         )
         t_alloc += (time.perf_counter() - t0) * 1e3
         try:
-            return _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kappa)
+            return _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kappa, ws, ws_warnings)
         except (SolverError, InfeasibleError) as exc:
             last_err = exc
             if not guaranteed or opts.durations is not None:
@@ -378,7 +410,7 @@ def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResul
     raise last_err
 
 
-def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kappa) -> PlanResult:
+def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kappa, ws=None, ws_warnings=()) -> PlanResult:
     opts = req.options
     knots = req.positions()
     vmax, amax = req.limits.velocity_vector(), req.limits.accel_vector()
@@ -396,6 +428,7 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
             raise DeadlineError(f"no certified plan within options.timeout_ms = {opts.timeout_ms:g} ms")
         axes: list = [None, None, None]
         statuses, pieces_n, fallbacks = [], [0, 0, 0], []
+        sides: list[frozenset] = [frozenset(), frozenset(), frozenset()]
         try:
             probs = []
             for a in range(3):
@@ -429,14 +462,19 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
                 statuses.append(status)
             for a in todo:
                 prob = probs[a]
+                seed = None
+                if ws is not None and ws.pieces_per_axis[a] == prob.pieces.n:
+                    seed = frozenset(ws.certified_sides[a])
                 try:
-                    coeffs, status, it, bms, sms = _solve_axis(prob, kind, opts.solver, limit_s)
+                    coeffs, status, it, bms, sms, sides[a] = _solve_axis(prob, kind, opts.solver, limit_s, seed)
                 except (SolverError, InfeasibleError):
                     if kind != PieceConstraint.MONOTONE:
                         raise
                     # The allocation's acceleration signs do not always admit a monotone
                     # certificate; the box certificate is a strict relaxation of it.
-                    coeffs, status, it, bms, sms = _solve_axis(prob, PieceConstraint.BOX, opts.solver, limit_s)
+                    coeffs, status, it, bms, sms, sides[a] = _solve_axis(
+                        prob, PieceConstraint.BOX, opts.solver, limit_s, seed
+                    )
                     fallbacks.append(AXES[a])
                 build_ms += bms
                 solve_ms += sms
@@ -472,6 +510,7 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
         ]
         if isotropic and kind == PieceConstraint.MONOTONE:
             warnings.append("isotropic speed limit: S1 and S2 are certified with the box family (direction certificates)")
+        warnings.extend(ws_warnings)
         diag = Diagnostics(
             mode=opts.velocity_constraint.value,
             certified=True,
@@ -497,7 +536,16 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
             warnings=tuple(warnings),
             allocation_accel_scale=float(kappa),
         )
-        return PlanResult(req, traj, diag, alloc)
+        warm = WarmStart(
+            n_segments=req.n_segments,
+            speed_limit=opts.speed_limit.value,
+            allocation_x=alloc.x,
+            allocation_lam_x=alloc.lam_x,
+            allocation_lam_g=alloc.lam_g,
+            pieces_per_axis=(pieces_n[0], pieces_n[1], pieces_n[2]),
+            certified_sides=tuple(tuple(sorted(sd or ())) for sd in sides),
+        )
+        return PlanResult(req, traj, diag, alloc, warm)
     assert last_err is not None
     raise last_err
 

@@ -92,7 +92,10 @@ class PlanResult:
     diagnostics: Diagnostics
     """Certification figures and timings."""
     allocation: Any = None
-    """The time allocation (warm start for the next plan), or None for fixed durations."""
+    """The time allocation, or None for the unconstrained mode."""
+    warm_start: Any = None
+    """A :class:`~planner_core.WarmStart` for the next plan (``plan(..., warm_start=)`` or
+    JSON ``previous``), or None for the unconstrained mode."""
 
     @property
     def duration(self) -> float:
@@ -152,6 +155,8 @@ class PlanResult:
                 diag.update(ms.summary())
                 timings["model"] = (time.perf_counter() - t1) * 1e3
             out["samples"] = samples
+        if self.warm_start is not None:
+            out["warm_start"] = self.warm_start.to_json()
         timings["total"] = timings.get("total", 0.0) + (time.perf_counter() - t0) * 1e3
         diag["timings_ms"] = {k: round(v, 3) for k, v in timings.items()}
         out["diagnostics"] = diag

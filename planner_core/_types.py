@@ -175,6 +175,74 @@ class PlanOptions:
     """Time budget of the whole plan, ms (``None``: no budget)."""
 
 
+WARM_START_VERSION = 1
+MAX_WARM_START_VALUES = 20_000
+"""Longest array a ``previous`` warm start may carry (the allocation for 64 waypoints has
+about 1 600 unknowns)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class WarmStart:
+    """What one plan hands the next: JSON ``previous`` in a request, ``warm_start`` in a
+    response (send the previous response, or just its ``warm_start``, back as ``previous``).
+
+    A warm start is a hint, never a constraint: one from a plan with another segment count
+    or speed-limit kind is ignored (with a warning), and a stale one costs iterations only.
+    """
+
+    n_segments: int
+    """Waypoint segments of the plan it came from."""
+    speed_limit: str
+    """``options.speed_limit`` it was allocated with (``per_axis`` or ``isotropic``)."""
+    allocation_x: np.ndarray
+    """IPOPT's primal solution of the time allocation (layout of ``_allocation``)."""
+    allocation_lam_x: np.ndarray
+    """Bound multipliers."""
+    allocation_lam_g: np.ndarray
+    """Constraint multipliers."""
+    pieces_per_axis: tuple[int, int, int]
+    """Polynomial pieces per flat axis."""
+    certified_sides: tuple[tuple[tuple[int, int], ...], ...]
+    """Per flat axis, the (piece, side) pairs that carried a velocity certificate (side +1:
+    v ≤ limit, −1: v ≥ −limit): the next plan's first active set."""
+
+    # duck-typed as an Allocation warm start
+    @property
+    def x(self) -> np.ndarray:
+        return self.allocation_x
+
+    @property
+    def lam_x(self) -> np.ndarray:
+        return self.allocation_lam_x
+
+    @property
+    def lam_g(self) -> np.ndarray:
+        return self.allocation_lam_g
+
+    def to_json(self) -> dict:
+        return {
+            "version": WARM_START_VERSION,
+            "n_segments": self.n_segments,
+            "speed_limit": self.speed_limit,
+            "allocation": {
+                "x": self.allocation_x.tolist(),
+                "lam_x": self.allocation_lam_x.tolist(),
+                "lam_g": self.allocation_lam_g.tolist(),
+            },
+            "pieces_per_axis": list(self.pieces_per_axis),
+            "certified_sides": [[list(p) for p in ax] for ax in self.certified_sides],
+        }
+
+    @classmethod
+    def from_json(cls, data: Any, pointer: str = "/previous") -> WarmStart:
+        """Parse a ``warm_start`` object (or a whole response that carries one)."""
+        c = _Collector()
+        out = _parse_warm_start(c, data, pointer)
+        if c.errors or out is None:
+            raise RequestError(_summary(c.errors), c.errors)
+        return out
+
+
 @dataclasses.dataclass(frozen=True)
 class PlanRequest:
     """Everything :func:`planner_core.plan` needs. Build it directly or with :meth:`from_dict`."""
@@ -192,6 +260,9 @@ class PlanRequest:
     start_state: RobotState | None = None
     """The robot's measured state (``start.state``): replaces the first waypoint and the
     start derivatives through the inverse flat map (see :mod:`planner_core._replan`)."""
+    previous: WarmStart | None = dataclasses.field(default=None, compare=False, repr=False)
+    """A warm start from the last plan (JSON ``previous``): its time allocation seeds IPOPT
+    and its certified sides seed the active set."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "waypoints", tuple(self.waypoints))
@@ -449,9 +520,77 @@ def _parse_request(data: Any) -> PlanRequest:
             if any(v is None for k, v in kw.items() if k in ("sample_rate", "accel_weight")):
                 kw = {k: v for k, v in kw.items() if v is not None}
             options = PlanOptions(**kw)
+    previous = None
+    if data.get("previous") is not None:
+        previous = _parse_warm_start(c, data["previous"], "/previous")
     if c.errors:
         raise RequestError(_summary(c.errors), c.errors)
-    return PlanRequest(tuple(wps), limits, start, end, options, start_state)
+    return PlanRequest(tuple(wps), limits, start, end, options, start_state, previous)
+
+
+def _parse_warm_start(c: _Collector, data: Any, ptr: str) -> WarmStart | None:
+    if isinstance(data, Mapping) and "warm_start" in data and "allocation" not in data:
+        data, ptr = data["warm_start"], f"{ptr}/warm_start"  # a whole previous response
+    if not isinstance(data, Mapping):
+        c.add(ptr, "must be an object: a previous response's warm_start (or the response)")
+        return None
+    c.unknown(data, {"version", "n_segments", "speed_limit", "allocation", "pieces_per_axis", "certified_sides"}, ptr)
+    n0 = len(c.errors)
+    if data.get("version") != WARM_START_VERSION:
+        c.add(f"{ptr}/version", f"must be {WARM_START_VERSION}")
+    n_seg = data.get("n_segments")
+    if isinstance(n_seg, bool) or not isinstance(n_seg, int) or not 1 <= n_seg < MAX_WAYPOINTS:
+        c.add(f"{ptr}/n_segments", f"must be an integer from 1 to {MAX_WAYPOINTS - 1}")
+    sl = data.get("speed_limit")
+    if sl not in [m.value for m in SpeedLimit]:
+        c.add(f"{ptr}/speed_limit", "must be one of " + ", ".join(repr(m.value) for m in SpeedLimit))
+    arrays = {}
+    alloc = data.get("allocation")
+    if not isinstance(alloc, Mapping):
+        c.add(f"{ptr}/allocation", "must be an object {x, lam_x, lam_g}")
+    else:
+        c.unknown(alloc, {"x", "lam_x", "lam_g"}, f"{ptr}/allocation")
+        for key in ("x", "lam_x", "lam_g"):
+            p = f"{ptr}/allocation/{key}"
+            v = alloc.get(key)
+            if not isinstance(v, list) or len(v) > MAX_WARM_START_VALUES:
+                c.add(p, f"must be an array of at most {MAX_WARM_START_VALUES} numbers")
+                continue
+            if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
+                c.add(p, "must hold numbers only")
+                continue
+            arr = np.asarray(v, float)
+            if not np.all(np.isfinite(arr)):
+                c.add(p, "must be finite")
+                continue
+            arrays[key] = arr
+    ppa = data.get("pieces_per_axis")
+    if (not isinstance(ppa, list) or len(ppa) != 3
+            or any(isinstance(k, bool) or not isinstance(k, int) or k < 0 or k > 10_000 for k in ppa)):
+        c.add(f"{ptr}/pieces_per_axis", "must be 3 non-negative integers")
+    sides = data.get("certified_sides")
+    parsed_sides: list[tuple[tuple[int, int], ...]] = []
+    if not isinstance(sides, list) or len(sides) != 3:
+        c.add(f"{ptr}/certified_sides", "must be 3 arrays (one per flat axis) of [piece, side] pairs")
+    else:
+        for a, ax in enumerate(sides):
+            p = f"{ptr}/certified_sides/{a}"
+            ok = isinstance(ax, list) and len(ax) <= 20_000 and all(
+                isinstance(q, list) and len(q) == 2
+                and all(isinstance(k, int) and not isinstance(k, bool) for k in q)
+                and q[0] >= 0 and q[1] in (1, -1)
+                for q in ax
+            )
+            if not ok:
+                c.add(p, "must be an array of [piece ≥ 0, side ±1] pairs")
+                continue
+            parsed_sides.append(tuple((int(q[0]), int(q[1])) for q in ax))
+    if len(c.errors) > n0:
+        return None
+    return WarmStart(
+        int(n_seg), str(sl), arrays["x"], arrays["lam_x"], arrays["lam_g"],
+        (int(ppa[0]), int(ppa[1]), int(ppa[2])), tuple(parsed_sides),
+    )
 
 
 def c_fields(c: _Collector, prefix: str) -> set[str]:

@@ -204,3 +204,38 @@ def test_metrics(server):
             name, value = line.rsplit(" ", 1)
             float(value)
             assert name.startswith("cmd_planner_")
+
+
+def test_previous_warm_start_over_http(server, openapi):
+    """A response's warm_start sent back as `previous` replans the same optimum; one from
+    another segment count is ignored with a warning; a malformed one is a 400 naming the field."""
+    req = {**NARROW_GAP, "options": {**NARROW_GAP.get("options", {}), "sample_rate": 20}}
+    st, _, body = server.request("POST", "/v1/plan", req)
+    assert st == 200
+    first = json.loads(body)
+    _conforms(openapi, "WarmStart", first["warm_start"])
+    nudged = json.loads(json.dumps(req))
+    nudged["waypoints"][1]["x"] += 0.01
+    st, _, cold_body = server.request("POST", "/v1/plan", nudged)
+    cold = json.loads(cold_body)
+    st, _, body = server.request("POST", "/v1/plan", {**nudged, "previous": first["warm_start"]})
+    assert st == 200, body[:400]
+    warm = json.loads(body)
+    _conforms(openapi, "PlanResponse", warm)
+    assert warm["diagnostics"]["certified"] and not warm["diagnostics"]["warnings"]
+    assert warm["duration"] == pytest.approx(cold["duration"], rel=1e-4)
+    # the whole previous response works too
+    st, _, body = server.request("POST", "/v1/plan", {**nudged, "previous": first})
+    assert st == 200 and json.loads(body)["duration"] == pytest.approx(cold["duration"], rel=1e-4)
+    # another segment count: planned cold, with a warning
+    shorter = {**nudged, "waypoints": nudged["waypoints"][:-1], "previous": first["warm_start"]}
+    st, _, body = server.request("POST", "/v1/plan", shorter)
+    assert st == 200
+    assert any(w.startswith("previous: not used") for w in json.loads(body)["diagnostics"]["warnings"])
+    # malformed
+    bad = json.loads(json.dumps(first["warm_start"]))
+    bad["allocation"]["x"][0] = "fast"
+    st, h, body = server.request("POST", "/v1/plan", {**nudged, "previous": bad})
+    assert st == 400 and h["content-type"] == "application/problem+json"
+    pointers = [e["pointer"] for e in json.loads(body)["errors"]]
+    assert any(p.startswith("/previous") for p in pointers), pointers

@@ -1,5 +1,7 @@
 """Beyond the paper: isotropic speed, guaranteed acceleration, DSOS/SDSOS, replanning, yaw margin."""
 
+import json
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -202,3 +204,31 @@ def test_base_speed_is_reported_from_the_states():
     # the base moves with the flat output plus λ·d(θ n)/dt: it exceeds the flat speed limit
     # when the lean changes quickly, which is why the diagnostic exists
     assert out["diagnostics"]["max_base_speed"] > 0.5
+
+
+def test_previous_in_the_request_warm_starts_and_is_validated():
+    req = request("square_twice")
+    first = pc.plan(req)
+    doc = json.loads(json.dumps(first.to_json(include_samples=False)))
+    ws = pc.WarmStart.from_json(doc["warm_start"])
+    assert ws.n_segments == len(req["waypoints"]) - 1
+    assert ws.pieces_per_axis == first.diagnostics.pieces_per_axis
+    nudged = {**req, "waypoints": [dict(w) for w in req["waypoints"]]}
+    nudged["waypoints"][3]["x"] += 0.01
+    cold = pc.plan(nudged)
+    warm = pc.plan({**nudged, "previous": doc})  # the whole previous response
+    assert warm.diagnostics.certified and not warm.diagnostics.warnings
+    assert warm.duration == pytest.approx(cold.duration, rel=2e-5)
+    # the warm start seeds the same allocation optimum in fewer IPOPT iterations
+    assert warm.diagnostics.allocation_iterations < cold.diagnostics.allocation_iterations
+    # a warm start from another problem size is a hint that does not fit: ignored, said so
+    other = pc.plan({**nudged, "waypoints": nudged["waypoints"][:4], "previous": doc["warm_start"]})
+    assert any(w.startswith("previous: not used (it has") for w in other.diagnostics.warnings)
+    # malformed warm starts name the field
+    bad = json.loads(json.dumps(doc["warm_start"]))
+    bad["certified_sides"][1] = [[0, 2]]
+    bad["allocation"]["lam_g"] = [float("nan")]
+    with pytest.raises(pc.RequestError) as exc:
+        pc.PlanRequest.from_dict({**nudged, "previous": bad})
+    pointers = {e.pointer for e in exc.value.errors}
+    assert pointers == {"/previous/certified_sides/1", "/previous/allocation/lam_g"}, pointers
