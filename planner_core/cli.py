@@ -49,11 +49,15 @@ def _with_overrides(data, args):
         "sample_rate": args.sample_rate,
     }
     over = {k: v for k, v in over.items() if v is not None}
-    if not over or not isinstance(data, dict):
+    previous = getattr(args, "previous", None)
+    if (not over and previous is None) or not isinstance(data, dict):
         return data
     req = data.get("request", data) if "waypoints" not in data else data
     req = dict(req)
-    req["options"] = {**(req.get("options") or {}), **over}
+    if over:
+        req["options"] = {**(req.get("options") or {}), **over}
+    if previous is not None:  # a previous response (or its warm_start member)
+        req["previous"] = _load(previous)
     return req
 
 
@@ -70,6 +74,8 @@ def plan_main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speed-limit", choices=["per_axis", "isotropic"], help="override options.speed_limit")
     ap.add_argument("--accel-limit", choices=["allocation", "guaranteed"], help="override options.accel_limit")
     ap.add_argument("--sample-rate", type=float, help="override options.sample_rate (Hz)")
+    ap.add_argument("--previous", metavar="RESPONSE.json",
+                    help="warm-start from a previous response (or its warm_start member)")
     args = ap.parse_args(argv)
     if args.robot:
         from ._model import default_model

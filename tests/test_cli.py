@@ -36,6 +36,19 @@ def test_cmd_plan_overrides_and_stdin():
     assert out["diagnostics"]["mode"] == "box" and "samples" not in out
 
 
+def test_cmd_plan_previous_warm_starts_from_a_saved_response(tmp_path):
+    first = _run(str(SCENARIOS / "two_turns.json"), "--no-samples")
+    assert first.returncode == 0, first.stderr
+    saved = tmp_path / "previous.json"
+    saved.write_text(first.stdout)
+    again = _run(str(SCENARIOS / "two_turns.json"), "--no-samples", "--previous", str(saved))
+    assert again.returncode == 0, again.stderr
+    a, b = json.loads(first.stdout), json.loads(again.stdout)
+    assert b["diagnostics"]["warnings"] == [] and b["duration"] == pytest.approx(a["duration"], rel=1e-4)
+    # the same problem from its own optimum: IPOPT has (almost) nothing left to do
+    assert b["diagnostics"]["allocation_iterations"] < a["diagnostics"]["allocation_iterations"]
+
+
 def test_cmd_plan_bad_request_names_the_field_and_exits_2():
     p = _run("-", stdin=json.dumps({"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": "a", "y": 0}]}))
     assert p.returncode == 2
