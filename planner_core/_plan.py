@@ -352,10 +352,19 @@ def _certify(axes, req: PlanRequest):
     return speed_ratio, yaw_ratio, norm, acc
 
 
-ACCEL_SCALES = (2.2, 2.8, 3.6, 4.6)
-"""``accel_limit=guaranteed``: the time allocation runs with accel / κ for these κ in turn.
-A smooth rest-to-rest velocity change peaks at 35/16 ≈ 2.19× its mean acceleration, so the
-trapezoid's own limit is never feasible for the nonics; each infeasible SDP grows κ."""
+ACCEL_START_SCALE = 2.2
+"""``accel_limit=guaranteed``: the time allocation runs with accel / κ, κ = 2.2. A smooth
+rest-to-rest velocity change peaks at 35/16 ≈ 2.19× its mean acceleration, so the
+trapezoid's own limit is never feasible for the nonics. (Starting from κ = 1 and growing
+only the offending segments gave longer plans: a median 1.60× the box mode's duration
+against 1.38× on 12 seeded 11-waypoint sets, since the velocity-only plan's peaks
+overstate how much each segment must grow.)"""
+
+ACCEL_GROWTH_ROUNDS = 6
+"""``accel_limit=guaranteed``: at most this many rounds of growing the offending segments."""
+
+ACCEL_GROWTH_MAX = 1.3
+"""Largest growth of one segment's duration in one round."""
 
 
 def _usable_warm_start(req: PlanRequest, warm_start) -> tuple[WarmStart | None, list[str]]:
@@ -380,34 +389,88 @@ def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResul
     _check_boundaries(req)
     opts = req.options
     guaranteed = opts.accel_limit == AccelLimit.GUARANTEED
-    scales = ACCEL_SCALES if guaranteed else (1.0,)
+    kappa = ACCEL_START_SCALE if guaranteed else 1.0
     ws, ws_warnings = _usable_warm_start(req, warm_start)
-    alloc = ws
+    t0 = time.perf_counter()
+    alloc = allocate(
+        req.positions(),
+        req.limits.velocity_vector(),
+        req.limits.accel_vector() / kappa,
+        req.start.derivatives()[0],
+        req.end.derivatives()[0],
+        accel_weight=opts.accel_weight,
+        fixed_durations=None if opts.durations is None else np.array(opts.durations),
+        coupled_xy=opts.speed_limit == SpeedLimit.ISOTROPIC,
+        planar_speed_factor=float(np.cos(np.pi / (2 * opts.isotropic_directions))),
+        warm_start=ws,
+    )
+    t_alloc = (time.perf_counter() - t0) * 1e3
+    if not guaranteed or opts.durations is not None:
+        return _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kappa, ws, ws_warnings)
+    return _plan_guaranteed(req, alloc, t_start, t_alloc, deadline, singular, kappa, ws, ws_warnings)
+
+
+def _plan_guaranteed(req, alloc, t_start, t_alloc, deadline, singular, kappa, ws, ws_warnings) -> PlanResult:
+    """``accel_limit=guaranteed``: certify |S̈| ≤ accel on every piece; where the durations
+    make that infeasible, lengthen the offending segments only and re-solve.
+
+    The first round uses the allocation made with accel / κ. When its certified program is
+    infeasible, the velocity-only program with the same durations (what the plan would be
+    without an acceleration limit) shows where the acceleration is too high: each segment
+    whose exact peak |S̈| / accel is r > 1 grows by √r (at a fixed displacement the
+    acceleration scales as 1/T²), at least 2 % and at most ``ACCEL_GROWTH_MAX``; the others
+    keep their durations. At most ``ACCEL_GROWTH_ROUNDS`` rounds, each warm-started from
+    the last one's active set.
+    """
+    velocity_only = dataclasses.replace(req, options=dataclasses.replace(req.options, accel_limit=AccelLimit.ALLOCATION))
+    amax = req.limits.accel_vector()
     last_err: PlanError | None = None
-    t_alloc = 0.0
-    for kappa in scales:
-        t0 = time.perf_counter()
-        alloc = allocate(
-            req.positions(),
-            req.limits.velocity_vector(),
-            req.limits.accel_vector() / kappa,
-            req.start.derivatives()[0],
-            req.end.derivatives()[0],
-            accel_weight=opts.accel_weight,
-            fixed_durations=None if opts.durations is None else np.array(opts.durations),
-            coupled_xy=opts.speed_limit == SpeedLimit.ISOTROPIC,
-            planar_speed_factor=float(np.cos(np.pi / (2 * opts.isotropic_directions))),
-            warm_start=alloc,
-        )
-        t_alloc += (time.perf_counter() - t0) * 1e3
+    for round_ in range(ACCEL_GROWTH_ROUNDS + 1):
+        if round_:
+            probe = _plan_from_allocation(velocity_only, alloc, t_start, t_alloc, deadline, singular, kappa, ws, ())
+            ratio = _segment_accel_ratio(probe.trajectory, amax)
+            grow = np.where(ratio > 1.0, np.clip(np.sqrt(ratio), 1.02, ACCEL_GROWTH_MAX), 1.0)
+            if np.all(grow == 1.0):  # no segment offends without the limit: give all room
+                grow = np.full_like(grow, 1.02)
+            alloc = _grown_allocation(alloc, grow)
+            ws = probe.warm_start
         try:
-            return _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kappa, ws, ws_warnings)
+            res = _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kappa, ws, ws_warnings)
         except (SolverError, InfeasibleError) as exc:
             last_err = exc
-            if not guaranteed or opts.durations is not None:
-                raise
+            continue
+        if round_:
+            res = dataclasses.replace(res, diagnostics=dataclasses.replace(res.diagnostics, accel_growth_rounds=round_))
+        return res
     assert last_err is not None
-    raise last_err
+    raise InfeasibleError(
+        f"accel_limit=guaranteed: no certified plan after {ACCEL_GROWTH_ROUNDS} rounds of lengthening "
+        f"the offending segments (last: {last_err})",
+        [FieldError("/options/accel_limit", "no plan with a guaranteed acceleration limit was found")],
+    )
+
+
+def _segment_accel_ratio(traj: Trajectory, amax: np.ndarray) -> np.ndarray:
+    """(n_seg,) max over axes and pieces of exact |S̈| / accel within each waypoint segment."""
+    wt = traj.waypoint_times
+    out = np.zeros(len(wt) - 1)
+    for a, ax in enumerate(traj.axes):
+        peaks = batch_abs_max(ax.derivative_coeffs(2), np.diff(ax.breaks)) / amax[a]
+        mid = 0.5 * (ax.breaks[:-1] + ax.breaks[1:])
+        seg = np.clip(np.searchsorted(wt, mid, side="right") - 1, 0, len(out) - 1)
+        np.maximum.at(out, seg, peaks)
+    return out
+
+
+def _grown_allocation(alloc: Allocation, grow: np.ndarray) -> Allocation:
+    """The allocation with segment j's durations × grow[j] (phases too; accelerations / grow²)."""
+    return dataclasses.replace(
+        alloc,
+        segment_durations_s=alloc.segment_durations_s * grow,
+        phase_durations_s=alloc.phase_durations_s * grow[None, :, None],
+        phase_accel=alloc.phase_accel / grow[None, :, None] ** 2,
+        knot_velocity=alloc.knot_velocity,
+    )
 
 
 def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kappa, ws=None, ws_warnings=()) -> PlanResult:
@@ -419,7 +482,12 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
     guaranteed = opts.accel_limit == AccelLimit.GUARANTEED
     isotropic = opts.speed_limit == SpeedLimit.ISOTROPIC
     kind = _constraint_kind(opts.velocity_constraint)
-    stretches = (1.0,) if opts.durations is not None else TIME_STRETCHES
+    if opts.durations is not None:
+        stretches: tuple[float, ...] = (1.0,)
+    elif guaranteed:  # an infeasible round grows the offending segments instead
+        stretches = TIME_STRETCHES[:2]
+    else:
+        stretches = TIME_STRETCHES
     last_err: PlanError | None = None
     build_ms = solve_ms = cert_ms = 0.0
     iters: list[int] = []

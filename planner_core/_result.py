@@ -60,6 +60,8 @@ class Diagnostics:
     """Anything a user should know (e.g. an uncertified unconstrained plan)."""
     allocation_accel_scale: float = 1.0
     """κ: the time allocation ran with accel / κ (κ > 1 only with ``accel_limit=guaranteed``)."""
+    accel_growth_rounds: int = 0
+    """``accel_limit=guaranteed``: rounds in which the offending segments were lengthened."""
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)

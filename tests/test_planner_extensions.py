@@ -72,6 +72,26 @@ def test_guaranteed_acceleration_holds_exactly(req):
     assert res.diagnostics.certified
 
 
+def test_guaranteed_acceleration_grows_only_the_offending_segments(monkeypatch):
+    """From the paper's allocation (κ = 1, which no smooth plan can keep), the growth rounds
+    lengthen the segments whose acceleration is too high, and only those."""
+    import planner_core._plan as plan_mod
+
+    req = {**request("square_twice"), "options": {"velocity_constraint": "box", "accel_limit": "guaranteed"}}
+    paper = pc.plan({**req, "options": {"velocity_constraint": "box"}})
+    monkeypatch.setattr(plan_mod, "ACCEL_START_SCALE", 1.0)
+    res = pc.plan(req)
+    d = res.diagnostics
+    assert d.certified and d.accel_growth_rounds >= 1
+    a = _dense(res, 2)
+    lim = res.request.limits
+    assert np.abs(a[:, :2]).max() <= lim.accel * (1 + 1e-6) and np.abs(a[:, 2]).max() <= lim.yaw_accel * (1 + 1e-6)
+    grown = np.diff(res.waypoint_times) / (np.diff(paper.waypoint_times) / paper.diagnostics.time_stretch)
+    print(f"\ngrowth per segment {np.round(grown, 3)} in {d.accel_growth_rounds} rounds")
+    assert np.all(grown >= 1.0 - 1e-3)
+    assert grown.max() > 1.2 and grown.max() / grown.min() > 1.05  # per segment, not one global factor
+
+
 def test_guaranteed_acceleration_bounds_the_lean():
     req = {**request("narrow_gap"), "options": {"velocity_constraint": "box", "accel_limit": "guaranteed"}}
     res = pc.plan(req)
