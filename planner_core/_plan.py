@@ -626,7 +626,12 @@ def _solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstrain
     circle, so ‖(Ṡ1, Ṡ2)‖ ≤ speed is guaranteed, not approximated (conservative by at most
     1 − cos(π/2K): 1.9 % for K = 8). Certificates enter by the same exact active set as box.
     """
-    from ._sos import _deriv_coeff_matrix, add_nonneg_poly
+    from ._sos import (
+        RELAXATION_SAMPLES,
+        _deriv_coeff_matrix,
+        _velocity_sample_rows,
+        add_nonneg_poly,
+    )
 
     pcs = p1.pieces
     T = pcs.durations_s
@@ -641,28 +646,45 @@ def _solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstrain
     build_ms = (time.perf_counter() - tb) * 1e3
     solve_ms, iterations = 0.0, 0
     alphas = np.arange(K) * np.pi / K
-    bound = p1.v_max * np.cos(np.pi / (2 * K)) * (1.0 - MARGIN)
-    active: set[tuple[int, int]] = set()
+    cs = np.stack([np.cos(alphas), np.sin(alphas)], axis=1)  # (K, 2)
+    limit = p1.v_max * np.cos(np.pi / (2 * K))
+    bound = limit * (1.0 - MARGIN)
+    scale = 1.0 / max(prep1.L, prep2.L)
+    # per piece: velocity at the relaxation's samples as rows on [knots of S1, knots of S2]
+    samples = []
+    for i, d in enumerate(pcs.degrees):
+        S = _velocity_sample_rows(d, RELAXATION_SAMPLES)
+        samples.append((prep1.L * scale * (S @ prep1.pieces[i][1]), prep2.L * scale * (S @ prep2.pieces[i][1])))
+    # active set over (piece, direction, side): side +1 bounds v·α_k ≤ limit, −1 bounds ≥ −limit
+    active: set[tuple[int, int, int]] = set()
+    kind_i = PieceConstraint.BOX if kind in (PieceConstraint.BOX, PieceConstraint.MONOTONE) else kind
     for round_ in range(ACTIVE_SET_ROUNDS + 1):
         if round_ == ACTIVE_SET_ROUNDS:
-            active = {(i, k) for i in range(pcs.n) for k in range(K)}
+            active = {(i, k, sd) for i in range(pcs.n) for k in range(K) for sd in (1, -1)}
         tb = time.perf_counter()
         b = ConicBuilder()
         av1 = build_axis(b, p1, PieceConstraint.KNOTS, t_ref, prep=prep1, sos_pieces=frozenset())
         av2 = build_axis(b, p2, PieceConstraint.KNOTS, t_ref, prep=prep2, sos_pieces=frozenset())
-        for i, k in sorted(active):
+        for i in range(pcs.n):  # sampled direction bounds where there is no certificate
+            A1, A2 = samples[i]
+            rows, rhs = [], []
+            for k in range(K):
+                for sd in (1, -1):
+                    if (i, k, sd) not in active:
+                        rows.append(sd * np.hstack([cs[k, 0] * A1, cs[k, 1] * A2]))
+                        rhs.append(np.full(A1.shape[0], bound * T[i] * scale))
+            if rows:
+                idx = np.concatenate([av1.piece_idx[i], av2.piece_idx[i]])
+                b.add_le(idx, np.vstack(rows), np.concatenate(rhs))
+        for i, k, sd in sorted(active):
             d = pcs.degrees[i]
             M1 = _deriv_coeff_matrix(d, 1)
             # physical velocity along α_k, times T_i: c L1 q1' + s L2 q2'
-            c, s_ = np.cos(alphas[k]), np.sin(alphas[k])
-            Mw = np.hstack([c * av1.L * (M1 @ av1.maps[i]), s_ * av2.L * (M1 @ av2.maps[i])])
+            Mw = np.hstack([cs[k, 0] * av1.L * (M1 @ av1.maps[i]), cs[k, 1] * av2.L * (M1 @ av2.maps[i])])
             idx = np.concatenate([av1.piece_idx[i], av2.piece_idx[i]])
-            scale = 1.0 / max(av1.L, av2.L)
             c0 = np.zeros(Mw.shape[0])
             c0[0] = bound * T[i] * scale
-            kind_i = PieceConstraint.BOX if kind in (PieceConstraint.BOX, PieceConstraint.MONOTONE) else kind
-            add_nonneg_poly(b, idx, -Mw * scale, c0, kind_i)
-            add_nonneg_poly(b, idx, Mw * scale, c0, kind_i)
+            add_nonneg_poly(b, idx, -sd * Mw * scale, c0, kind_i)
         build_ms += (time.perf_counter() - tb) * 1e3
         sol = BACKENDS[backend].solve(b, time_limit_s=time_limit_s)
         solve_ms += sol.solve_ms
@@ -675,13 +697,15 @@ def _solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstrain
             break
         d1 = c1[:, 1:] * np.arange(1, 10)
         d2 = c2[:, 1:] * np.arange(1, 10)
-        need = set()
-        for k, al in enumerate(alphas):
-            peaks = batch_abs_max(np.cos(al) * d1 + np.sin(al) * d2, T) / (p1.v_max * np.cos(np.pi / (2 * K)))
-            need |= {(int(i), k) for i in np.nonzero(peaks > ACTIVE_SET_NEAR)[0]}
-        if need <= active:
+        over, near = set(), set()
+        for k in range(K):
+            lo, hi = batch_extrema(cs[k, 0] * d1 + cs[k, 1] * d2, T)
+            for sd, peak in ((1, hi), (-1, -lo)):
+                over |= {(int(i), k, sd) for i in np.nonzero(peak > bound * (1.0 + 1e-9))[0]}
+                near |= {(int(i), k, sd) for i in np.nonzero(peak > ACTIVE_SET_NEAR * limit)[0]}
+        if over <= active:  # feasible for the all-directions program, optimal for a relaxation
             break
-        active |= need
+        active |= near
     return (c1, c2), sol.solver_status, iterations, build_ms, solve_ms
 
 
