@@ -160,7 +160,8 @@ class ReducedDynamics:
             quad[:, k, j] += 0.5 * w_bias[:, f]
         object.__setattr__(self, "_w_mass", np.einsum("i,bij->bj", w, self.mass_coeffs))
         object.__setattr__(self, "_w_gravity", w_bias[:, 0].copy())
-        object.__setattr__(self, "_w_quad_flat", quad.transpose(2, 0, 1).reshape(4, N_TRIG * 4))
+        object.__setattr__(self, "_w_quad_flat", np.ascontiguousarray(  # a slow matmul otherwise
+            quad.transpose(2, 0, 1).reshape(4, N_TRIG * 4)))
         object.__setattr__(self, "_w_friction", w @ self._friction_matrix)  # type: ignore[attr-defined]
 
     @property
@@ -363,11 +364,16 @@ class ModelSamples:
     def summary(self) -> dict:
         """Diagnostics: max |lean| (rad), max |torque| (N m) and whether a motor limit is
         exceeded, the flatness residual (max relative, and max N m), max |φ̇| as a
-        fraction of the singularity, and the base's peak planar speed over the samples (m/s)."""
+        fraction of the singularity, the base's peak planar speed over the samples (m/s),
+        which lean map made them (``lean_map``) and the full map's largest lean
+        correction (rad; None for the first-order map)."""
+        correction = (None if self.lean_correction_rad is None or self.n == 0
+                      else float(np.max(np.abs(self.lean_correction_rad))))
         if self.n == 0:
             return {"max_lean": 0.0, "max_torque": 0.0, "torque_limit_exceeded": False,
                     "flatness_residual": 0.0, "flatness_residual_Nm": 0.0,
-                    "max_yaw_rate_singularity_ratio": 0.0, "max_base_speed": 0.0}
+                    "max_yaw_rate_singularity_ratio": 0.0, "max_base_speed": 0.0,
+                    "lean_map": self.lean_map, "max_lean_correction": correction}
         max_abs_torque = np.max(np.abs(self.torque_Nm), axis=0)
         return {
             "max_lean": float(np.max(np.abs(self.lean_rad))),
@@ -379,6 +385,8 @@ class ModelSamples:
                 np.max(np.abs(self.yaw_rate_rad_s)) / self.singularity_yaw_rate_rad_s),
             # the base, not the flat output: it swings ahead of S while the body leans
             "max_base_speed": float(np.max(np.hypot(self.vx_m_s, self.vy_m_s))),
+            "lean_map": self.lean_map,
+            "max_lean_correction": correction,
         }
 
 

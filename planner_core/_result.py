@@ -151,7 +151,7 @@ class PlanResult:
             m = _resolve_model(model)
             if m is not None:
                 t1 = time.perf_counter()
-                ms = m.evaluate(s.derivatives[:5])
+                ms = m.evaluate(s.derivatives[:5], t_s=s.t)  # the full flat map
                 samples["state"] = ms.state_json()
                 samples["torque"] = np.asarray(ms.torque_Nm).tolist()
                 diag.update(ms.summary())

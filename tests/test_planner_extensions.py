@@ -92,19 +92,71 @@ def test_guaranteed_acceleration_grows_only_the_offending_segments(monkeypatch):
     assert grown.max() > 1.2 and grown.max() / grown.min() > 1.05  # per segment, not one global factor
 
 
+def _full_model_lean_bound(model, accel_n, speed_perp, yaw_rate, n=20001):
+    """A bound on |θp| along any lean that solves the full internal equation
+    r = wᵀ(M_ζ(θp) ζ̈_b + h_ζ(θp, ζ̇_b)) = 0 (the full flat map's) while |n·S̈| ≤ accel_n,
+    |n⊥·Ṡ| ≤ speed_perp and |φ̇| ≤ yaw_rate, away from its two ends.
+
+    With p = S − λθp n the equation reads A(θ) n·S̈ + A_w(θ) φ̇ n⊥·Ṡ + J(θ) θ̈p − P(θ, φ̇, θ̇p) = 0,
+    where J(θ) = wᵀM_ζ(θ)·[−λ, 0, 0, 1] = (1 − cos θ) m l (λ − r) ≥ 0 and P(θ, φ̇, 0) = D sin θ
+    + O(φ̇²) is the quasi-static restoring torque. At an interior peak of |θp|, θ̇p = 0 and θ̈p
+    has the opposite sign of θp (the maximum principle), so sign(θ)·P(θ, φ̇, 0) ≤ A(θ)·accel_n
+    + |A_w(θ) φ̇|·speed_perp there. Return the largest |θ| < π/2 where that can hold (inf if
+    up to π/2), on a grid, rounded up by one grid step."""
+    dyn, lam = model.dynamics, model.lambda_m
+    th = np.linspace(-np.pi / 2, np.pi / 2, 2 * n + 1)[1:-1]
+    k = th.size
+
+    def r(s_n, beta, om, v_xb=0.0):  # the internal residual at θ̇p = θ̈p = 0 (n⊥·S̈ = φ̈ = 0)
+        zd = np.stack([np.full(k, v_xb), beta - lam * th * om, np.full(k, om), np.zeros(k)], axis=1)
+        zdd = np.stack([np.full(k, s_n + om * beta), np.zeros(k), np.zeros(k), np.zeros(k)], axis=1)
+        return dyn.internal_jacobian(th, zd, zdd)
+
+    base, _, _, dr_dzdd = r(0.0, 0.0, 0.0)
+    # the structure the statement uses: no v̇_yb, φ̈ or v_xb in r, J ≥ 0, P linear in φ̇²
+    assert np.abs(dr_dzdd[:, 1:3]).max() < 1e-12 and np.abs(r(0.0, 0.0, 0.0, v_xb=1.0)[0] - base).max() < 1e-12
+    assert np.all(dr_dzdd @ np.array([-lam, 0.0, 0.0, 1.0]) >= -1e-12)
+    spin = r(0.0, 0.0, yaw_rate)[0]
+    assert np.abs(r(0.0, 0.0, 0.5 * yaw_rate)[0] - (0.75 * base + 0.25 * spin)).max() < 1e-9
+    restoring = np.minimum(-np.sign(th) * base, -np.sign(th) * spin)  # worst φ̇² in [0, ω²]
+    drive = (np.abs(r(1.0, 0.0, 0.0)[0] - base) * accel_n
+             + np.abs(r(0.0, 1.0, yaw_rate)[0] - spin) * speed_perp)
+    possible = np.abs(th)[restoring <= drive]
+    step = th[1] - th[0]
+    return np.inf if possible.max() >= np.pi / 2 - 2 * step else float(possible.max() + step)
+
+
 def test_guaranteed_acceleration_bounds_the_lean():
     req = {**request("narrow_gap"), "options": {"velocity_constraint": "box", "accel_limit": "guaranteed"}}
     res = pc.plan(req)
     out = res.to_json()
-    m = pc.default_model().constants
+    model = pc.default_model()
+    m = model.constants
     lim = res.request.limits
-    # θ = (A n·S̈ + A_w φ̇ n⊥·Ṡ) / (D − E φ̇²), with |n·S̈| ≤ √2·accel, |n⊥·Ṡ| ≤ √2·speed
+    # |n·S̈| ≤ √2·accel, |n⊥·Ṡ| ≤ √2·speed (per axis), |φ̇| ≤ its exact peak
     omega = res.diagnostics.max_yaw_rate_ratio * lim.yaw_rate
-    bound = (m.a_kg_m * np.sqrt(2) * lim.accel + m.a_wheel_kg_m * omega * np.sqrt(2) * lim.speed) / (
-        m.d_Nm_per_rad - m.e_kg_m2 * omega**2
-    )
-    assert max(abs(v) for v in out["samples"]["state"]["lean"]) <= bound
-    assert out["diagnostics"]["max_lean"] <= bound
+    a_n, v_perp = np.sqrt(2) * lim.accel, np.sqrt(2) * lim.speed
+
+    def first_order(a, v, om):  # θp,0 = (A n·S̈ + A_w φ̇ n⊥·Ṡ) / (D − E φ̇²)
+        return (m.a_kg_m * a + m.a_wheel_kg_m * om * v) / (m.d_Nm_per_rad - m.e_kg_m2 * om**2)
+
+    bound = _full_model_lean_bound(model, a_n, v_perp, omega)
+    lean = np.abs(out["samples"]["state"]["lean"])
+    print(f"\nmax lean {lean.max():.4f} rad; bound {bound:.4f} (first order {first_order(a_n, v_perp, omega):.4f})"
+          f" at {omega:.2f} rad/s")
+    # the plan starts and ends at rest (zero lean), so the peak is inside; the samples carry the
+    # three-point differences' O(h²) error (5e-6 rad at 100 Hz on the narrow gap)
+    assert out["diagnostics"]["lean_map"] == "full"
+    assert max(lean[0], lean[-1]) < 1e-9
+    assert lean.max() <= bound + 1e-4
+    assert out["diagnostics"]["max_lean"] <= bound + 1e-4
+    # The first-order bound is only first order: the full model's is close to it at low yaw
+    # rates (gravity goes as sin θ, the drive as A(θ) ∝ 3.54 + 12.34 cos θ), but the
+    # centrifugal terms soften it at high ones, and at 6 rad/s it reaches past the fall limit.
+    full0, first0 = _full_model_lean_bound(model, a_n, v_perp, 0.0), first_order(a_n, v_perp, 0.0)
+    assert full0 < first0 and first0 - full0 < 0.01 * first0
+    assert _full_model_lean_bound(model, a_n, v_perp, 4.5) > first_order(a_n, v_perp, 4.5)
+    assert _full_model_lean_bound(model, a_n, v_perp, 6.0) > model.lean_limit_fell_rad > first_order(a_n, v_perp, 6.0)
 
 
 @pytest.mark.parametrize("mode", ["sdsos", "dsos"])
@@ -198,14 +250,40 @@ def test_replanning_from_a_measured_robot_state():
     # the new plan starts at the flat output and velocity the robot is at (the flat map's inverse)
     np.testing.assert_allclose(res.at_time(0.0), first.at_time(0.9), atol=1e-9)
     np.testing.assert_allclose(res.at_time(0.0, 1), first.at_time(0.9, 1), atol=1e-9)
-    # along the lean direction the acceleration agrees too (the lean fixes it) …
+    # Along the lean direction the lean fixes the acceleration, through the full internal
+    # equation r = wᵀ(M_ζ ζ̈_b + h_ζ) = 0 at the measured lean and rates (as the response's
+    # full flat map poses its first sample). r is affine in n·S̈ (slope A(θ) = wᵀM_ζ(θ)·e_x),
+    # so n·S̈ moves from the first plan's by −(r_first + J(θ)·Δθ̈p) / A(θ): r_first is the
+    # first-order map's residual at that state, J(θ) = wᵀM_ζ(θ)·[−λ, 0, 0, 1] the θ̈p
+    # coefficient and Δθ̈p the change of the first-order θ̈p (the replan starts with zero snap).
+    model = pc.default_model()
     phi = state["yaw"]
     n = np.array([np.cos(phi), np.sin(phi)])
-    assert res.at_time(0.0, 2)[:2] @ n == pytest.approx(first.at_time(0.9, 2)[:2] @ n, abs=1e-6)
-    # … so the new plan starts at the measured lean and lean rate (through the forward map)
+    w_m = model.dynamics.internal_row @ model.dynamics.mass_matrix(np.array([state["lean"]]))[0]
+    new_first = model.evaluate(res.trajectory.derivatives(np.array([0.0]), 5))
+    d_accel = float(new_first.lean_accel_rad_s2[0] - ms.lean_accel_rad_s2[0])
+    lam_u = np.array([-model.lambda_m, 0.0, 0.0, 1.0])
+    moved = -(float(ms.residual_Nm[0]) + (w_m @ lam_u) * d_accel) / w_m[0]
+    a_new, a_old = res.at_time(0.0, 2)[:2] @ n, first.at_time(0.9, 2)[:2] @ n
+    # (the affine slope also holds θ̈p,0's own dependence on n·S̈, A_w φ̇²/(D − E φ̇²)·J/A ≈ 1e-6)
+    assert a_new - a_old == pytest.approx(moved, rel=1e-5, abs=1e-12)
+    # … so the new plan starts exactly at the measured pose and lean (through the forward map)
     st0 = res.to_json()["samples"]["state"]
-    assert st0["lean"][0] == pytest.approx(state["lean"], abs=1e-6)
-    assert st0["lean_rate"][0] == pytest.approx(state["lean_rate"], abs=1e-6)
+    for name in ("x", "y", "yaw", "lean"):
+        assert st0[name][0] == pytest.approx(state[name], abs=1e-9), name
+    # The lean rate cannot be exact: the full map's first-sample rate is θ̇p,0 (the measured
+    # rate, by the inverse) plus the one-sided difference of its correction δ = θp − θp,0
+    # over the first three samples, which depends on how the plan goes on (half of it, here,
+    # on the crackle the optimiser picks at t = 0), not on the state. The correction balances
+    # the first-order residual r₀ (δ ≈ r₀ / (D − E φ̇²)), so the gap is δ̇ ≈ ṙ₀ / (D − E φ̇²);
+    # 10 % covers the differences' O(h²) and the linearisation in δ.
+    c = model.constants
+    eps = 1e-5
+    r0 = model.evaluate(res.trajectory.derivatives(np.array([0.0, eps, 2 * eps]), 5)).residual_Nm
+    r0_rate = (-3 * r0[0] + 4 * r0[1] - r0[2]) / (2 * eps)
+    gap = r0_rate / (c.d_Nm_per_rad - c.e_kg_m2 * state["yaw_rate"] ** 2)
+    print(f"\nlean-rate gap {st0['lean_rate'][0] - state['lean_rate']:.3e} rad/s, predicted {gap:.3e}")
+    assert st0["lean_rate"][0] - state["lean_rate"] == pytest.approx(gap, rel=0.1, abs=1e-9)
 
 
 def test_start_state_cannot_be_mixed_with_derivatives():
@@ -214,6 +292,36 @@ def test_start_state_cannot_be_mixed_with_derivatives():
     with pytest.raises(pc.RequestError) as err:
         pc.plan(req)
     assert err.value.errors[0].pointer == "/start/velocity"
+
+
+def test_response_states_and_torques_are_the_full_flat_maps(monkeypatch):
+    """The response's samples come from the full flat map (the lean solves the full model's
+    internal equation along the sample times), so the torques drive the modelled robot along
+    the plan; if the lean solve fails, they are the first-order map's, and say so."""
+    res = pc.plan(request("narrow_gap"))
+    out = res.to_json()
+    d, st = out["diagnostics"], out["samples"]["state"]
+    model = pc.default_model()
+    s = res.sample()
+    full = model.evaluate(s.derivatives[:5], t_s=s.t)
+    first = model.evaluate(s.derivatives[:5])
+    assert full.lean_map == "full"
+    np.testing.assert_array_equal(st["lean"], full.lean_rad)
+    np.testing.assert_array_equal(out["samples"]["torque"], full.torque_Nm)
+    assert d["lean_map"] == "full" and d["flatness_residual"] < 1e-12
+    assert d["max_lean"] == max(abs(v) for v in st["lean"])
+    assert d["max_torque"] == np.abs(out["samples"]["torque"]).max()
+    assert d["max_lean_correction"] == pytest.approx(np.abs(full.lean_rad - first.lean_rad).max(), rel=1e-12)
+    assert 0.01 < d["max_lean_correction"] < 0.05  # 1.4° on the narrow gap
+    assert first.summary()["flatness_residual"] > 0.05  # what the first-order map left
+    # Newton gives up: the first-order map, flagged
+    import planner_core._flatmap as flatmap
+
+    monkeypatch.setattr(flatmap, "LEAN_NEWTON_MAX_ITERATIONS", 0)
+    out = res.to_json()
+    assert out["diagnostics"]["lean_map"] == "first_order" and out["diagnostics"]["max_lean_correction"] is None
+    np.testing.assert_array_equal(out["samples"]["state"]["lean"], first.lean_rad)
+    assert out["diagnostics"]["flatness_residual"] == first.summary()["flatness_residual"]
 
 
 def test_base_speed_is_reported_from_the_states():
