@@ -367,6 +367,11 @@ ACCEL_GROWTH_MAX = 1.3
 """Largest growth of one segment's duration in one round."""
 
 
+ALLOCATION_ACCEL_RETRIES = (1.0, 2.0, 4.0)
+"""Accel/yaw_accel multipliers the time allocation tries in turn from a moving start or end
+(``accel_limit=allocation`` only)."""
+
+
 def _usable_warm_start(req: PlanRequest, warm_start) -> tuple[WarmStart | None, list[str]]:
     """The warm start to use (the argument, else the request's ``previous``) and a warning
     when one was given but does not fit this request."""
@@ -392,18 +397,35 @@ def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResul
     kappa = ACCEL_START_SCALE if guaranteed else 1.0
     ws, ws_warnings = _usable_warm_start(req, warm_start)
     t0 = time.perf_counter()
-    alloc = allocate(
-        req.positions(),
-        req.limits.velocity_vector(),
-        req.limits.accel_vector() / kappa,
-        req.start.derivatives()[0],
-        req.end.derivatives()[0],
-        accel_weight=opts.accel_weight,
-        fixed_durations=None if opts.durations is None else np.array(opts.durations),
-        coupled_xy=opts.speed_limit == SpeedLimit.ISOTROPIC,
-        planar_speed_factor=float(np.cos(np.pi / (2 * opts.isotropic_directions))),
-        warm_start=ws,
-    )
+    moving = bool(np.any(req.start.derivatives()[0]) or np.any(req.end.derivatives()[0]))
+    # From a moving start the trapezoid (accel a knob, not a limit, unless guaranteed) may
+    # have no solution where the smooth plan has one: allocate with a bolder knob, and say so.
+    knobs = ALLOCATION_ACCEL_RETRIES if moving and not guaranteed and opts.durations is None else (1.0,)
+    for k, boost in enumerate(knobs):
+        try:
+            alloc = allocate(
+                req.positions(),
+                req.limits.velocity_vector(),
+                req.limits.accel_vector() * boost / kappa,
+                req.start.derivatives()[0],
+                req.end.derivatives()[0],
+                accel_weight=opts.accel_weight,
+                fixed_durations=None if opts.durations is None else np.array(opts.durations),
+                coupled_xy=opts.speed_limit == SpeedLimit.ISOTROPIC,
+                planar_speed_factor=float(np.cos(np.pi / (2 * opts.isotropic_directions))),
+                warm_start=ws,
+            )
+        except (InfeasibleError, SolverError):
+            if k == len(knobs) - 1:
+                raise
+            continue
+        if boost != 1.0:
+            ws_warnings = [
+                *ws_warnings,
+                f"time allocation: no trapezoid keeps accel/yaw_accel from this start state; allocated "
+                f"with {boost:g}× (an aggressiveness knob here, not a limit)",
+            ]
+        break
     t_alloc = (time.perf_counter() - t0) * 1e3
     if not guaranteed or opts.durations is not None:
         return _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kappa, ws, ws_warnings)

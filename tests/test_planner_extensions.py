@@ -360,3 +360,23 @@ def test_previous_in_the_request_warm_starts_and_is_validated():
         pc.PlanRequest.from_dict({**nudged, "previous": bad})
     pointers = {e.pointer for e in exc.value.errors}
     assert pointers == {"/previous/certified_sides/1", "/previous/allocation/lam_g"}, pointers
+
+
+def test_replanning_where_the_trapezoid_cannot_keep_the_accel_knob():
+    """At 1.2 s of the narrow gap the robot yaws at 0.68 rad/s 6 cm before a waypoint whose
+    yaw it must meet: no trapezoid with accel/yaw_accel as given fits, though the smooth plan
+    does it. The allocation retries with a bolder knob, says so, and the plan is certified."""
+    req = request("narrow_gap")
+    first = pc.plan(req)
+    t = 1.2
+    d = [first.at_time(t, k) for k in range(5)]
+    rest = [w for w, tw in zip(req["waypoints"], first.waypoint_times, strict=True) if tw > t]
+    new = {
+        **req,
+        "waypoints": [{"x": float(d[0][0]), "y": float(d[0][1]), "yaw": float(d[0][2])}, *rest],
+        "start": {"velocity": d[1].tolist(), "acceleration": d[2].tolist(), "jerk": d[3].tolist(), "snap": d[4].tolist()},
+    }
+    res = pc.plan(new)
+    assert res.diagnostics.certified
+    assert any(w.startswith("time allocation: no trapezoid keeps") for w in res.diagnostics.warnings)
+    np.testing.assert_allclose(res.at_time(0.0, 1), d[1], atol=1e-6)
