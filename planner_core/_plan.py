@@ -46,6 +46,11 @@ MIN_PIECE_FRACTION = 0.08
 """Pieces shorter than this fraction of their segment are merged into a neighbour: they add
 nothing to the motion and ruin the SDP's conditioning (crackle cost ∝ T⁻⁹)."""
 
+MIN_PIECE_CAP_S = 0.2
+"""...but a piece of at least this long is never merged away: on a long segment 8 % is
+seconds, and merging the accelerating nonics of a 30 m cruise into one nonic left a program
+no smooth plan can meet (a single rest-to-rest nonic peaks at 2.46× its mean speed)."""
+
 TIME_STRETCHES = (1.002, 1.01, 1.03, 1.1)
 """Successive stretches of the allocated durations. The trapezoid's minimum time leaves
 the SDP without a strict interior where a segment cruises at the limit throughout; a few
@@ -138,7 +143,7 @@ def _axis_pieces(alloc: Allocation, a: int, stretch: float, a_max: float) -> Axi
         sgn = [int(np.sign(x)) if abs(x) > SIGN_THRESHOLD * a_max else 0 for x in acc]
         pieces = [[ph[0], 9, sgn[0]], [ph[1], 3, 0], [ph[2], 9, sgn[1]]]
         first_overall, last_overall = j == 0, j == n_seg - 1
-        tiny = MIN_PIECE_FRACTION * T
+        tiny = min(MIN_PIECE_FRACTION * T, MIN_PIECE_CAP_S)
         # the cruise piece goes first if short
         if pieces[1][0] < tiny:
             share = pieces[1][0] / 2

@@ -157,3 +157,17 @@ def test_exact_extrema_match_dense_sampling():
         assert exact >= np.abs(v[:, a]).max() - 1e-12
         assert exact == pytest.approx(np.abs(v[:, a]).max(), rel=1e-6)
     assert res.diagnostics.max_speed_norm == pytest.approx(np.hypot(v[:, 0], v[:, 1]).max(), rel=1e-6)
+
+
+@pytest.mark.parametrize("distance_m", [30.0, 97.0])
+def test_long_straight_moves_cruise_at_the_limit(distance_m):
+    """A long segment keeps its accelerating nonics (a single rest-to-rest nonic would peak
+    at 35/16·(mean speed) > the limit): the plan takes the trapezoid's time, d/v + v/a."""
+    lim = {"speed": 1.0, "yaw_rate": 3.0, "accel": 1.1, "yaw_accel": 5.4}
+    req = {"waypoints": [{"x": 0.0, "y": 0.0, "yaw": 0.0}, {"x": distance_m, "y": 0.0}], "limits": lim,
+           "options": {"velocity_constraint": "box", "sample_rate": 5}}
+    res = pc.plan(req)
+    assert res.diagnostics.certified
+    trapezoid = distance_m / lim["speed"] + lim["speed"] / lim["accel"]
+    assert res.duration == pytest.approx(trapezoid, rel=0.011)
+    assert res.diagnostics.pieces_per_axis[0] == 3
