@@ -208,11 +208,12 @@ def options_table(n_sets, seed, n_wp=11):
         t0 = time.perf_counter()
         pc.plan(moved)
         cold_t.append((time.perf_counter() - t0) * 1e3)
+        previous = json.loads(json.dumps(first.warm_start.to_json()))  # as a client sends it back
         t0 = time.perf_counter()
-        pc.plan(moved, warm_start=first)
+        pc.plan({**moved, "previous": previous})
         warm_t.append((time.perf_counter() - t0) * 1e3)
     rows.append({"variant": "replan, 1 cm moved: cold", "median_ms": q(cold_t, 50), "p95_ms": q(cold_t, 95)})
-    rows.append({"variant": "replan, 1 cm moved: warm", "median_ms": q(warm_t, 50), "p95_ms": q(warm_t, 95)})
+    rows.append({"variant": "replan, 1 cm moved: warm (previous)", "median_ms": q(warm_t, 50), "p95_ms": q(warm_t, 95)})
     print(f"  replan cold {q(cold_t, 50):.1f} ms, warm {q(warm_t, 50):.1f} ms", flush=True)
     return rows
 
