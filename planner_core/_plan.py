@@ -222,13 +222,13 @@ def _raise_for(sol, backend: str, pointer: str, what: str):
 ACTIVE_SET_ROUNDS = 6
 """Rounds of the active-set certificate strategy before certifying every piece at once."""
 
-ACTIVE_SET_PRIOR = 1.0
+ACTIVE_SET_PRIOR: float | None = None
 """Piece sides where the velocity-unconstrained optimum peaks above this fraction of the
-limit are certified from the first round (1: none; the first round is the sampled
+limit are certified from the first round (None: none; the first round is the sampled
 relaxation alone). With the sampled relaxation (``_sos.RELAXATION_SAMPLES``) the first
 round predicts the certified solution well, and guessing from the unconstrained optimum
-certified more than twice as many sides as needed: 1628 against 700 PSD-cone iterations per
-11-waypoint plan on 45 seeded sets, 60 against 46 ms mean solve time."""
+certifies more sides than needed. PSD-cone iterations per 11-waypoint plan on 45 seeded
+sets: 635 with none, 1029 with the sides it violates (> 1.0), 1628 with those above 0.9."""
 
 ACTIVE_SET_NEAR = 0.98
 """When a round ends with an uncertified side over the limit, every side whose exact peak
@@ -280,7 +280,7 @@ def _solve_axis(
     if active_set:
         # first guess of the active set: where the equality-constrained optimum (the plan
         # without velocity limits) comes near or over the limit, on that side
-        sos = _near_limit(c_unc, T, prob.v_max, ACTIVE_SET_PRIOR, (lo, hi)) if ACTIVE_SET_PRIOR < 1.0 else frozenset()
+        sos = _near_limit(c_unc, T, prob.v_max, ACTIVE_SET_PRIOR, (lo, hi)) if ACTIVE_SET_PRIOR else frozenset()
         if initial_sides:  # the previous plan's certified sides (a warm start)
             sos = sos | frozenset(q for q in initial_sides if q[0] < prob.pieces.n)
     for round_ in range(ACTIVE_SET_ROUNDS + 2):
@@ -347,13 +347,18 @@ def _near_limit(coeffs, T, v_max: float, fraction: float, extrema=None) -> froze
 def _certify(axes, req: PlanRequest):
     """Exact peaks: (speed ratio, yaw-rate ratio, planar speed norm, |S̈| per axis)."""
     vmax = req.limits.velocity_vector()
-    peaks = [float(np.max(batch_abs_max(ax.derivative_coeffs(1), np.diff(ax.breaks)))) for ax in axes]
+    # one batched root-finding call per derivative order for all three axes
+    T = np.concatenate([np.diff(ax.breaks) for ax in axes])
+    owner = np.concatenate([np.full(len(ax.breaks) - 1, a) for a, ax in enumerate(axes)])
+    vel = batch_abs_max(np.vstack([ax.derivative_coeffs(1) for ax in axes]), T)
+    accel = batch_abs_max(np.vstack([ax.derivative_coeffs(2) for ax in axes]), T)
+    peaks = [float(np.max(vel[owner == a])) for a in range(3)]
+    acc = tuple(float(np.max(accel[owner == a])) for a in range(3))
     speed_ratio = max(peaks[0], peaks[1]) / vmax[0]
     yaw_ratio = peaks[2] / vmax[2]
     norm = max_planar_norm(axes[0], axes[1])
     if req.options.speed_limit == SpeedLimit.ISOTROPIC:
         speed_ratio = norm / vmax[0]
-    acc = tuple(float(np.max(batch_abs_max(ax.derivative_coeffs(2), np.diff(ax.breaks)))) for ax in axes)
     return speed_ratio, yaw_ratio, norm, acc
 
 
