@@ -380,3 +380,21 @@ def test_replanning_where_the_trapezoid_cannot_keep_the_accel_knob():
     assert res.diagnostics.certified
     assert any(w.startswith("time allocation: no trapezoid keeps") for w in res.diagnostics.warnings)
     np.testing.assert_allclose(res.at_time(0.0, 1), d[1], atol=1e-6)
+
+
+@settings(max_examples=8, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(req=planar_requests(max_waypoints=8), moved=st.floats(-0.05, 0.05), mode=st.sampled_from(["box", "monotone"]))
+def test_warm_replanning_is_exact_and_certified(req, moved, mode):
+    """A warm start (the previous response's warm_start, as JSON) never changes what is
+    guaranteed: the warm plan is certified, meets the moved waypoint, and is as long as the
+    cold plan of the same request up to the allocation's tolerance."""
+    req = {**req, "options": {"velocity_constraint": mode}}
+    first = pc.plan(req)
+    nudged = {**req, "waypoints": [dict(w) for w in req["waypoints"]]}
+    nudged["waypoints"][-1]["x"] += moved
+    cold = pc.plan(nudged)
+    warm = pc.plan({**nudged, "previous": json.loads(json.dumps(first.warm_start.to_json()))})
+    assert warm.diagnostics.certified and warm.diagnostics.max_speed_ratio <= 1 + 1e-6
+    assert np.abs(_dense(warm, 1)[:, :2]).max() <= LIMITS["speed"] * (1 + 1e-6)
+    np.testing.assert_allclose(warm.at_time(warm.duration)[:2], [nudged["waypoints"][-1]["x"], nudged["waypoints"][-1]["y"]], atol=1e-6)
+    assert warm.duration == pytest.approx(cold.duration, rel=1e-3)
