@@ -426,8 +426,14 @@ def _factor(P: np.ndarray, norm: float) -> np.ndarray:
     """Upper-triangular R with RᵀR = P / norm + RIDGE·I, band kept exact."""
     nv = P.shape[0]
     d = np.diag(P)
-    if norm <= 1e-12 * max(float(d.max(initial=0.0)), 1e-300):
-        norm = max(float(d.max(initial=0.0)), 1e-300)  # a stationary axis: any O(1) scale will do
+    if not norm > 1e-12:
+        # no crackle is needed (a stationary or crackle-free axis): the normalised unknowns
+        # are O(1) by construction, so the raw cost is O(1) too. (Comparing j* with the
+        # largest diagonal instead, as before, misfired on plans whose piece durations differ
+        # tenfold: the diagonal spans ~1e14 there, the cost was divided by it, the solver saw
+        # an objective of 1e-6 below its ridge and tolerance, and the crackle came out up to
+        # 2.4× the optimum.)
+        norm = 1.0
     Pr = P / norm
     lam = max(float(np.max(np.diag(Pr))) if nv else 1.0, 1e-300)
     R = np.linalg.cholesky(Pr + (RIDGE + 1e-12 * lam) * np.eye(nv)).T
