@@ -425,7 +425,6 @@ perturbs the optimal cost by ~1e-5 relative and keeps directions the crackle can
 def _factor(P: np.ndarray, norm: float) -> np.ndarray:
     """Upper-triangular R with RᵀR = P / norm + RIDGE·I, band kept exact."""
     nv = P.shape[0]
-    d = np.diag(P)
     if not norm > 1e-12:
         # no crackle is needed (a stationary or crackle-free axis): the normalised unknowns
         # are O(1) by construction, so the raw cost is O(1) too. (Comparing j* with the
