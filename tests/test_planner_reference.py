@@ -171,3 +171,25 @@ def test_long_straight_moves_cruise_at_the_limit(distance_m):
     trapezoid = distance_m / lim["speed"] + lim["speed"] / lim["accel"]
     assert res.duration == pytest.approx(trapezoid, rel=0.011)
     assert res.diagnostics.pieces_per_axis[0] == 3
+
+
+def test_box_is_the_crackle_optimum_on_uneven_piece_durations(monkeypatch):
+    """Seeded random sets whose piece durations differ tenfold (where the cost's
+    normalisation once misfired): the active-set box plan has the crackle of the program
+    with every side certified, and no more than sdsos (whose feasible set is smaller)."""
+    import planner_core._plan as plan_mod
+    from tests.bench.bench_planner import crackle, random_request
+
+    rng = np.random.default_rng(2119)
+    for _ in range(4):
+        req = {**random_request(rng, 11), "options": {"velocity_constraint": "box"}}
+        box = pc.plan(req)
+        T = np.diff(box.trajectory.axes[0].breaks)
+        sdsos = pc.plan({**req, "options": {"velocity_constraint": "sdsos"}})
+        with monkeypatch.context() as m:
+            m.setattr(plan_mod, "ACTIVE_SET_ROUNDS", 0)  # certify every side at once
+            every_side = pc.plan(req)
+        print(f"\npiece spread {T.max() / T.min():.0f}x: crackle box {crackle(box):.5g}, "
+              f"every side {crackle(every_side):.5g}, sdsos {crackle(sdsos):.5g}")
+        assert crackle(box) == pytest.approx(crackle(every_side), rel=1e-3)
+        assert crackle(box) <= crackle(sdsos) * (1 + 1e-3)
