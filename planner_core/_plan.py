@@ -294,10 +294,10 @@ def _solve_axis(
         solve_ms += sol.solve_ms
         iterations += sol.iterations
         if sol.status != ConicStatus.OPTIMAL:
-            stalled = sol.status not in (ConicStatus.INFEASIBLE, ConicStatus.TIME_LIMIT)
-            if stalled and sos is not None:  # an intermediate relaxation stalled: certify all now
-                sos = None
-                continue
+            # A stalled solve (numerical error, AlmostSolved) fails this stretch at once: the
+            # caller retries with longer durations. Certifying every side at the same stretch
+            # instead stalled too where we measured it (the 3D view's 11-waypoint planar
+            # benchmark: 306 → 179 ms), and changed no duration on 30 random sets.
             _raise_for(sol, backend, "/limits", "the velocity-constrained program")
         coeffs = extract_axis(sol.x, av, prob.pieces)
         if sos is None:
@@ -309,7 +309,11 @@ def _solve_axis(
         over = _near_limit(coeffs, T, prob.v_max, (1.0 - MARGIN) * (1.0 + 1e-9), (lo, hi))
         if not (over - sos) and max(hi.max(), -lo.min()) <= prob.v_max * (1.0 + CERTIFY_TOL):
             break
-        sos = sos | _near_limit(coeffs, T, prob.v_max, ACTIVE_SET_NEAR, (lo, hi))
+        grown = sos | _near_limit(coeffs, T, prob.v_max, ACTIVE_SET_NEAR, (lo, hi))
+        if grown == sos and round_ < ACTIVE_SET_ROUNDS - 1:
+            sos = None  # a certified side itself is over (solver accuracy): certify all next
+            continue
+        sos = grown
     return coeffs, sol.solver_status, iterations, build_ms, solve_ms, sos
 
 
