@@ -378,6 +378,10 @@ ACCEL_GROWTH_ROUNDS = 6
 """``accel_limit=guaranteed``: at most this many rounds of growing the offending segments."""
 
 ACCEL_GROWTH_MAX = 1.3
+
+ACCEL_GROWTH_ALL = 1.1
+"""Growth of every segment in a round where no segment offends without the limit, yet the
+certified program is infeasible (the conservative dsos/sdsos cones, or a thin interior)."""
 """Largest growth of one segment's duration in one round."""
 
 
@@ -467,7 +471,7 @@ def _plan_guaranteed(req, alloc, t_start, t_alloc, deadline, singular, kappa, ws
             ratio = _segment_accel_ratio(probe.trajectory, amax)
             grow = np.where(ratio > 1.0, np.clip(np.sqrt(ratio), 1.02, ACCEL_GROWTH_MAX), 1.0)
             if np.all(grow == 1.0):  # no segment offends without the limit: give all room
-                grow = np.full_like(grow, 1.02)
+                grow = np.full_like(grow, ACCEL_GROWTH_ALL)
             alloc = _grown_allocation(alloc, grow)
             ws = probe.warm_start
         try:
