@@ -462,9 +462,10 @@ def build_axis(
        perfectly conditioned, and the program stays sparse.
     3. ``sos_pieces`` (None: every piece, both sides) holds (piece, side) pairs that get a
        continuous-time certificate: side +1 certifies v ≤ v_max, side −1 certifies
-       v ≥ −v_max. Every piece keeps both end velocities bounded; a side without a
-       certificate is bounded there only (an active-set relaxation, see
-       :func:`planner_core._plan._solve_axis`).
+       v ≥ −v_max. A side without a certificate is bounded at ``RELAXATION_SAMPLES``
+       points of its piece (an active-set relaxation, see
+       :func:`planner_core._plan._solve_axis`); with ``constraint=KNOTS`` the pieces get
+       their end velocities bounded only (the planar program adds its own certificates).
     """
     prep = prep or prepare_axis(prob, t_ref)
     R = prep.R
@@ -505,15 +506,10 @@ def build_axis(
         for i, d in enumerate(pcs.degrees):
             beta = prob.v_max * T[i] / L * (1.0 - MARGIN)
             zero = np.zeros(d + 1)
-            kind, sides, samples = constraint, (1, -1), 2
-            if sos_pieces is not None:
-                sides = tuple(s for s in (1, -1) if (i, s) in sos_pieces)
-                samples = RELAXATION_SAMPLES if constraint != PieceConstraint.KNOTS else 2
-                if not sides:
-                    kind = PieceConstraint.KNOTS
-            _velocity_limit(
-                b, idxs[i], zero, maps[i], d, beta, kind, int(pcs.accel_sign[i]), prob, i, sides, samples
-            )
+            # every piece certified on both sides, or (an active set of another kind, e.g.
+            # the planar program's axes) the piece-end velocities bounded only
+            kind = constraint if sos_pieces is None else PieceConstraint.KNOTS
+            _velocity_limit(b, idxs[i], zero, maps[i], d, beta, kind, int(pcs.accel_sign[i]), prob, i)
     if prob.a_max is not None:
         for i, d in enumerate(pcs.degrees):
             alpha = prob.a_max * T[i] ** 2 / L * (1.0 - MARGIN)
@@ -592,38 +588,14 @@ def _equality_optimum(P: np.ndarray, E: np.ndarray, e: np.ndarray) -> tuple[np.n
     return v, float(v @ P @ v)
 
 
-def _velocity_limit(
-    b,
-    w_idx,
-    q0,
-    Bq,
-    deg,
-    beta,
-    constraint,
-    sign,
-    prob: AxisProblem,
-    i: int,
-    sides: tuple[int, ...] = (1, -1),
-    samples: int = 2,
-) -> None:
-    """|q'(τ)| ≤ β on [0, 1] for q = q0 + Bq w (box family: certified on ``sides`` only,
-    the end values bounded on both)."""
+def _velocity_limit(b, w_idx, q0, Bq, deg, beta, constraint, sign, prob: AxisProblem, i: int) -> None:
+    """|q'(τ)| ≤ β on [0, 1] for q = q0 + Bq w (``KNOTS``: at the piece ends only)."""
     M1 = _deriv_coeff_matrix(deg, 1)
     ends = np.array([_deriv_rows(deg, 1, 0.0), _deriv_rows(deg, 1, 1.0)])
-    if constraint == PieceConstraint.KNOTS or len(sides) < 2:
-        # sides without a certificate: bounded at sample points (a relaxation)
-        rows = _velocity_sample_rows(deg, samples) if samples > 2 else ends
-        Ms = rows @ Bq
-        blocks, rhs = [], []
-        if 1 not in sides or constraint == PieceConstraint.KNOTS:
-            blocks.append(Ms)
-            rhs.append(beta - rows @ q0)
-        if -1 not in sides or constraint == PieceConstraint.KNOTS:
-            blocks.append(-Ms)
-            rhs.append(beta + rows @ q0)
-        b.add_le(w_idx, np.vstack(blocks), np.concatenate(rhs))
-        if constraint == PieceConstraint.KNOTS or not sides:
-            return
+    if constraint == PieceConstraint.KNOTS:
+        Me = ends @ Bq
+        b.add_le(w_idx, np.vstack([Me, -Me]), np.concatenate([beta - ends @ q0, beta + ends @ q0]))
+        return
     use_monotone = constraint == PieceConstraint.MONOTONE and deg >= 4 and sign != 0
     if use_monotone:
         # a fixed boundary acceleration of the other sign would make the certificate infeasible
@@ -642,10 +614,8 @@ def _velocity_limit(
     kind = PieceConstraint.BOX if constraint in (PieceConstraint.MONOTONE, PieceConstraint.BOX) else constraint
     c0 = np.zeros(M1.shape[0])
     c0[0] = beta
-    if 1 in sides:
-        add_nonneg_poly(b, w_idx, -(M1 @ Bq), c0 - M1 @ q0, kind)  # β − q' ≥ 0
-    if -1 in sides:
-        add_nonneg_poly(b, w_idx, M1 @ Bq, c0 + M1 @ q0, kind)  # β + q' ≥ 0
+    add_nonneg_poly(b, w_idx, -(M1 @ Bq), c0 - M1 @ q0, kind)  # β − q' ≥ 0
+    add_nonneg_poly(b, w_idx, M1 @ Bq, c0 + M1 @ q0, kind)  # β + q' ≥ 0
 
 
 def _rest_order(bd: np.ndarray, order: int) -> int:
