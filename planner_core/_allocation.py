@@ -105,12 +105,10 @@ def _solver(n_seg: int, coupled_xy: bool):
     ineq = []
     for a in range(3):
         for j in range(n_seg):
-            t1, t2, t3, a1, a3, vc = seg(a, j)
+            t1, t2, t3, d1, d3, vc = seg(a, j)  # d1, d3: the accelerating phases' velocity changes
             p0, v0 = knot(a, j)
             p1, v1 = knot(a, j + 1)
             g.append(t1 + t2 + t3 - T[j])
-            # d1, d3 (stored where the accelerations were) are the phases' velocity changes
-            d1, d3 = a1, a3
             g.append(vc - v0 - d1)
             g.append(v1 - vc - d3)
             g.append(p1 - p0 - (v0 * t1 + 0.5 * d1 * t1 + vc * (t2 + t3) + 0.5 * d3 * t3))
