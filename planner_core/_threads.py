@@ -12,7 +12,10 @@ from __future__ import annotations
 
 import os
 
-BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS",)
+"""Only OpenBLAS's own variable (numpy's and scipy's wheels bundle a pthreads OpenBLAS):
+importing a library should not cap the OpenMP threads of everything else in the process.
+The service (``server/__main__``), which owns its process, also sets OMP and MKL."""
 
 
 def default_single_threaded_blas() -> None:
