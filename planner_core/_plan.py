@@ -203,6 +203,14 @@ def _is_stationary(prob: AxisProblem) -> bool:
     return bool(np.all(k == k[0]) and not np.any(prob.start) and not np.any(prob.end))
 
 
+def _solve_optimal(b: ConicBuilder, backend: str, time_limit_s, pointer: str, what: str):
+    """Solve with ``backend``; anything but OPTIMAL raises the typed error it means."""
+    sol = BACKENDS[backend].solve(b, time_limit_s=time_limit_s)
+    if sol.status != ConicStatus.OPTIMAL:
+        _raise_for(sol, backend, pointer, what)
+    return sol
+
+
 def _raise_for(sol, backend: str, pointer: str, what: str):
     """The typed error a non-optimal conic status means (inaccurate is a failure, never a plan)."""
     if sol.status == ConicStatus.INFEASIBLE:
@@ -290,15 +298,13 @@ def _solve_axis(
         b = ConicBuilder()
         av = build_axis(b, prob, kind, t_ref, prep=prep, sos_pieces=sos)
         build_ms += (time.perf_counter() - tb) * 1e3
-        sol = BACKENDS[backend].solve(b, time_limit_s=time_limit_s)
+        # A stalled solve (numerical error, AlmostSolved) fails this stretch at once: the
+        # caller retries with longer durations. Certifying every side at the same stretch
+        # instead stalled too where we measured it (the 3D view's 11-waypoint planar
+        # benchmark: 306 → 179 ms), and changed no duration on 30 random sets.
+        sol = _solve_optimal(b, backend, time_limit_s, "/limits", "the velocity-constrained program")
         solve_ms += sol.solve_ms
         iterations += sol.iterations
-        if sol.status != ConicStatus.OPTIMAL:
-            # A stalled solve (numerical error, AlmostSolved) fails this stretch at once: the
-            # caller retries with longer durations. Certifying every side at the same stretch
-            # instead stalled too where we measured it (the 3D view's 11-waypoint planar
-            # benchmark: 306 → 179 ms), and changed no duration on 30 random sets.
-            _raise_for(sol, backend, "/limits", "the velocity-constrained program")
         coeffs = extract_axis(sol.x, av, prob.pieces)
         if sos is None:
             break
@@ -726,11 +732,9 @@ def _solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstrain
             c0[0] = bound * T[i] * scale
             add_nonneg_poly(b, idx, -sd * Mw * scale, c0, kind_i)
         build_ms += (time.perf_counter() - tb) * 1e3
-        sol = BACKENDS[backend].solve(b, time_limit_s=time_limit_s)
+        sol = _solve_optimal(b, backend, time_limit_s, "/limits/speed", "the isotropic speed limit")
         solve_ms += sol.solve_ms
         iterations += sol.iterations
-        if sol.status != ConicStatus.OPTIMAL:
-            _raise_for(sol, backend, "/limits/speed", "the isotropic speed limit")
         c1 = extract_axis(sol.x, av1, p1.pieces)
         c2 = extract_axis(sol.x, av2, p2.pieces)
         if round_ == ACTIVE_SET_ROUNDS:
