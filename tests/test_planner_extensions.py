@@ -72,9 +72,10 @@ def test_guaranteed_acceleration_holds_exactly(req):
     assert res.diagnostics.certified
 
 
-def test_guaranteed_acceleration_grows_only_the_offending_segments(monkeypatch):
+def test_guaranteed_acceleration_grows_segments_individually(monkeypatch):
     """From the paper's allocation (κ = 1, which no smooth plan can keep), the growth rounds
-    lengthen the segments whose acceleration is too high, and only those."""
+    lengthen segments by their own factors (never shorten one), not by one global factor,
+    and the result keeps the acceleration limits exactly."""
     import planner_core._plan as plan_mod
 
     req = {**request("square_twice"), "options": {"velocity_constraint": "box", "accel_limit": "guaranteed"}}
