@@ -93,14 +93,22 @@ class ServerProcess:
                 out.append(json.loads(line))
         return out
 
-    def access_record(self, request_id: str, timeout: float = 5.0) -> dict:
+    def wait_record(self, predicate, what: str, timeout: float = 5.0) -> dict:
+        """The first log record matching ``predicate``, waiting for the log reader to see it."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             for r in self.records():
-                if r.get("event") == "access" and r.get("request_id") == request_id:
+                if predicate(r):
                     return r
             time.sleep(0.05)
-        raise AssertionError(f"no access-log line for request id {request_id}")
+        raise AssertionError(f"no log line for {what} within {timeout:g} s")
+
+    def access_record(self, request_id: str, timeout: float = 5.0) -> dict:
+        return self.wait_record(
+            lambda r: r.get("event") == "access" and r.get("request_id") == request_id,
+            f"the access of request id {request_id}",
+            timeout,
+        )
 
     def wait_ready(self, timeout: float) -> None:
         end = time.monotonic() + timeout

@@ -74,7 +74,8 @@ def test_unexpected_exception_is_500_without_traceback(server):
     assert st == 500 and doc["type"] == "urn:cmd-planner:internal_error"
     body = json.dumps(doc)
     assert "Traceback" not in body and "injected bug" not in body and "RuntimeError" not in body
-    assert any(r.get("event") == "worker_exception" for r in server.records())  # logged server-side
+    # logged server-side (the worker's stderr reaches the log reader a moment after the reply)
+    server.wait_record(lambda r: r.get("event") == "worker_exception", "the worker's exception")
     assert _plan(server)[0] == 200
 
 
