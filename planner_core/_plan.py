@@ -582,10 +582,13 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
                 try:
                     coeffs, status, it, bms, sms, sides[a] = _solve_axis(prob, kind, opts.solver, limit_s, seed)
                 except (SolverError, InfeasibleError):
-                    if kind != PieceConstraint.MONOTONE:
+                    if kind == PieceConstraint.BOX:
                         raise
                     # The allocation's acceleration signs do not always admit a monotone
-                    # certificate; the box certificate is a strict relaxation of it.
+                    # certificate, and the diagonally dominant cones (sdsos, dsos) are inner
+                    # approximations of the PSD one that can miss a thin feasible set (a
+                    # guaranteed acceleration limit, mostly): the box certificate contains
+                    # them all, at the same durations.
                     coeffs, status, it, bms, sms, sides[a] = _solve_axis(
                         prob, PieceConstraint.BOX, opts.solver, limit_s, seed
                     )
@@ -617,11 +620,12 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
         wt = np.concatenate([[0.0], np.cumsum(seg_T)])
         traj = Trajectory(tuple(axes), wt)
         total = (time.perf_counter() - t_start) * 1e3
-        warnings = [
-            f"{ax}: the monotone certificate was infeasible for the allocation's acceleration signs; "
-            "the box certificate was used"
-            for ax in fallbacks
-        ]
+        why = (
+            "the monotone certificate was infeasible for the allocation's acceleration signs"
+            if kind == PieceConstraint.MONOTONE
+            else f"the {kind.value} cone admitted no certificate at these durations"
+        )
+        warnings = [f"{ax}: {why}; the box certificate (PSD Gram matrices) was used" for ax in fallbacks]
         if isotropic and kind == PieceConstraint.MONOTONE:
             warnings.append("isotropic speed limit: S1 and S2 are certified with the box family (direction certificates)")
         warnings.extend(ws_warnings)
@@ -716,9 +720,9 @@ def _solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstrain
             rows, rhs = [], []
             for k in range(K):
                 for sd in (1, -1):
-                    if (i, k, sd) not in active:
-                        rows.append(sd * np.hstack([cs[k, 0] * A1, cs[k, 1] * A2]))
-                        rhs.append(np.full(A1.shape[0], bound * T[i] * scale))
+                    if (i, k, sd) not in active:  # in units of the piece's limit, like the certificates
+                        rows.append(sd * np.hstack([cs[k, 0] * A1, cs[k, 1] * A2]) / (limit * T[i] * scale))
+                        rhs.append(np.full(A1.shape[0], 1.0 - MARGIN))
             if rows:
                 idx = np.concatenate([av1.piece_idx[i], av2.piece_idx[i]])
                 b.add_le(idx, np.vstack(rows), np.concatenate(rhs))
@@ -729,8 +733,8 @@ def _solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstrain
             Mw = np.hstack([cs[k, 0] * av1.L * (M1 @ av1.maps[i]), cs[k, 1] * av2.L * (M1 @ av2.maps[i])])
             idx = np.concatenate([av1.piece_idx[i], av2.piece_idx[i]])
             c0 = np.zeros(Mw.shape[0])
-            c0[0] = bound * T[i] * scale
-            add_nonneg_poly(b, idx, -sd * Mw * scale, c0, kind_i)
+            c0[0] = 1.0 - MARGIN  # in units of the piece's limit, limit·T_i
+            add_nonneg_poly(b, idx, -sd * Mw / (limit * T[i]), c0, kind_i)
         build_ms += (time.perf_counter() - tb) * 1e3
         sol = _solve_optimal(b, backend, time_limit_s, "/limits/speed", "the isotropic speed limit")
         solve_ms += sol.solve_ms

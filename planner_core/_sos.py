@@ -499,24 +499,26 @@ def build_axis(
         for i, side in sorted(sos_pieces):
             d = pcs.degrees[i]
             M1 = _deriv_coeff_matrix(d, 1) @ maps[i]
+            # in units of the piece's limit, so the solver's tolerance is relative to it
+            unit = prob.v_max * T[i] / L
             c0 = np.zeros(M1.shape[0])
-            c0[0] = prob.v_max * T[i] / L * (1.0 - MARGIN)
-            add_nonneg_poly(b, idxs[i], -side * M1, c0, kind)
+            c0[0] = 1.0 - MARGIN
+            add_nonneg_poly(b, idxs[i], -side * M1 / unit, c0, kind)
     elif constraint != PieceConstraint.NONE:
         for i, d in enumerate(pcs.degrees):
-            beta = prob.v_max * T[i] / L * (1.0 - MARGIN)
+            unit = prob.v_max * T[i] / L
             zero = np.zeros(d + 1)
             # every piece certified on both sides, or (an active set of another kind, e.g.
             # the planar program's axes) the piece-end velocities bounded only
             kind = constraint if sos_pieces is None else PieceConstraint.KNOTS
-            _velocity_limit(b, idxs[i], zero, maps[i], d, beta, kind, int(pcs.accel_sign[i]), prob, i)
+            _velocity_limit(b, idxs[i], zero, maps[i] / unit, d, 1.0 - MARGIN, kind, int(pcs.accel_sign[i]), prob, i)
     if prob.a_max is not None:
         for i, d in enumerate(pcs.degrees):
-            alpha = prob.a_max * T[i] ** 2 / L * (1.0 - MARGIN)
-            M2 = _deriv_coeff_matrix(d, 2) @ maps[i]
+            # in units of the piece's limit (a_max·T_i²/L)
+            M2 = _deriv_coeff_matrix(d, 2) @ maps[i] / (prob.a_max * T[i] ** 2 / L)
             kind = constraint if constraint in (PieceConstraint.SDSOS, PieceConstraint.DSOS) else PieceConstraint.BOX
             c0 = np.zeros(M2.shape[0])
-            c0[0] = alpha
+            c0[0] = 1.0 - MARGIN
             add_nonneg_poly(b, idxs[i], -M2, c0, kind)
             add_nonneg_poly(b, idxs[i], M2, c0, kind)
     q_unc = tuple(G @ prep.v_star[cols] for cols, G in prep.pieces)
@@ -535,8 +537,9 @@ def _sampled_block(prep: AxisPrep, prob: AxisProblem):
     rr, cc, vals, rhs, owner = [], [], [], [], []
     row = 0
     for i, ((cols, G), d) in enumerate(zip(prep.pieces, prob.pieces.degrees, strict=True)):
-        Ms = _velocity_sample_rows(d, RELAXATION_SAMPLES) @ G
-        beta = prob.v_max * T[i] / prep.L * (1.0 - MARGIN)
+        # in units of the piece's limit (v_max·T_i/L), like its certificates
+        Ms = _velocity_sample_rows(d, RELAXATION_SAMPLES) @ G / (prob.v_max * T[i] / prep.L)
+        beta = 1.0 - MARGIN
         ns, nc = Ms.shape
         for k, sgn in enumerate((1.0, -1.0)):
             rr.append(np.repeat(np.arange(row, row + ns), nc))

@@ -178,6 +178,28 @@ def test_conservative_modes_are_certified_and_never_cheaper(mode):
     assert crackle(res) >= crackle(box) * (1 - 1e-3)
 
 
+def test_dsos_with_guaranteed_acceleration_falls_back_to_box_cones_per_axis():
+    """A diagonally dominant Gram matrix can miss the thin feasible set a guaranteed
+    acceleration limit leaves: on this seeded two-segment set the dsos program stays
+    infeasible however long the segments grow (it failed 6 growth rounds, 2.7 → 3.4 s).
+    The axis it fails on is certified with PSD cones at the same durations instead, and the
+    response says which; the limits still hold exactly."""
+    wps = [{"x": 0.0, "y": 0.0, "yaw": 0.0}, {"x": 0.642, "y": 1.726, "yaw": 0.781}, {"x": -0.165, "y": 2.693}]
+    req = {"waypoints": wps, "limits": LIMITS}
+    box = pc.plan({**req, "options": {"velocity_constraint": "box", "accel_limit": "guaranteed"}})
+    res = pc.plan({**req, "options": {"velocity_constraint": "dsos", "accel_limit": "guaranteed"}})
+    fell_back = [w.split(":")[0] for w in res.diagnostics.warnings if "dsos cone admitted no certificate" in w]
+    print(f"\ndsos + guaranteed: box cones on {fell_back}; duration {res.duration:.3f} s (box {box.duration:.3f} s)")
+    assert fell_back and set(fell_back) <= {"S1", "S2", "S3"}
+    assert res.diagnostics.certified
+    a, v = _dense(res, 2), _dense(res, 1)
+    assert np.abs(a[:, :2]).max() <= LIMITS["accel"] * (1 + 1e-6)
+    assert np.abs(a[:, 2]).max() <= LIMITS["yaw_accel"] * (1 + 1e-6)
+    assert np.abs(v[:, :2]).max() <= LIMITS["speed"] * (1 + 1e-6)
+    # DD ⊂ PSD: the dsos plan is never shorter than box's
+    assert res.duration >= box.duration * (1 - 1e-9)
+
+
 def test_replanning_from_the_plans_own_state_reproduces_the_remainder():
     req = {**request("square_twice"), "options": {"velocity_constraint": "box"}}
     first = pc.plan(req)

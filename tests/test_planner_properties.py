@@ -72,16 +72,11 @@ def _check_plan(req: dict, res: pc.PlanResult, order: int = 4):
 @given(req=requests(), mode=st.sampled_from(["monotone", "box", "sdsos", "dsos"]))
 def test_constrained_plans_are_certified_and_meet_the_waypoints(req, mode):
     req = {**req, "options": {"velocity_constraint": mode}}
-    if mode in ("sdsos", "dsos"):
-        # conservative cones may find no certificate where box does: that must be a typed
-        # outcome, and any plan they do return must be exactly certified
-        try:
-            res = pc.plan(req)
-        except (pc.InfeasibleError, pc.SolverError) as exc:
-            assert exc.detail and exc.status in (pc.PlanStatus.INFEASIBLE, pc.PlanStatus.SOLVER_FAILED)
-            return
-    else:
-        res = pc.plan(req)
+    # every mode plans: where a conservative cone (sdsos, dsos) or the monotone shape finds
+    # no certificate, that axis is certified with box cones at the same durations, and says so
+    res = pc.plan(req)
+    for w in res.diagnostics.warnings:
+        assert "certificate" not in w or "the box certificate (PSD Gram matrices) was used" in w
     d = res.diagnostics
     assert d.certified
     assert d.max_speed_ratio <= 1 + 1e-6 and d.max_yaw_rate_ratio <= 1 + 1e-6
