@@ -170,6 +170,7 @@ def options_table(n_sets, seed, n_wp=11):
         ("dsos", {"velocity_constraint": "dsos"}),
         ("isotropic (K=8)", {"velocity_constraint": "box", "speed_limit": "isotropic"}),
         ("accel guaranteed", {"velocity_constraint": "box", "accel_limit": "guaranteed"}),
+        ("dsos + accel guaranteed", {"velocity_constraint": "dsos", "accel_limit": "guaranteed"}),
     ]
     rng = np.random.default_rng(seed)
     reqs = [random_request(rng, n_wp) for _ in range(n_sets)]
