@@ -18,6 +18,12 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 
 WORKDIR /app
 
+# pinocchio's wheel links the GCC OpenMP runtime (and its boost, libquadmath), which slim
+# Debian images do not carry.
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends libgomp1 libquadmath0 \
+    && rm -rf /var/lib/apt/lists/*
+
 # Dependencies first (from the lock file), so code changes do not reinstall them.
 COPY requirements.lock ./
 RUN python3 -m venv /opt/venv \
@@ -29,7 +35,9 @@ COPY server ./server
 COPY web_assets ./web_assets
 COPY robot_description ./robot_description
 # Editable, so the package finds web_assets/ and robot_description/ next to it in /app.
+# The import check fails the build, not the container's start, if a shared library is missing.
 RUN pip install --no-deps -e . \
+    && python3 -c "import pinocchio, casadi, clarabel, viser, planner_core, server.api, server.scene; planner_core.default_model()" \
     && useradd --system --uid 10001 --user-group --home-dir /nonexistent --shell /usr/sbin/nologin app
 
 USER 10001:10001
