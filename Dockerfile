@@ -19,7 +19,9 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 WORKDIR /app
 
 # pinocchio's wheel links the GCC OpenMP runtime (and its boost, libquadmath), which slim
-# Debian images do not carry.
+# Debian images do not carry. Not version-pinned: the base's own release decides (a pin to
+# one Debian point release breaks when the mirror drops it, or on another release).
+# hadolint ignore=DL3008
 RUN apt-get update \
     && apt-get install -y --no-install-recommends libgomp1 libquadmath0 \
     && rm -rf /var/lib/apt/lists/*
