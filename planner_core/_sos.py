@@ -101,12 +101,17 @@ def _deriv_coeff_matrix(deg: int, n: int) -> np.ndarray:
     return M
 
 
-RELAXATION_SAMPLES = 9
-"""Velocity samples per piece (Chebyshev–Lobatto points in τ, both ends included) that bound
-a piece side without a certificate in the active-set relaxation. Every sampled bound is
-implied by the continuous-time limit, so the program stays a relaxation of the certified
-one; the samples just make its solution land where the certified one does, so the first
-round already names nearly every piece side that needs a certificate."""
+RELAXATION_SAMPLES = 3
+"""Velocity samples per piece (Chebyshev–Lobatto points in τ, both ends included: here the
+ends and the midpoint) that bound a piece side without a certificate in the active-set
+relaxation. Every sampled bound is implied by the continuous-time limit, so the program
+stays a relaxation of the certified one; the samples make its solution land near where the
+certified one does, so the first round names most piece sides that need a certificate.
+More samples predict a little better but cost more than they save, most of all in the
+isotropic program (2K rows per sample): on seeded 11-waypoint sets, with identical plans,
+9 → 3 samples took box from 65 to 54 ms median (965 → 841 interior-point iterations on
+16 sets) and the isotropic mode from 192–212 to 105–116 ms (449 → 359 on 12 sets); 2 or 4
+samples were within noise of 3."""
 
 
 @functools.cache
