@@ -285,18 +285,21 @@ def _solve_axis(
         # the equality-constrained optimum already satisfies every constraint of the
         # program (checked exactly, by root finding): it is the constrained optimum too
         return c_unc, "unconstrained_optimum", 0, build_ms, 0.0, frozenset()
+    acc: frozenset[tuple[int, int]] | None = None  # acceleration sides certified (None: all)
     if active_set:
         # first guess of the active set: where the equality-constrained optimum (the plan
         # without velocity limits) comes near or over the limit, on that side
         sos = _near_limit(c_unc, T, prob.v_max, ACTIVE_SET_PRIOR, (lo, hi)) if ACTIVE_SET_PRIOR else frozenset()
         if initial_sides:  # the previous plan's certified sides (a warm start)
             sos = sos | frozenset(q for q in initial_sides if q[0] < prob.pieces.n)
+        if prob.a_max is not None:
+            acc = frozenset()
     for round_ in range(ACTIVE_SET_ROUNDS + 2):
         if round_ >= ACTIVE_SET_ROUNDS:
-            sos = None  # give up on the active set: certify everything
+            sos = acc = None  # give up on the active set: certify everything
         tb = time.perf_counter()
         b = ConicBuilder()
-        av = build_axis(b, prob, kind, t_ref, prep=prep, sos_pieces=sos)
+        av = build_axis(b, prob, kind, t_ref, prep=prep, sos_pieces=sos, accel_sides=acc)
         build_ms += (time.perf_counter() - tb) * 1e3
         # A stalled solve (numerical error, AlmostSolved) fails this stretch at once: the
         # caller retries with longer durations. Certifying every side at the same stretch
@@ -313,13 +316,21 @@ def _solve_axis(
         # feasible for the all-sides program (on an interval a nonnegative polynomial has
         # a certificate, Lukács) and optimal for a relaxation of it, hence optimal for it.
         over = _near_limit(coeffs, T, prob.v_max, (1.0 - MARGIN) * (1.0 + 1e-9), (lo, hi))
-        if not (over - sos) and max(hi.max(), -lo.min()) <= prob.v_max * (1.0 + CERTIFY_TOL):
-            break
+        done = not (over - sos) and max(hi.max(), -lo.min()) <= prob.v_max * (1.0 + CERTIFY_TOL)
         grown = sos | _near_limit(coeffs, T, prob.v_max, ACTIVE_SET_NEAR, (lo, hi))
-        if grown == sos and round_ < ACTIVE_SET_ROUNDS - 1:
-            sos = None  # a certified side itself is over (solver accuracy): certify all next
+        if acc is not None:  # the same for the acceleration sides
+            a_ext = batch_extrema(coeffs[:, 2:] * (np.arange(2, 10) * np.arange(1, 9)), T)
+            a_over = _near_limit(coeffs, T, prob.a_max, (1.0 - MARGIN) * (1.0 + 1e-9), a_ext)
+            done = done and not (a_over - acc) and max(a_ext[1].max(), -a_ext[0].min()) <= prob.a_max * (1.0 + CERTIFY_TOL)
+            a_grown = acc | _near_limit(coeffs, T, prob.a_max, ACTIVE_SET_NEAR, a_ext)
+        else:
+            a_grown = acc
+        if done:
+            break
+        if grown == sos and a_grown == acc and round_ < ACTIVE_SET_ROUNDS - 1:
+            sos = acc = None  # a certified side itself is over (solver accuracy): certify all next
             continue
-        sos = grown
+        sos, acc = grown, a_grown
     return coeffs, sol.solver_status, iterations, build_ms, solve_ms, sos
 
 

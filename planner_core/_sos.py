@@ -127,6 +127,15 @@ def _velocity_sample_rows(deg: int, n_samples: int) -> np.ndarray:
 
 
 @functools.cache
+def _accel_sample_rows(deg: int, n_samples: int) -> np.ndarray:
+    """(n_samples, deg + 1): rows r with r @ q = q''(τ_k) at the same points."""
+    taus = 0.5 * (1.0 - np.cos(np.pi * np.arange(n_samples) / (n_samples - 1))) if n_samples > 2 else np.array([0.0, 1.0])
+    rows = np.array([_deriv_rows(deg, 2, float(t)) for t in taus])
+    rows.setflags(write=False)
+    return rows
+
+
+@functools.cache
 def _crackle_gram(deg: int) -> np.ndarray:
     """Q with qᵀQq = ∫₀¹ (d⁵q/dτ⁵)² dτ."""
     Q = np.zeros((deg + 1, deg + 1))
@@ -453,6 +462,7 @@ def build_axis(
     *,
     prep: AxisPrep | None = None,
     sos_pieces: frozenset[tuple[int, int]] | None = None,
+    accel_sides: frozenset[tuple[int, int]] | None = None,
 ) -> AxisVariables:
     """Add one axis: knot unknowns, the factored crackle cost and the velocity certificates.
 
@@ -471,6 +481,8 @@ def build_axis(
        points of its piece (an active-set relaxation, see
        :func:`planner_core._plan._solve_axis`); with ``constraint=KNOTS`` the pieces get
        their end velocities bounded only (the planar program adds its own certificates).
+    4. ``accel_sides``, with ``prob.a_max``: the same for |S̈| ≤ a_max (None: every piece,
+       both sides, certified).
     """
     prep = prep or prepare_axis(prob, t_ref)
     R = prep.R
@@ -518,14 +530,22 @@ def build_axis(
             kind = constraint if sos_pieces is None else PieceConstraint.KNOTS
             _velocity_limit(b, idxs[i], zero, maps[i] / unit, d, 1.0 - MARGIN, kind, int(pcs.accel_sign[i]), prob, i)
     if prob.a_max is not None:
+        # |q''| ≤ a_max on every piece (accel_sides None), or, in the active-set rounds, a
+        # certificate on the (piece, side) pairs of ``accel_sides`` and the acceleration
+        # bounded at the relaxation's samples elsewhere (implied by the limit, as for v)
+        kind = constraint if constraint in (PieceConstraint.SDSOS, PieceConstraint.DSOS) else PieceConstraint.BOX
         for i, d in enumerate(pcs.degrees):
             # in units of the piece's limit (a_max·T_i²/L)
             M2 = _deriv_coeff_matrix(d, 2) @ maps[i] / (prob.a_max * T[i] ** 2 / L)
-            kind = constraint if constraint in (PieceConstraint.SDSOS, PieceConstraint.DSOS) else PieceConstraint.BOX
             c0 = np.zeros(M2.shape[0])
             c0[0] = 1.0 - MARGIN
-            add_nonneg_poly(b, idxs[i], -M2, c0, kind)
-            add_nonneg_poly(b, idxs[i], M2, c0, kind)
+            sides = (1, -1) if accel_sides is None else tuple(sd for sd in (1, -1) if (i, sd) in accel_sides)
+            for sd in sides:
+                add_nonneg_poly(b, idxs[i], -sd * M2, c0, kind)
+            if accel_sides is not None and len(sides) < 2:
+                Ms = _accel_sample_rows(d, RELAXATION_SAMPLES) @ maps[i] / (prob.a_max * T[i] ** 2 / L)
+                rows = [sd * Ms for sd in (1, -1) if sd not in sides]
+                b.add_le(idxs[i], np.vstack(rows), np.full(Ms.shape[0] * len(rows), 1.0 - MARGIN))
     q_unc = tuple(G @ prep.v_star[cols] for cols, G in prep.pieces)
     return AxisVariables(idxs, maps, prep.p0, L, prep.j_star, q_unc, v, prep.E, prep.e)
 

@@ -178,14 +178,16 @@ def test_conservative_modes_are_certified_and_never_cheaper(mode):
     assert crackle(res) >= crackle(box) * (1 - 1e-3)
 
 
-def test_dsos_with_guaranteed_acceleration_falls_back_to_box_cones_per_axis():
-    """A diagonally dominant Gram matrix can miss the thin feasible set a guaranteed
-    acceleration limit leaves: on this seeded two-segment set the dsos program stays
-    infeasible however long the segments grow (it failed 6 growth rounds, 2.7 → 3.4 s).
-    The axis it fails on is certified with PSD cones at the same durations instead, and the
-    response says which; the limits still hold exactly."""
-    wps = [{"x": 0.0, "y": 0.0, "yaw": 0.0}, {"x": 0.642, "y": 1.726, "yaw": 0.781}, {"x": -0.165, "y": 2.693}]
-    req = {"waypoints": wps, "limits": LIMITS}
+def test_dsos_falls_back_to_box_cones_per_axis():
+    """A diagonally dominant Gram matrix can miss the thin feasible set a limit that is
+    active in the optimum leaves (here a guaranteed acceleration limit, from a moving start;
+    a seeded request of tests/bench/stress_planner.py). The axis it fails on is certified
+    with PSD cones at the same durations instead, the response says which, and every limit
+    still holds exactly."""
+    req = {"waypoints": [{"x": 0.0, "y": 0.0, "yaw": 0.0}, {"x": -1.195, "y": -1.463}],
+           "limits": LIMITS,
+           "start": {"velocity": [-0.017152688838844306, 0.00610231829540138, -1.9705255424499661],
+                     "acceleration": [0.100110285529601, -0.08099295198853185, 0.0]}}
     box = pc.plan({**req, "options": {"velocity_constraint": "box", "accel_limit": "guaranteed"}})
     res = pc.plan({**req, "options": {"velocity_constraint": "dsos", "accel_limit": "guaranteed"}})
     fell_back = [w.split(":")[0] for w in res.diagnostics.warnings if "dsos cone admitted no certificate" in w]
@@ -196,8 +198,8 @@ def test_dsos_with_guaranteed_acceleration_falls_back_to_box_cones_per_axis():
     assert np.abs(a[:, :2]).max() <= LIMITS["accel"] * (1 + 1e-6)
     assert np.abs(a[:, 2]).max() <= LIMITS["yaw_accel"] * (1 + 1e-6)
     assert np.abs(v[:, :2]).max() <= LIMITS["speed"] * (1 + 1e-6)
-    # DD ⊂ PSD: the dsos plan is never shorter than box's
-    assert res.duration >= box.duration * (1 - 1e-9)
+    # the fallback keeps the durations: the plan is as long as box's
+    assert res.duration == pytest.approx(box.duration, rel=1e-9)
 
 
 def test_replanning_from_the_plans_own_state_reproduces_the_remainder():
