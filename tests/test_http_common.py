@@ -50,8 +50,9 @@ def scenario_requests() -> dict[str, dict]:
 class ServerProcess:
     """``python -m server serve`` on 127.0.0.1 and a free port, logs collected."""
 
-    def __init__(self, *args: str, env: dict | None = None, workers: int = 1):
+    def __init__(self, *args: str, env: dict | None = None, workers: int = 1, own_group: bool = False):
         self.args = ["--workers", str(workers), *args]
+        self.own_group = own_group  # its own session and process group, as a shell job has
         # Fault injection is off unless a test asks for it explicitly.
         self.env = {k: v for k, v in os.environ.items() if k != "CMD_PLANNER_FAULT_INJECTION"}
         self.env.update(env or {})
@@ -65,7 +66,8 @@ class ServerProcess:
         cmd = [sys.executable, "-m", "server", "serve", "--host", "127.0.0.1", "--port", "0",
                "--viser-port", "0", *self.args]
         self.proc = subprocess.Popen(cmd, cwd=REPO, env=self.env, stdout=subprocess.DEVNULL,
-                                     stderr=subprocess.PIPE, text=True, bufsize=1)
+                                     stderr=subprocess.PIPE, text=True, bufsize=1,
+                                     start_new_session=self.own_group)
         atexit.register(self.kill)  # never leave a server behind if the caller dies
         threading.Thread(target=self._drain, daemon=True).start()
         if not self._listening.wait(60):
@@ -173,6 +175,9 @@ class ServerProcess:
         if self.proc is not None and self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait(10)
+        if self.proc is not None and self.own_group:  # and whatever of its group is left
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(self.proc.pid, signal.SIGKILL)
 
 
 def read_all(s: socket.socket, timeout: float = 10.0) -> bytes:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import json
+import os
 import signal
 import socket
 import statistics
@@ -138,14 +139,26 @@ def test_bounded_load_only_200_or_503(server):
           f"p50 {p50 * 1e3:.0f} ms, p99 {p99 * 1e3:.0f} ms, wall {wall:.1f} s")
 
 
-def test_sigterm_during_solve_completes_and_exits_0():
-    srv = ServerProcess("--drain-timeout", "10", env=FAULTS, workers=1).start()
+@pytest.mark.parametrize(
+    "target, sig",
+    [("server", signal.SIGTERM), ("group", signal.SIGTERM), ("group", signal.SIGINT)],
+    ids=["SIGTERM to the server (container PID 1)", "SIGTERM to the process group (kill -- -PGID)",
+         "SIGINT to the process group (Ctrl-C in a terminal)"],
+)
+def test_stop_signal_during_solve_completes_and_exits_0(target, sig):
+    """The workers ignore stop signals (the server stops them once it has drained), so a
+    signal to the whole process group, as a terminal's Ctrl-C or ``kill -- -PGID`` sends,
+    drains like one to the server alone."""
+    srv = ServerProcess("--drain-timeout", "10", env=FAULTS, workers=1, own_group=target == "group").start()
     try:
         body = json.dumps(SIMPLE).encode()
         s = socket.create_connection(("127.0.0.1", srv.port), timeout=30)
         s.sendall(post_raw("/v1/plan", body, extra="X-Fault-Inject: sleep:1500\r\n"))
         time.sleep(0.4)  # the solve is in flight
-        srv.proc.send_signal(signal.SIGTERM)
+        if target == "group":
+            os.killpg(srv.proc.pid, sig)
+        else:
+            srv.proc.send_signal(sig)
         time.sleep(0.3)
         # New connections are refused while draining.
         with pytest.raises(OSError):

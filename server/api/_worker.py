@@ -214,8 +214,11 @@ def run_job(kind: str, payload: Any, timeout_ms: float | None, fault: str | None
 
 def worker_main(conn, warm: bool = True) -> None:
     """Entry point of a worker process."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when we stop
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    # The parent decides when we stop (a sentinel on the pipe, then SIGKILL): a stop signal
+    # sent to the whole process group (Ctrl-C, ``kill -- -PGID``, systemd's default
+    # KillMode) must not kill a solve the parent is draining.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     t0 = time.perf_counter()
     robot = _robot_description()
     warm_ok = None
