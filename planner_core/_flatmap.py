@@ -390,6 +390,29 @@ class ModelSamples:
         }
 
 
+    def limit_warnings(self, lean_limit_rad: float) -> list[str]:
+        """What the robot cannot do of this plan, in words: a lean at or past the fall
+        limit, a torque above a motor's limit (the flat outputs' limits do not bound either)."""
+        out = []
+        if self.n == 0:
+            return out
+        lean = float(np.max(np.abs(self.lean_rad)))
+        if lean >= lean_limit_rad:
+            out.append(
+                f"the plan leans {lean:.3f} rad ({np.degrees(lean):.1f}°), at or beyond the fall limit "
+                f"{lean_limit_rad:.3f} rad: the robot cannot follow it; lower limits.accel (the lean "
+                "follows the acceleration) or set options.accel_limit = \"guaranteed\"")
+        peak = np.max(np.abs(self.torque_Nm), axis=0)
+        over = np.nonzero(peak > self.torque_limit_Nm)[0]
+        if len(over):
+            w = int(over[np.argmax(peak[over] / self.torque_limit_Nm[over])])
+            out.append(
+                f"the plan needs {peak[w]:.2f} N m on wheel {w}, above its motor limit "
+                f"{self.torque_limit_Nm[w]:.2f} N m ({len(over)} of 4 wheels over): lower limits.accel "
+                "or limits.speed, or set options.accel_limit = \"guaranteed\"")
+        return out
+
+
 LEAN_NEWTON_TOL_RAD = 1e-9
 """The full lean solve stops when no Newton step exceeds this (rad). The Jacobian is
 exact, so convergence is quadratic: the error left is of the order of its square."""

@@ -155,6 +155,7 @@ class PlanResult:
                 samples["state"] = ms.state_json()
                 samples["torque"] = np.asarray(ms.torque_Nm).tolist()
                 diag.update(ms.summary())
+                diag["warnings"] = [*diag["warnings"], *ms.limit_warnings(m.lean_limit_fell_rad)]
                 timings["model"] = (time.perf_counter() - t1) * 1e3
             out["samples"] = samples
         if self.warm_start is not None:

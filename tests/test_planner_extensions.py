@@ -423,3 +423,29 @@ def test_warm_replanning_is_exact_and_certified(req, moved, mode):
     assert np.abs(_dense(warm, 1)[:, :2]).max() <= LIMITS["speed"] * (1 + 1e-6)
     np.testing.assert_allclose(warm.at_time(warm.duration)[:2], [nudged["waypoints"][-1]["x"], nudged["waypoints"][-1]["y"]], atol=1e-6)
     assert warm.duration == pytest.approx(cold.duration, rel=1e-3)
+
+
+def test_a_plan_the_robot_cannot_follow_says_so():
+    """The paper's fig. 4 request (accel 2.0 m/s²) is certified for its velocity limits, but
+    the flat outputs' limits bound neither lean nor torque: its lean passes the robot's fall
+    limit and its torques the motors'. The response says so in words, with the numbers the
+    model computes; the guaranteed acceleration mode brings both back within limits."""
+    req = request("fig4_three_waypoints")
+    model = pc.default_model()
+    out = pc.plan(req).to_json()
+    d = out["diagnostics"]
+    lean_limit = model.lean_limit_fell_rad
+    torque_limit = float(np.min(model.describe()["torque_limit_Nm"]))
+    assert d["certified"]
+    assert d["max_lean"] >= lean_limit and d["torque_limit_exceeded"]
+    falls = [w for w in d["warnings"] if "fall limit" in w]
+    motors = [w for w in d["warnings"] if "motor limit" in w]
+    assert len(falls) == 1 and f"{d['max_lean']:.3f} rad" in falls[0]
+    assert len(motors) == 1 and f"{d['max_torque']:.2f} N m" in motors[0]
+    assert d["max_torque"] > torque_limit
+    safe = pc.plan({**req, "options": {"accel_limit": "guaranteed"}}).to_json()["diagnostics"]
+    assert safe["max_lean"] < lean_limit and not safe["torque_limit_exceeded"]
+    assert not [w for w in safe["warnings"] if "fall limit" in w or "motor limit" in w]
+    # and a plan within the robot's limits carries no such warning
+    ok = pc.plan(request("narrow_gap")).to_json()["diagnostics"]
+    assert ok["max_lean"] < lean_limit and not ok["warnings"]
