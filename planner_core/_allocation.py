@@ -35,6 +35,8 @@ _SEG_VARS = 6
 _KNOT_VARS = 2
 MIN_SEGMENT_S = 1e-2
 """Shortest segment duration the allocation may return, s."""
+MAX_SEGMENT_S = 1e4
+"""Longest segment duration the allocation may return, s."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,6 +153,22 @@ def _solver(n_seg: int, coupled_xy: bool):
     return solver, solver_warm, nx, n_eq, len(g) - n_eq - n_ineq, n_ineq
 
 
+def _infeasible_fields(status: str, t_rest: np.ndarray, fixed: bool) -> list[FieldError]:
+    """Which request fields an infeasible allocation points at: the fixed durations; else
+    the acceleration limits whose rest-to-rest trapezoid alone passes ``MAX_SEGMENT_S`` on
+    some segment (a limit far too small for the distances); else the limits as a whole."""
+    if fixed:
+        return [FieldError("/options/durations", f"IPOPT: {status}")]
+    out = []
+    for a, name in ((0, "accel"), (1, "accel"), (2, "yaw_accel")):
+        worst = float(np.max(t_rest[a], initial=0.0))
+        pointer = f"/limits/{name}"
+        if worst > MAX_SEGMENT_S and pointer not in (e.pointer for e in out):
+            out.append(FieldError(pointer, f"too small for these waypoints: a segment would take about {worst:.3g} s "
+                                           f"(at most {MAX_SEGMENT_S:g} s)"))
+    return out or [FieldError("/limits", f"IPOPT: {status}")]
+
+
 def allocate(
     knots: np.ndarray,
     v_max: np.ndarray,
@@ -232,7 +250,7 @@ def allocate(
         lbx[T_off:] = ubx[T_off:] = fixed_durations
     else:
         lbx[T_off:] = MIN_SEGMENT_S
-        ubx[T_off:] = 1e4
+        ubx[T_off:] = MAX_SEGMENT_S
     x0[T_off:] = T0
     p = np.concatenate([[accel_weight], 1.0 / np.asarray(a_max, float) ** 2])
     lbg = np.concatenate([np.zeros(ng), np.full(n_norm + n_ineq, -np.inf)])
@@ -296,7 +314,7 @@ def allocate(
         raise InfeasibleError(
             "the time allocation found no trajectory within the limits"
             + (" for the fixed durations" if fixed_durations is not None else ""),
-            [FieldError("/options/durations" if fixed_durations is not None else "/limits", f"IPOPT: {status}")],
+            _infeasible_fields(status, t_rest, fixed_durations is not None),
         )
     if outcome != "ok":
         raise SolverError(f"the time allocation did not converge (IPOPT: {status})", solver="ipopt", solver_status=status)

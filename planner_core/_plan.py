@@ -249,6 +249,7 @@ def _solve_axis(
     backend: str,
     time_limit_s: float | None,
     initial_sides: frozenset[tuple[int, int]] | None = None,
+    pointer: str = "/limits",
 ):
     """Solve one axis. Returns (coefficients, status, iterations, build ms, solve ms,
     certified sides: the final active set, or None when every piece was certified).
@@ -305,7 +306,7 @@ def _solve_axis(
         # caller retries with longer durations. Certifying every side at the same stretch
         # instead stalled too where we measured it (the 3D view's 11-waypoint planar
         # benchmark: 306 → 179 ms), and changed no duration on 30 random sets.
-        sol = _solve_optimal(b, backend, time_limit_s, "/limits", "the velocity-constrained program")
+        sol = _solve_optimal(b, backend, time_limit_s, pointer, "the velocity-constrained program")
         solve_ms += sol.solve_ms
         iterations += sol.iterations
         coeffs = extract_axis(sol.x, av, prob.pieces)
@@ -546,6 +547,8 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
     else:
         stretches = TIME_STRETCHES
     last_err: PlanError | None = None
+    # with fixed durations, an infeasible program is the durations' fault
+    pointer = "/options/durations" if opts.durations is not None else "/limits"
     build_ms = solve_ms = cert_ms = 0.0
     iters: list[int] = []
     for stretch in stretches:
@@ -591,7 +594,7 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
                 if ws is not None and ws.pieces_per_axis[a] == prob.pieces.n:
                     seed = frozenset(ws.certified_sides[a])
                 try:
-                    coeffs, status, it, bms, sms, sides[a] = _solve_axis(prob, kind, opts.solver, limit_s, seed)
+                    coeffs, status, it, bms, sms, sides[a] = _solve_axis(prob, kind, opts.solver, limit_s, seed, pointer)
                 except (SolverError, InfeasibleError):
                     if kind == PieceConstraint.BOX:
                         raise
@@ -601,7 +604,7 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
                     # guaranteed acceleration limit, mostly): the box certificate contains
                     # them all, at the same durations.
                     coeffs, status, it, bms, sms, sides[a] = _solve_axis(
-                        prob, PieceConstraint.BOX, opts.solver, limit_s, seed
+                        prob, PieceConstraint.BOX, opts.solver, limit_s, seed, pointer
                     )
                     fallbacks.append(AXES[a])
                 build_ms += bms

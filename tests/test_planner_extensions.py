@@ -449,3 +449,23 @@ def test_a_plan_the_robot_cannot_follow_says_so():
     # and a plan within the robot's limits carries no such warning
     ok = pc.plan(request("narrow_gap")).to_json()["diagnostics"]
     assert ok["max_lean"] < lean_limit and not ok["warnings"]
+
+
+@pytest.mark.parametrize(
+    "change, pointer",
+    [
+        ({"limits": {**LIMITS, "accel": 1e-9}}, "/limits/accel"),
+        ({"limits": {**LIMITS, "yaw_accel": 1e-9}}, "/limits/yaw_accel"),
+        ({"options": {"durations": [0.5]}}, "/options/durations"),
+    ],
+    ids=["accel far too small", "yaw_accel far too small", "fixed duration too short"],
+)
+def test_infeasible_requests_name_the_field(change, pointer):
+    """A 2 m, 1 rad move: at 1e-9 m/s² (rad/s²) its rest-to-rest trapezoid alone takes
+    2·√(d/a) ≈ 9e4 s (6e4 s), past the allocation's 1e4 s per segment; in 0.5 s it would
+    average 4 m/s against a 1 m/s limit."""
+    req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 2, "y": 0, "yaw": 1.0}], "limits": LIMITS, **change}
+    with pytest.raises(pc.InfeasibleError) as exc:
+        pc.plan(req)
+    assert [e.pointer for e in exc.value.errors] == [pointer]
+    assert exc.value.status == pc.PlanStatus.INFEASIBLE
