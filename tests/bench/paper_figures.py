@@ -1,7 +1,7 @@
 """Reproduce the paper's three experiments (figs. 7-9) in simulation, and write figures
 and a table to docs/.
 
-    /tmp/venv/bin/python tests/bench/paper_figures.py [--out docs]
+    python tests/bench/paper_figures.py [--out docs]
 
 For each of narrow gap, two turns and the square (``../shared/scenarios``) it:
 1. plans with ``planner_core.plan``;
