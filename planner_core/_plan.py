@@ -33,6 +33,7 @@ from ._sos import (
     PieceConstraint,
     build_axis,
     extract_axis,
+    monotone_piece,
     prepare_axis,
     reweighted,
     unconstrained_coeffs,
@@ -255,11 +256,13 @@ def _solve_axis(
     certified sides: the final active set, or None when every piece was certified).
 
     For the box family (box, sdsos, dsos) certificates are added by an active set: start
-    with the piece-end velocity bounds only, find every piece whose *exact* peak (root
-    finding) exceeds or nears the limit on either side, certify that side, re-solve. The final solution
-    satisfies the limit on every piece (checked exactly) and is optimal for a relaxation of
-    the all-pieces program, hence optimal for it too; it is just cheaper to find. The
-    monotone mode changes the shape of every nonic, so it certifies all of them at once.
+    with the velocity bounded at the relaxation's samples only, find every piece whose
+    *exact* peak (root finding) exceeds or nears the limit on either side, certify that
+    side, re-solve. The final solution satisfies the limit on every piece (checked exactly)
+    and is optimal for a relaxation of the all-pieces program, hence optimal for it too; it
+    is just cheaper to find. A guaranteed acceleration limit's sides enter the same way.
+    The monotone mode does it per piece: a piece gets the mode's certificates once its
+    exact velocity or acceleration sign breaks the program (``_monotone_violations``).
     """
     if _is_stationary(prob):  # the constant is optimal (zero crackle) and trivially within limits
         coeffs = np.zeros((prob.pieces.n, 10))
@@ -287,6 +290,9 @@ def _solve_axis(
         # program (checked exactly, by root finding): it is the constrained optimum too
         return c_unc, "unconstrained_optimum", 0, build_ms, 0.0, frozenset()
     acc: frozenset[tuple[int, int]] | None = None  # acceleration sides certified (None: all)
+    # monotone: the pieces that carry the mode's certificates (None: all), by the same
+    # active set, without an acceleration limit
+    mono: frozenset[int] | None = frozenset() if kind == PieceConstraint.MONOTONE and prob.a_max is None else None
     if active_set:
         # first guess of the active set: where the equality-constrained optimum (the plan
         # without velocity limits) comes near or over the limit, on that side
@@ -297,10 +303,10 @@ def _solve_axis(
             acc = frozenset()
     for round_ in range(ACTIVE_SET_ROUNDS + 2):
         if round_ >= ACTIVE_SET_ROUNDS:
-            sos = acc = None  # give up on the active set: certify everything
+            sos = acc = mono = None  # give up on the active set: certify everything
         tb = time.perf_counter()
         b = ConicBuilder()
-        av = build_axis(b, prob, kind, t_ref, prep=prep, sos_pieces=sos, accel_sides=acc)
+        av = build_axis(b, prob, kind, t_ref, prep=prep, sos_pieces=sos, accel_sides=acc, monotone_pieces=mono)
         build_ms += (time.perf_counter() - tb) * 1e3
         # A stalled solve (numerical error, AlmostSolved) fails this stretch at once: the
         # caller retries with longer durations. Certifying every side at the same stretch
@@ -310,6 +316,12 @@ def _solve_axis(
         solve_ms += sol.solve_ms
         iterations += sol.iterations
         coeffs = extract_axis(sol.x, av, prob.pieces)
+        if mono is not None:
+            bad = _monotone_violations(coeffs, prob, mono)
+            if not bad:
+                break
+            mono = mono | bad
+            continue
         if sos is None:
             break
         lo, hi = batch_extrema(coeffs[:, 1:] * np.arange(1, 10), T)
@@ -333,6 +345,30 @@ def _solve_axis(
             continue
         sos, acc = grown, a_grown
     return coeffs, sol.solver_status, iterations, build_ms, solve_ms, sos
+
+
+def _monotone_violations(coeffs, prob: AxisProblem, certified: frozenset[int]) -> frozenset[int]:
+    """Pieces without a monotone-mode certificate that break the program exactly (root
+    finding): a velocity past the margined limit, or, on a signed nonic, an acceleration
+    of the wrong sign. None of them: the solution is feasible for the all-pieces program
+    and optimal for a relaxation of it, hence optimal for it."""
+    T = prob.pieces.durations_s
+    free = np.array([i for i in range(prob.pieces.n) if i not in certified], dtype=int)
+    if free.size == 0:
+        return frozenset()
+    lo, hi = batch_extrema(coeffs[free, 1:] * np.arange(1, 10), T[free])
+    over = np.maximum(hi, -lo) > prob.v_max * (1.0 - MARGIN) * (1.0 + 1e-9)
+    signed = np.array([monotone_piece(prob, int(i)) for i in free])
+    if signed.any():
+        idx = free[signed]
+        acc = coeffs[idx, 2:] * (np.arange(2, 10) * np.arange(1, 9))
+        alo, ahi = batch_extrema(acc, T[idx])
+        sgn = prob.pieces.accel_sign[idx]
+        worst = np.where(sgn > 0, alo, -ahi)  # the most negative value of sign · acceleration
+        # rounding-level negatives are the zeros a rest boundary puts at a piece's end
+        scale = np.maximum(np.abs(alo), np.abs(ahi))
+        over[signed] |= worst < -1e-9 * np.maximum(scale, 1e-300)
+    return frozenset(int(i) for i in free[over])
 
 
 def _meets_program(coeffs, extrema, prob: AxisProblem, kind: PieceConstraint) -> bool:
@@ -595,7 +631,7 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
                     seed = frozenset(ws.certified_sides[a])
                 try:
                     coeffs, status, it, bms, sms, sides[a] = _solve_axis(prob, kind, opts.solver, limit_s, seed, pointer)
-                except (SolverError, InfeasibleError):
+                except (SolverError, InfeasibleError) as exc:
                     if kind == PieceConstraint.BOX:
                         raise
                     # The allocation's acceleration signs do not always admit a monotone
@@ -606,7 +642,7 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
                     coeffs, status, it, bms, sms, sides[a] = _solve_axis(
                         prob, PieceConstraint.BOX, opts.solver, limit_s, seed, pointer
                     )
-                    fallbacks.append(AXES[a])
+                    fallbacks.append((AXES[a], isinstance(exc, InfeasibleError), getattr(exc, "solver_status", "")))
                 build_ms += bms
                 solve_ms += sms
                 iters.append(it)
@@ -634,12 +670,14 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
         wt = np.concatenate([[0.0], np.cumsum(seg_T)])
         traj = Trajectory(tuple(axes), wt)
         total = (time.perf_counter() - t_start) * 1e3
-        why = (
-            "the monotone certificate was infeasible for the allocation's acceleration signs"
-            if kind == PieceConstraint.MONOTONE
-            else f"the {kind.value} cone admitted no certificate at these durations"
-        )
-        warnings = [f"{ax}: {why}; the box certificate (PSD Gram matrices) was used" for ax in fallbacks]
+        def why(infeasible: bool, status: str) -> str:
+            if not infeasible:
+                return f"the {kind.value} program did not solve to optimality ({status})"
+            if kind == PieceConstraint.MONOTONE:
+                return "the monotone certificate was infeasible for the allocation's acceleration signs"
+            return f"the {kind.value} cone admitted no certificate at these durations"
+
+        warnings = [f"{ax}: {why(inf, st)}; the box certificate (PSD Gram matrices) was used" for ax, inf, st in fallbacks]
         if isotropic and kind == PieceConstraint.MONOTONE:
             warnings.append("isotropic speed limit: S1 and S2 are certified with the box family (direction certificates)")
         warnings.extend(ws_warnings)

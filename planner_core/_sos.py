@@ -463,6 +463,7 @@ def build_axis(
     prep: AxisPrep | None = None,
     sos_pieces: frozenset[tuple[int, int]] | None = None,
     accel_sides: frozenset[tuple[int, int]] | None = None,
+    monotone_pieces: frozenset[int] | None = None,
 ) -> AxisVariables:
     """Add one axis: knot unknowns, the factored crackle cost and the velocity certificates.
 
@@ -483,6 +484,10 @@ def build_axis(
        their end velocities bounded only (the planar program adds its own certificates).
     4. ``accel_sides``, with ``prob.a_max``: the same for |S̈| ≤ a_max (None: every piece,
        both sides, certified).
+    5. ``monotone_pieces``, in monotone mode (None: every piece): the pieces that get the
+       mode's certificates; the others are bounded at the relaxation's samples only (the
+       velocity on both sides and, on a signed nonic, sign·S̈ ≥ 0), plus their end
+       velocities. Every sampled row is implied by the piece's certificate.
     """
     prep = prep or prepare_axis(prob, t_ref)
     R = prep.R
@@ -521,6 +526,20 @@ def build_axis(
             c0 = np.zeros(M1.shape[0])
             c0[0] = 1.0 - MARGIN
             add_nonneg_poly(b, idxs[i], -side * M1 / unit, c0, kind)
+    elif constraint == PieceConstraint.MONOTONE and monotone_pieces is not None:
+        for i, d in enumerate(pcs.degrees):
+            unit = prob.v_max * T[i] / L
+            G = maps[i] / unit
+            if i in monotone_pieces:
+                _velocity_limit(b, idxs[i], np.zeros(d + 1), G, d, 1.0 - MARGIN, constraint,
+                                int(pcs.accel_sign[i]), prob, i)
+                continue
+            Mv = _velocity_sample_rows(d, RELAXATION_SAMPLES) @ G
+            rows, rhs = [Mv, -Mv], [np.full(2 * Mv.shape[0], 1.0 - MARGIN)]
+            if monotone_piece(prob, i):  # −sign·q''(τ_k) ≤ 0
+                rows.append(-int(pcs.accel_sign[i]) * (_accel_sample_rows(d, RELAXATION_SAMPLES) @ G))
+                rhs.append(np.zeros(Mv.shape[0]))
+            b.add_le(idxs[i], np.vstack(rows), np.concatenate(rhs))
     elif constraint != PieceConstraint.NONE:
         for i, d in enumerate(pcs.degrees):
             unit = prob.v_max * T[i] / L
@@ -616,6 +635,18 @@ def _equality_optimum(P: np.ndarray, E: np.ndarray, e: np.ndarray) -> tuple[np.n
     return v, float(v @ P @ v)
 
 
+def monotone_piece(prob: AxisProblem, i: int) -> bool:
+    """Whether the monotone mode certifies piece i by the sign of its acceleration (a nonic
+    with an allocation sign, unless a fixed boundary acceleration has the other sign, which
+    would make that certificate infeasible); the others get box certificates."""
+    sign = int(prob.pieces.accel_sign[i])
+    if prob.pieces.degrees[i] < 4 or sign == 0:
+        return False
+    if i == 0 and prob.order >= 2 and prob.start[1] * sign < 0:
+        return False
+    return not (i == prob.pieces.n - 1 and prob.order >= 2 and prob.end[1] * sign < 0)
+
+
 def _velocity_limit(b, w_idx, q0, Bq, deg, beta, constraint, sign, prob: AxisProblem, i: int) -> None:
     """|q'(τ)| ≤ β on [0, 1] for q = q0 + Bq w (``KNOTS``: at the piece ends only)."""
     M1 = _deriv_coeff_matrix(deg, 1)
@@ -624,13 +655,7 @@ def _velocity_limit(b, w_idx, q0, Bq, deg, beta, constraint, sign, prob: AxisPro
         Me = ends @ Bq
         b.add_le(w_idx, np.vstack([Me, -Me]), np.concatenate([beta - ends @ q0, beta + ends @ q0]))
         return
-    use_monotone = constraint == PieceConstraint.MONOTONE and deg >= 4 and sign != 0
-    if use_monotone:
-        # a fixed boundary acceleration of the other sign would make the certificate infeasible
-        if i == 0 and prob.order >= 2 and prob.start[1] * sign < 0:
-            use_monotone = False
-        if i == prob.pieces.n - 1 and prob.order >= 2 and prob.end[1] * sign < 0:
-            use_monotone = False
+    use_monotone = constraint == PieceConstraint.MONOTONE and monotone_piece(prob, i)
     if use_monotone:
         M2 = _deriv_coeff_matrix(deg, 2)
         roots = (_rest_order(prob.start, prob.order) if i == 0 else 0,

@@ -193,3 +193,28 @@ def test_box_is_the_crackle_optimum_on_uneven_piece_durations(monkeypatch):
               f"every side {crackle(every_side):.5g}, sdsos {crackle(sdsos):.5g}")
         assert crackle(box) == pytest.approx(crackle(every_side), rel=1e-3)
         assert crackle(box) <= crackle(sdsos) * (1 + 1e-3)
+
+
+@pytest.mark.parametrize("options", [{"velocity_constraint": "monotone"},
+                                     {"velocity_constraint": "box", "accel_limit": "guaranteed"}],
+                         ids=["monotone", "box + guaranteed acceleration"])
+def test_active_sets_find_the_all_pieces_optimum(monkeypatch, options):
+    """The monotone certificates and the guaranteed acceleration's enter by active sets
+    too: on seeded 11-waypoint sets the plan has the durations and crackle of the program
+    with every piece certified at once (ACTIVE_SET_ROUNDS = 0)."""
+    import planner_core._plan as plan_mod
+    from tests.bench.bench_planner import crackle, random_request
+
+    rng = np.random.default_rng(2230)
+    for _ in range(3):
+        req = {**random_request(rng, 11), "options": options}
+        fast = pc.plan(req)
+        with monkeypatch.context() as m:
+            m.setattr(plan_mod, "ACTIVE_SET_ROUNDS", 0)
+            every_piece = pc.plan(req)
+        print(f"\n{options}: crackle {crackle(fast):.6g} vs every piece {crackle(every_piece):.6g}, "
+              f"SDP iterations {sum(fast.diagnostics.sdp_iterations)} vs {sum(every_piece.diagnostics.sdp_iterations)}")
+        assert fast.diagnostics.certified and every_piece.diagnostics.certified
+        assert fast.duration == pytest.approx(every_piece.duration, rel=1e-9)
+        # to the solvers' accuracy (the box test above allows the same 1e-3)
+        assert crackle(fast) == pytest.approx(crackle(every_piece), rel=1e-3)
