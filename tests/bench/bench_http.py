@@ -35,6 +35,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 HERE = pathlib.Path(__file__).resolve()
 sys.path.insert(0, str(HERE.parents[1]))  # tests/, for test_http_common
+sys.path.insert(0, str(HERE.parents[2]))  # the repository, for tests._scenarios
 
 import numpy as np  # noqa: E402
 from test_http_common import NARROW_GAP, SCENARIOS, ServerProcess  # noqa: E402
