@@ -153,12 +153,11 @@ def _solver(n_seg: int, coupled_xy: bool):
     return solver, solver_warm, nx, n_eq, len(g) - n_eq - n_ineq, n_ineq
 
 
-def _infeasible_fields(status: str, t_rest: np.ndarray, fixed: bool) -> list[FieldError]:
-    """Which request fields an infeasible allocation points at: the fixed durations; else
-    the acceleration limits whose rest-to-rest trapezoid alone passes ``MAX_SEGMENT_S`` on
-    some segment (a limit far too small for the distances); else the limits as a whole."""
-    if fixed:
-        return [FieldError("/options/durations", f"IPOPT: {status}")]
+def _infeasible_fields(status: str, t_rest: np.ndarray) -> list[FieldError]:
+    """Which request fields an infeasible allocation points at (free durations; fixed ones
+    never make it infeasible, they go to the SDP as they are): the acceleration limits
+    whose rest-to-rest trapezoid alone passes ``MAX_SEGMENT_S`` on some segment (a limit far
+    too small for the distances); else the limits as a whole."""
     out = []
     for a, name in ((0, "accel"), (1, "accel"), (2, "yaw_accel")):
         worst = float(np.max(t_rest[a], initial=0.0))
@@ -311,11 +310,7 @@ def allocate(
         return Allocation(T, phases, np.zeros((3, n_seg, 2)), np.zeros((3, n_wp)), iters, ms,
                           np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
     if outcome == "infeasible":
-        raise InfeasibleError(
-            "the time allocation found no trajectory within the limits"
-            + (" for the fixed durations" if fixed_durations is not None else ""),
-            _infeasible_fields(status, t_rest, fixed_durations is not None),
-        )
+        raise InfeasibleError("the time allocation found no trajectory within the limits", _infeasible_fields(status, t_rest))
     if outcome != "ok":
         raise SolverError(f"the time allocation did not converge (IPOPT: {status})", solver="ipopt", solver_status=status)
     xs = np.asarray(sol["x"]).ravel()

@@ -326,8 +326,11 @@ def _solve_axis(
             break
         lo, hi = batch_extrema(coeffs[:, 1:] * np.arange(1, 10), T)
         # Done when no uncertified side passes the (margined) limit: the solution is then
-        # feasible for the all-sides program (on an interval a nonnegative polynomial has
-        # a certificate, Lukács) and optimal for a relaxation of it, hence optimal for it.
+        # feasible for the all-sides box program (on an interval a nonnegative polynomial
+        # has a PSD certificate, Lukács) and optimal for a relaxation of it, hence optimal
+        # for it. For sdsos/dsos only the active sides carry the smaller cone's certificate
+        # (an uncertified side's exists in the PSD cone, not necessarily in theirs): the
+        # result lies between box and the all-sides sdsos/dsos optimum, never above it.
         over = _near_limit(coeffs, T, prob.v_max, (1.0 - MARGIN) * (1.0 + 1e-9), (lo, hi))
         done = not (over - sos) and max(hi.max(), -lo.min()) <= prob.v_max * (1.0 + CERTIFY_TOL)
         grown = sos | _near_limit(coeffs, T, prob.v_max, ACTIVE_SET_NEAR, (lo, hi))
@@ -432,11 +435,11 @@ ACCEL_GROWTH_ROUNDS = 6
 """``accel_limit=guaranteed``: at most this many rounds of growing the offending segments."""
 
 ACCEL_GROWTH_MAX = 1.3
+"""Largest growth of one segment's duration in one round."""
 
 ACCEL_GROWTH_ALL = 1.1
 """Growth of every segment in a round where no segment offends without the limit, yet the
-certified program is infeasible (the conservative dsos/sdsos cones, or a thin interior)."""
-"""Largest growth of one segment's duration in one round."""
+certified program is infeasible (a thin interior)."""
 
 
 ALLOCATION_ACCEL_RETRIES = (1.0, 2.0, 4.0)
@@ -615,7 +618,8 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
             if isotropic:
                 planar_kind = PieceConstraint.BOX if kind == PieceConstraint.MONOTONE else kind
                 (c0, c1), status, it, bms, sms = _solve_planar(
-                    probs[0], probs[1], opts.isotropic_directions, planar_kind, opts.solver, limit_s
+                    probs[0], probs[1], opts.isotropic_directions, planar_kind, opts.solver, limit_s,
+                    "/options/durations" if opts.durations is not None else "/limits/speed",
                 )
                 axes[0] = PiecewisePolynomial(_breaks(probs[0].pieces), c0, probs[0].pieces.degrees)
                 axes[1] = PiecewisePolynomial(_breaks(probs[1].pieces), c1, probs[1].pieces.degrees)
@@ -639,6 +643,8 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
                     # approximations of the PSD one that can miss a thin feasible set (a
                     # guaranteed acceleration limit, mostly): the box certificate contains
                     # them all, at the same durations.
+                    if deadline is not None:  # what is left of the budget, not the stretch's
+                        limit_s = max(1e-3, deadline - time.perf_counter())
                     coeffs, status, it, bms, sms, sides[a] = _solve_axis(
                         prob, PieceConstraint.BOX, opts.solver, limit_s, seed, pointer
                     )
@@ -720,7 +726,8 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
     raise last_err
 
 
-def _solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstraint, backend: str, time_limit_s):
+def _solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstraint, backend: str, time_limit_s,
+                  pointer: str = "/limits/speed"):
     """S1 and S2 in one program with ‖(Ṡ1, Ṡ2)‖ ≤ speed certified in continuous time.
 
     For K directions α_k = kπ/K over a half-turn, |cos α_k Ṡ1 + sin α_k Ṡ2| ≤ speed·cos(π/2K):
@@ -788,7 +795,7 @@ def _solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstrain
             c0[0] = 1.0 - MARGIN  # in units of the piece's limit, limit·T_i
             add_nonneg_poly(b, idx, -sd * Mw / (limit * T[i]), c0, kind_i)
         build_ms += (time.perf_counter() - tb) * 1e3
-        sol = _solve_optimal(b, backend, time_limit_s, "/limits/speed", "the isotropic speed limit")
+        sol = _solve_optimal(b, backend, time_limit_s, pointer, "the isotropic speed limit")
         solve_ms += sol.solve_ms
         iterations += sol.iterations
         c1 = extract_axis(sol.x, av1, p1.pieces)

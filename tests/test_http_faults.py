@@ -8,9 +8,12 @@ from __future__ import annotations
 import concurrent.futures as cf
 import json
 import os
+import pathlib
 import signal
 import socket
 import statistics
+import subprocess
+import sys
 import time
 
 import pytest
@@ -178,3 +181,32 @@ def test_stop_signal_during_solve_completes_and_exits_0(target, sig):
         assert stopped["drained"] is True
     finally:
         srv.kill()
+
+
+def test_an_exit_without_stop_does_not_hang(tmp_path):
+    """The workers ignore SIGTERM; multiprocessing's exit hook SIGTERMs daemon children and
+    joins them without a timeout. A process that exits without ``WorkerPool.stop()`` (an
+    exception during start-up, an embedding that forgets) must still exit, its worker too."""
+    script = tmp_path / "exit_without_stop.py"
+    script.write_text(
+        "import sys, time\n"
+        f"sys.path.insert(0, {str(pathlib.Path(__file__).resolve().parents[1])!r})\n"
+        "from server.api._pool import WorkerPool\n"
+        "if __name__ == '__main__':\n"
+        "    pool = WorkerPool(1, 1, warm=False, log=lambda r: None)\n"
+        "    pool.start()\n"
+        "    t0 = time.time()\n"
+        "    while pool.ready_count < 1 and time.time() - t0 < 60:\n"
+        "        time.sleep(0.1)\n"
+        "    print(pool._slots[0].proc.pid, flush=True)\n"
+    )
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
+    took = time.monotonic() - t0
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    pid = int(proc.stdout.split()[-1])
+    print(f"\nexited in {took:.1f} s without stop(); worker {pid}")
+    with pytest.raises(ProcessLookupError):  # the worker is gone too
+        for _ in range(50):
+            os.kill(pid, 0)
+            time.sleep(0.1)

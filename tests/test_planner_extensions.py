@@ -457,8 +457,10 @@ def test_a_plan_the_robot_cannot_follow_says_so():
         ({"limits": {**LIMITS, "accel": 1e-9}}, "/limits/accel"),
         ({"limits": {**LIMITS, "yaw_accel": 1e-9}}, "/limits/yaw_accel"),
         ({"options": {"durations": [0.5]}}, "/options/durations"),
+        ({"options": {"durations": [0.5], "speed_limit": "isotropic"}}, "/options/durations"),
     ],
-    ids=["accel far too small", "yaw_accel far too small", "fixed duration too short"],
+    ids=["accel far too small", "yaw_accel far too small", "fixed duration too short",
+         "fixed duration too short, isotropic"],
 )
 def test_infeasible_requests_name_the_field(change, pointer):
     """A 2 m, 1 rad move: at 1e-9 m/s² (rad/s²) its rest-to-rest trapezoid alone takes

@@ -10,6 +10,7 @@ process is replaced. A full queue is refused at once (the HTTP layer answers 503
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import dataclasses
 import itertools
@@ -234,8 +235,17 @@ class WorkerPool:
         self._log(rec)
 
     def start(self) -> None:
+        # The workers ignore SIGTERM (the pool stops them), and multiprocessing's own exit
+        # hook SIGTERMs daemon children and then joins them without a timeout: an exit
+        # that skips stop() would hang there. This hook, registered later, runs first.
+        atexit.register(self._kill_at_exit)
         for s in self._slots:
             s.thread.start()
+
+    def _kill_at_exit(self) -> None:
+        self.stopping.set()
+        for s in self._slots:
+            s._kill()
 
     def _on_ready(self, slot: _Slot, info: dict) -> None:
         with self._lock:
@@ -297,3 +307,4 @@ class WorkerPool:
             s.thread.join(max(0.1, end - time.monotonic()))
         for s in self._slots:
             s.stop()
+        atexit.unregister(self._kill_at_exit)
