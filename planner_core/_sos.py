@@ -115,24 +115,26 @@ samples were within noise of 3."""
 
 
 @functools.cache
-def _velocity_sample_rows(deg: int, n_samples: int) -> np.ndarray:
-    """(n_samples, deg + 1): rows r with r @ q = q'(τ_k) at Chebyshev–Lobatto points τ_k."""
+def _sample_rows(deg: int, n_samples: int, derivative: int) -> np.ndarray:
+    """(n_samples, deg + 1): rows r with r @ q = q^(derivative)(τ_k) at Chebyshev–Lobatto
+    points τ_k (both ends included)."""
     if n_samples <= 2:
         taus = np.array([0.0, 1.0])
     else:
         taus = 0.5 * (1.0 - np.cos(np.pi * np.arange(n_samples) / (n_samples - 1)))
-    rows = np.array([_deriv_rows(deg, 1, float(t)) for t in taus])
+    rows = np.array([_deriv_rows(deg, derivative, float(t)) for t in taus])
     rows.setflags(write=False)
     return rows
 
 
-@functools.cache
+def _velocity_sample_rows(deg: int, n_samples: int) -> np.ndarray:
+    """Rows giving q'(τ_k) at the relaxation's sample points."""
+    return _sample_rows(deg, n_samples, 1)
+
+
 def _accel_sample_rows(deg: int, n_samples: int) -> np.ndarray:
-    """(n_samples, deg + 1): rows r with r @ q = q''(τ_k) at the same points."""
-    taus = 0.5 * (1.0 - np.cos(np.pi * np.arange(n_samples) / (n_samples - 1))) if n_samples > 2 else np.array([0.0, 1.0])
-    rows = np.array([_deriv_rows(deg, 2, float(t)) for t in taus])
-    rows.setflags(write=False)
-    return rows
+    """Rows giving q''(τ_k) at the same points."""
+    return _sample_rows(deg, n_samples, 2)
 
 
 @functools.cache
