@@ -363,15 +363,19 @@ def _monotone_violations(coeffs, prob: AxisProblem, certified: frozenset[int]) -
     over = np.maximum(hi, -lo) > prob.v_max * (1.0 - MARGIN) * (1.0 + 1e-9)
     signed = np.array([monotone_piece(prob, int(i)) for i in free])
     if signed.any():
-        idx = free[signed]
-        acc = coeffs[idx, 2:] * (np.arange(2, 10) * np.arange(1, 9))
-        alo, ahi = batch_extrema(acc, T[idx])
-        sgn = prob.pieces.accel_sign[idx]
-        worst = np.where(sgn > 0, alo, -ahi)  # the most negative value of sign · acceleration
+        worst, scale = _signed_accel_floor(coeffs, prob, free[signed])
         # rounding-level negatives are the zeros a rest boundary puts at a piece's end
-        scale = np.maximum(np.abs(alo), np.abs(ahi))
         over[signed] |= worst < -1e-9 * np.maximum(scale, 1e-300)
     return frozenset(int(i) for i in free[over])
+
+
+def _signed_accel_floor(coeffs, prob: AxisProblem, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For pieces ``idx``: the exact minimum of sign · S̈ (root finding; sign the
+    allocation's) and the largest |S̈|, the scale its rounding errors go with."""
+    acc = coeffs[idx, 2:] * (np.arange(2, 10) * np.arange(1, 9))
+    alo, ahi = batch_extrema(acc, prob.pieces.durations_s[idx])
+    worst = np.where(prob.pieces.accel_sign[idx] > 0, alo, -ahi)
+    return worst, np.maximum(np.abs(alo), np.abs(ahi))
 
 
 def _meets_program(coeffs, extrema, prob: AxisProblem, kind: PieceConstraint) -> bool:
@@ -387,13 +391,9 @@ def _meets_program(coeffs, extrema, prob: AxisProblem, kind: PieceConstraint) ->
     signed = np.nonzero((np.array(pcs.degrees) >= 4) & (pcs.accel_sign != 0))[0]
     if len(signed) == 0:
         return True
-    acc = coeffs[signed, 2:] * (np.arange(2, 10) * np.arange(1, 9))
-    alo, ahi = batch_extrema(acc, pcs.durations_s[signed])
-    sgn = pcs.accel_sign[signed]
-    worst = np.where(sgn > 0, alo, -ahi)  # the most negative value of sign · acceleration
+    worst, scale = _signed_accel_floor(coeffs, prob, signed)
     # rounding-level negatives are the zeros a rest boundary puts at a piece's end
-    scale = float(np.max(np.maximum(np.abs(alo), np.abs(ahi)), initial=0.0))
-    return bool(np.all(worst >= -1e-9 * scale))
+    return bool(np.all(worst >= -1e-9 * float(np.max(scale, initial=0.0))))
 
 
 def _near_limit(coeffs, T, v_max: float, fraction: float, extrema=None) -> frozenset[tuple[int, int]]:
@@ -619,7 +619,7 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
                 planar_kind = PieceConstraint.BOX if kind == PieceConstraint.MONOTONE else kind
                 (c0, c1), status, it, bms, sms = _solve_planar(
                     probs[0], probs[1], opts.isotropic_directions, planar_kind, opts.solver, limit_s,
-                    "/options/durations" if opts.durations is not None else "/limits/speed",
+                    pointer if opts.durations is not None else "/limits/speed",
                 )
                 axes[0] = PiecewisePolynomial(_breaks(probs[0].pieces), c0, probs[0].pieces.degrees)
                 axes[1] = PiecewisePolynomial(_breaks(probs[1].pieces), c1, probs[1].pieces.degrees)
