@@ -1,7 +1,10 @@
 """planner_core: velocity-constrained minimum-crackle trajectories for a collinear Mecanum
 drive (CMD) balancing robot. Pure computation: no HTTP, no viser.
 
-The entry point is :func:`plan`; see ``README.md`` and ``../shared/design/NOTES.md``.
+The entry point is :func:`plan`; see ``README.md`` and ``docs/conventions.md``. The
+subpackages follow the pipeline: ``contract`` (request and result types), ``allocation``
+(time allocation), ``trajectory`` (polynomials, pieces), ``sos`` (the certified programs),
+``_certify``, ``robot`` (model and flat map), ``simulation`` (TVLQR tracking), ``pipeline``.
 
 Importing planner_core before numpy keeps BLAS single-threaded (see ``_threads``): set
 ``OPENBLAS_NUM_THREADS`` yourself to override.
@@ -17,30 +20,54 @@ from ._errors import (
     RequestError,
     SolverError,
 )
-from ._flatmap import FlatModelConstants, ModelSamples
-from ._model import RobotModel, RobotModelError, WheelSpec, default_model
-from ._piecewise import PiecewisePolynomial, Trajectory
-from ._plan import plan, robot_singularity_rad_s
-from ._result import Diagnostics, FlatSamples, PlanResult
-from ._simulate import STATE_NAMES, SimulationOptions, SimulationResult, SimulationStatus, simulate
-from ._tvlqr import DEFAULT_Q_DIAG, PAPER_Q_DIAG
-from ._types import (
+from ._settings import DEFAULT_SETTINGS, PlannerSettings
+from .contract import (
     AXES,
     AccelLimit,
     BoundaryState,
+    Diagnostics,
+    FlatSamples,
     Limits,
     PlanOptions,
     PlanRequest,
+    PlanResult,
     RobotState,
     SpeedLimit,
     VelocityConstraint,
     WarmStart,
     Waypoint,
 )
+from .pipeline import plan
+from .robot import (
+    FlatModelConstants,
+    ModelSamples,
+    RobotModel,
+    RobotModelError,
+    WheelSpec,
+    default_model,
+)
+from .simulation import (
+    DEFAULT_Q_DIAG,
+    PAPER_Q_DIAG,
+    STATE_NAMES,
+    SimulationOptions,
+    SimulationResult,
+    SimulationStatus,
+    simulate,
+)
+from .trajectory import PiecewisePolynomial, Trajectory
+
+
+def robot_singularity_rad_s() -> tuple[float, float]:
+    """(singularity yaw rate, safe yaw-rate limit) of the default robot, rad/s."""
+    m = default_model()
+    return float(m.constants.singularity_yaw_rate_rad_s), float(m.max_yaw_rate_rad_s)
+
 
 __all__ = [
     "AXES",
     "DEFAULT_Q_DIAG",
+    "DEFAULT_SETTINGS",
     "PAPER_Q_DIAG",
     "STATE_NAMES",
     "AccelLimit",
@@ -59,6 +86,7 @@ __all__ = [
     "PlanRequest",
     "PlanResult",
     "PlanStatus",
+    "PlannerSettings",
     "RequestError",
     "RobotModel",
     "RobotModelError",

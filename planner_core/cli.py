@@ -1,6 +1,6 @@
 """Command-line entry points: ``cmd-plan REQUEST.json`` and ``cmd-simulate REQUEST.json``.
 
-Both print the JSON contract's response (NOTES.md §9) on stdout. A request file may be a
+Both print the JSON contract's response (docs/conventions.md §9) on stdout. A request file may be a
 bare request or a scenario file with a ``request`` member; ``-`` reads standard input.
 Errors are printed as an RFC 9457 problem document on stderr, exit status 2 (bad request),
 3 (infeasible) or 4 (solver failure / deadline).
@@ -78,7 +78,7 @@ def plan_main(argv: list[str] | None = None) -> int:
                     help="warm-start from a previous response (or its warm_start member)")
     args = ap.parse_args(argv)
     if args.robot:
-        from ._model import default_model
+        from .robot import default_model
 
         print(json.dumps(default_model().describe(), indent=args.indent))
         return 0

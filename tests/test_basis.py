@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from planner_core._basis import BASES, gram_to_monomial, triu_colmajor
+from planner_core.trajectory import BASES, gram_to_monomial, triu_colmajor
 
 
 @pytest.mark.parametrize("name", sorted(BASES))

@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner_core._flatmap import _cos_sin, _Jet
-from planner_core._model import default_model
+from planner_core import default_model
+from planner_core.robot._flatmap import _cos_sin, _Jet
 
 COMPS = {
     0: [(0.8, 1.1, 0.0), (0.2, 2.3, 0.4)],

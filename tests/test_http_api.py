@@ -74,12 +74,7 @@ def test_robot(server, openapi):
     robot = json.loads(body)
     _conforms(openapi, "Robot", robot)
     assert robot["axes"] == ["S1", "S2", "S3"]
-    try:
-        from planner_core import _model
-    except ImportError:
-        assert robot["available"] is False
-        return
-    expected = json.loads(json.dumps(_model.default_model().describe(), default=lambda o: o.tolist()))
+    expected = json.loads(json.dumps(planner_core.default_model().describe(), default=lambda o: o.tolist()))
     assert robot["available"] is True
     assert robot["model"] == expected
 

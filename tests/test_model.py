@@ -17,7 +17,7 @@ import yourdfpy
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner_core._model import RobotModel, default_model
+from planner_core import RobotModel, default_model
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 URDF = ROOT / "robot_description" / "cmd_robot.urdf"
@@ -279,7 +279,7 @@ def test_residual_vanishes_as_path_is_flown_slower():
     no_aw = dataclasses.replace(
         model.constants, a_wheel_kg_m=0.0,
         e_kg_m2=model.constants.b_kg_m2 - model.constants.k_kg_m2)
-    from planner_core._flatmap import evaluate_flat
+    from planner_core.robot import evaluate_flat
     for s in (1, 2, 4, 8, 16):
         t = np.linspace(0.0, 8.0 * s, 1601)
         flat = wander(t, s)

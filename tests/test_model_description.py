@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import yourdfpy
 
-from planner_core._model import RobotModel, RobotModelError
+from planner_core import RobotModel, RobotModelError
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 DESC = ROOT / "robot_description"

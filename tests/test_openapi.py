@@ -83,7 +83,7 @@ def test_examples_and_scenarios_validate(api):
 
 
 def test_limits_agree_with_the_planner(api):
-    from planner_core._types import MAX_WAYPOINTS
+    from planner_core.contract import MAX_WAYPOINTS
 
     wp = api.document["components"]["schemas"]["PlanRequest"]["properties"]["waypoints"]
     assert wp["maxItems"] == MAX_WAYPOINTS == api.limits["max_waypoints"]

@@ -72,16 +72,13 @@ def test_guaranteed_acceleration_holds_exactly(req):
     assert res.diagnostics.certified
 
 
-def test_guaranteed_acceleration_grows_segments_individually(monkeypatch):
+def test_guaranteed_acceleration_grows_segments_individually():
     """From the paper's allocation (κ = 1, which no smooth plan can keep), the growth rounds
     lengthen segments by their own factors (never shorten one), not by one global factor,
     and the result keeps the acceleration limits exactly."""
-    import planner_core._plan as plan_mod
-
     req = {**request("square_twice"), "options": {"velocity_constraint": "box", "accel_limit": "guaranteed"}}
     paper = pc.plan({**req, "options": {"velocity_constraint": "box"}})
-    monkeypatch.setattr(plan_mod, "ACCEL_START_SCALE", 1.0)
-    res = pc.plan(req)
+    res = pc.plan(req, settings=pc.PlannerSettings(accel_start_scale=1.0))
     d = res.diagnostics
     assert d.certified and d.accel_growth_rounds >= 1
     a = _dense(res, 2)
@@ -340,7 +337,7 @@ def test_response_states_and_torques_are_the_full_flat_maps(monkeypatch):
     assert 0.01 < d["max_lean_correction"] < 0.05  # 1.4° on the narrow gap
     assert first.summary()["flatness_residual"] > 0.05  # what the first-order map left
     # Newton gives up: the first-order map, flagged
-    import planner_core._flatmap as flatmap
+    import planner_core.robot._flatmap as flatmap
 
     monkeypatch.setattr(flatmap, "LEAN_NEWTON_MAX_ITERATIONS", 0)
     out = res.to_json()

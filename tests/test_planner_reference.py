@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 
 import planner_core as pc
-from planner_core._allocation import allocate
-from planner_core._conic import BACKENDS, ConicBuilder
-from planner_core._piecewise import PiecewisePolynomial
-from planner_core._sos import (
-    AxisPieces,
+from planner_core.allocation import allocate
+from planner_core.sos import (
+    BACKENDS,
     AxisProblem,
+    ConicBuilder,
     PieceConstraint,
     build_axis,
     extract_axis,
 )
+from planner_core.trajectory import AxisPieces, PiecewisePolynomial
 from tests._scenarios import request, scenario
 
 SMOOTHSTEP9 = [0, 0, 0, 0, 0, 126, -420, 540, -315, 70]
@@ -173,11 +173,10 @@ def test_long_straight_moves_cruise_at_the_limit(distance_m):
     assert res.diagnostics.pieces_per_axis[0] == 3
 
 
-def test_box_is_the_crackle_optimum_on_uneven_piece_durations(monkeypatch):
+def test_box_is_the_crackle_optimum_on_uneven_piece_durations():
     """Seeded random sets whose piece durations differ tenfold (where the cost's
     normalisation once misfired): the active-set box plan has the crackle of the program
     with every side certified, and no more than sdsos (whose feasible set is smaller)."""
-    import planner_core._plan as plan_mod
     from tests.bench.bench_planner import crackle, random_request
 
     rng = np.random.default_rng(2119)
@@ -186,9 +185,7 @@ def test_box_is_the_crackle_optimum_on_uneven_piece_durations(monkeypatch):
         box = pc.plan(req)
         T = np.diff(box.trajectory.axes[0].breaks)
         sdsos = pc.plan({**req, "options": {"velocity_constraint": "sdsos"}})
-        with monkeypatch.context() as m:
-            m.setattr(plan_mod, "ACTIVE_SET_ROUNDS", 0)  # certify every side at once
-            every_side = pc.plan(req)
+        every_side = pc.plan(req, settings=pc.PlannerSettings(active_set_rounds=0))  # every side at once
         print(f"\npiece spread {T.max() / T.min():.0f}x: crackle box {crackle(box):.5g}, "
               f"every side {crackle(every_side):.5g}, sdsos {crackle(sdsos):.5g}")
         assert crackle(box) == pytest.approx(crackle(every_side), rel=1e-3)
@@ -198,20 +195,17 @@ def test_box_is_the_crackle_optimum_on_uneven_piece_durations(monkeypatch):
 @pytest.mark.parametrize("options", [{"velocity_constraint": "monotone"},
                                      {"velocity_constraint": "box", "accel_limit": "guaranteed"}],
                          ids=["monotone", "box + guaranteed acceleration"])
-def test_active_sets_find_the_all_pieces_optimum(monkeypatch, options):
+def test_active_sets_find_the_all_pieces_optimum(options):
     """The monotone certificates and the guaranteed acceleration's enter by active sets
     too: on seeded 11-waypoint sets the plan has the durations and crackle of the program
-    with every piece certified at once (ACTIVE_SET_ROUNDS = 0)."""
-    import planner_core._plan as plan_mod
+    with every piece certified at once (``active_set_rounds=0``)."""
     from tests.bench.bench_planner import crackle, random_request
 
     rng = np.random.default_rng(2230)
     for _ in range(3):
         req = {**random_request(rng, 11), "options": options}
         fast = pc.plan(req)
-        with monkeypatch.context() as m:
-            m.setattr(plan_mod, "ACTIVE_SET_ROUNDS", 0)
-            every_piece = pc.plan(req)
+        every_piece = pc.plan(req, settings=pc.PlannerSettings(active_set_rounds=0))
         print(f"\n{options}: crackle {crackle(fast):.6g} vs every piece {crackle(every_piece):.6g}, "
               f"SDP iterations {sum(fast.diagnostics.sdp_iterations)} vs {sum(every_piece.diagnostics.sdp_iterations)}")
         assert fast.diagnostics.certified and every_piece.diagnostics.certified

@@ -526,7 +526,7 @@ def test_ghost_shows_the_simulated_tvlqr_robot_beside_the_planned_one(scene_fact
     s.set_show_ghost(True, wait=True)
     assert s.ghost is not None and s.ghost.plan is s.view
     assert ghost_root.visible
-    from planner_core._simulate import simulate
+    from planner_core import simulate
 
     sim = simulate(planner_core.plan(s.view.request))
     tk = float(sim.t_s[len(sim.t_s) // 3])

@@ -12,9 +12,8 @@ import numpy as np
 import pytest
 
 import planner_core
-from planner_core._errors import RequestError
-from planner_core._model import default_model
-from planner_core._simulate import (
+from planner_core import RequestError, default_model
+from planner_core.simulation import (
     SimulationOptions,
     SimulationStatus,
     integrate,

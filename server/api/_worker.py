@@ -46,11 +46,7 @@ PROBLEM_JSON = "application/problem+json"
 
 def _robot_description() -> Any:
     try:
-        from planner_core import _model  # type: ignore[attr-defined]
-    except ImportError:
-        return None
-    try:
-        desc = _model.default_model().describe()
+        desc = planner_core.default_model().describe()
     except Exception as exc:  # a broken model must not stop the worker
         print(json.dumps({"event": "robot_model_error", "error": repr(exc)[:300]}), file=sys.stderr)
         return None

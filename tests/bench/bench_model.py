@@ -38,7 +38,7 @@ def best_of(fn, repeat: int = 30) -> float:
 
 def main() -> None:
     t0 = time.perf_counter()
-    from planner_core._model import RobotModel
+    from planner_core import RobotModel
     t_import = time.perf_counter() - t0
     t0 = time.perf_counter()
     model = RobotModel.load()

@@ -135,7 +135,7 @@ def random_table(modes, n_sets, counts, seed):
 
 def unconstrained_qp_timing(n_wp=11, repeats=200, seed=3):
     """The closed-form QP alone (paper §III): three axes, fixed durations, no certification."""
-    from planner_core._unconstrained import closed_form_axes
+    from planner_core.trajectory._unconstrained import closed_form_axes
 
     rng = np.random.default_rng(seed)
     req = pc.PlanRequest.from_dict({**random_request(rng, n_wp), "options": {"velocity_constraint": "none"}})

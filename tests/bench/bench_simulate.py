@@ -26,7 +26,7 @@ if not SCENARIOS.is_dir():
 
 def main() -> None:
     import planner_core
-    from planner_core._simulate import SimulationOptions, simulate
+    from planner_core import SimulationOptions, simulate
 
     for name in ("narrow_gap", "two_turns", "square_twice"):
         req = json.loads((SCENARIOS / f"{name}.json").read_text())["request"]

@@ -137,8 +137,7 @@ def main() -> None:
     (out / "figures").mkdir(parents=True, exist_ok=True)
 
     import planner_core
-    from planner_core._model import default_model
-    from planner_core._simulate import SimulationOptions, simulate
+    from planner_core import SimulationOptions, default_model, simulate
 
     model = default_model()
     rows = []

@@ -1,6 +1,6 @@
 """Typed, frozen request objects, and their strict parsing from the JSON contract.
 
-Frames and units (NOTES.md §1): SI throughout; the world frame is z up with yaw
+Frames and units (docs/conventions.md §1): SI throughout; the world frame is z up with yaw
 counter-clockwise about +z and *unwrapped* (4π is two full turns). The flat outputs are
 S1, S2 (metres, world frame: the base position shifted by λ·lean along the lean direction)
 and S3 (yaw, radians).
@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ._errors import FieldError, RequestError
+from .._errors import FieldError, RequestError
 
 AXES = ("S1", "S2", "S3")
 """Names of the three flat outputs, in array order."""
@@ -161,7 +161,7 @@ class PlanOptions:
     accel_weight: float = 1e-2
     """K_a of eq. (15): the small acceleration regulariser of the time allocation."""
     continuity_order: int = 4
-    """Derivatives 0..order are continuous at junctions and fixed at both ends (NOTES §3)."""
+    """Derivatives 0..order are continuous at junctions and fixed at both ends (docs/conventions.md §3)."""
     speed_limit: SpeedLimit = SpeedLimit.PER_AXIS
     """Which norm ``limits.speed`` bounds."""
     isotropic_directions: int = 8
@@ -195,7 +195,7 @@ class WarmStart:
     speed_limit: str
     """``options.speed_limit`` it was allocated with (``per_axis`` or ``isotropic``)."""
     allocation_x: np.ndarray
-    """IPOPT's primal solution of the time allocation (layout of ``_allocation``)."""
+    """IPOPT's primal solution of the time allocation (layout of ``planner_core.allocation``)."""
     allocation_lam_x: np.ndarray
     """Bound multipliers."""
     allocation_lam_g: np.ndarray
@@ -259,7 +259,7 @@ class PlanRequest:
     """How to plan."""
     start_state: RobotState | None = None
     """The robot's measured state (``start.state``): replaces the first waypoint and the
-    start derivatives through the inverse flat map (see :mod:`planner_core._replan`)."""
+    start derivatives through the inverse flat map (see :mod:`planner_core.robot._inverse`)."""
     previous: WarmStart | None = dataclasses.field(default=None, compare=False, repr=False)
     """A warm start from the last plan (JSON ``previous``): its time allocation seeds IPOPT
     and its certified sides seed the active set."""
@@ -280,7 +280,7 @@ class PlanRequest:
 
     @classmethod
     def from_dict(cls, data: Any) -> PlanRequest:
-        """Parse the JSON contract (NOTES.md §9). Accepts a scenario file's ``request``.
+        """Parse the JSON contract (docs/conventions.md §9). Accepts a scenario file's ``request``.
 
         Raises :class:`RequestError` listing every bad field by JSON pointer.
         """

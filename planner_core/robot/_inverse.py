@@ -1,6 +1,6 @@
 """Replanning from the robot's measured state: the inverse of the flat map at one instant.
 
-Given the base pose and rates and the lean and its rate (world frame, NOTES.md §1), the flat
+Given the base pose and rates and the lean and its rate (world frame, docs/conventions.md §1), the flat
 outputs and their velocities follow exactly from S = p + λθ n(φ):
 
     S = p + λθ n,   Ṡ = ṗ + λθ̇ n + λθφ̇ n⊥,   Ṡ3 = φ̇
@@ -36,8 +36,9 @@ import dataclasses
 
 import numpy as np
 
-from ._errors import FieldError, InfeasibleError
-from ._types import BoundaryState, PlanRequest, RobotState, Waypoint
+from .._errors import FieldError, InfeasibleError
+from ..contract._types import BoundaryState, PlanRequest, RobotState, Waypoint
+from ._flatmap import evaluate_flat
 
 
 def flat_from_state(state: RobotState, constants, dynamics=None) -> tuple[np.ndarray, np.ndarray]:
@@ -73,8 +74,6 @@ def _full_acceleration_along_lean(state: RobotState, S: np.ndarray, d: np.ndarra
     """The n·S̈ at which the full internal equation holds at the measured lean, with the
     first-order lean rate and acceleration of the flat derivatives (as the full flat map
     poses its first sample); None if it is degenerate."""
-    from ._flatmap import evaluate_flat
-
     phi, w, lam = state.yaw, state.yaw_rate, constants.lambda_m
     n = np.array([np.cos(phi), np.sin(phi)])
     nperp = np.array([-np.sin(phi), np.cos(phi)])
@@ -89,7 +88,7 @@ def _full_acceleration_along_lean(state: RobotState, S: np.ndarray, d: np.ndarra
     v_n, v_perp = float(n @ d[0, :2]), float(nperp @ d[0, :2])
     a = np.array([0.0, 1.0])
     lean = np.full(2, state.lean)
-    # the full map's ζ̇_b, ζ̈_b (planner_core._flatmap._body_rates) with n⊥·S̈ = φ̈ = 0
+    # the full map's ζ̇_b, ζ̈_b (planner_core.robot._flatmap._body_rates) with n⊥·S̈ = φ̈ = 0
     zeta_dot = np.stack([v_n - lam * rate, v_perp - lam * lean * w, np.full(2, w), rate], axis=1)
     zeta_ddot = np.stack([a + w * v_perp - lam * accel, -w * v_n - lam * rate * w,
                           np.zeros(2), accel], axis=1)
@@ -100,25 +99,13 @@ def _full_acceleration_along_lean(state: RobotState, S: np.ndarray, d: np.ndarra
     return float(-r[0] / slope)
 
 
-def _default_dynamics(constants):
-    """The default robot's reduced dynamics when ``constants`` are its constants."""
-    try:
-        from ._model import default_model
-    except ImportError:  # the robot model is optional for flat-only use
-        return None
-    model = default_model()
-    return model.dynamics if model.constants == constants else None
-
-
 def resolve_start_state(req: PlanRequest, constants, dynamics=None) -> PlanRequest:
     """The request with ``start_state`` turned into the first waypoint and start derivatives.
 
-    ``dynamics``: the reduced dynamics of the robot ``constants`` belong to (default: the
-    default robot's, when they are its constants)."""
+    ``dynamics``: the reduced dynamics of the robot ``constants`` belong to (None: n·S̈ from
+    the first-order relation)."""
     if req.start_state is None:
         return req
-    if dynamics is None:
-        dynamics = _default_dynamics(constants)
     S, d = flat_from_state(req.start_state, constants, dynamics)
     vmax = req.limits.velocity_vector()
     bad = [a for a in range(3) if abs(d[0, a]) > vmax[a] * (1 - 1e-9)]

@@ -1,4 +1,4 @@
-"""The typed output of :func:`planner_core.plan` and its JSON form (NOTES.md §9)."""
+"""The typed output of :func:`planner_core.plan` and its JSON form (docs/conventions.md §9)."""
 
 from __future__ import annotations
 
@@ -8,15 +8,12 @@ from typing import Any
 
 import numpy as np
 
-from ._errors import FieldError, RequestError
-from ._piecewise import Trajectory
+from .._errors import FieldError, RequestError
+from ..trajectory._polynomial import Trajectory
 from ._types import PlanRequest
-
-CERTIFY_TOL = 1e-6
 
 MAX_SAMPLES = 200_000
 """Most samples one plan returns (duration × sample_rate); more is a request error."""
-"""A plan is certified when every exact velocity peak is within (1 + CERTIFY_TOL) × its limit."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,6 +95,12 @@ class PlanResult:
     warm_start: Any = None
     """A :class:`~planner_core.WarmStart` for the next plan (``plan(..., warm_start=)`` or
     JSON ``previous``), or None for the unconstrained mode."""
+    model: Any = dataclasses.field(default=None, compare=False, repr=False)
+    """The :class:`~planner_core.RobotModel` it was planned for (None: not recorded)."""
+
+    def with_model(self, model: Any) -> PlanResult:
+        """This result, recording the robot it was planned for."""
+        return dataclasses.replace(self, model=model)
 
     @property
     def duration(self) -> float:
@@ -171,8 +174,6 @@ def _resolve_model(model):
         return None
     if model != "default":
         return model
-    try:
-        from ._model import default_model
-    except ImportError:  # the robot model is optional for flat-only use
-        return None
+    from ..robot import default_model
+
     return default_model()

@@ -18,11 +18,15 @@ from __future__ import annotations
 
 import functools
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ._piecewise import PiecewisePolynomial, batch_abs_max
-from ._types import PlanRequest
+from ._hermite import crackle_gram, hermite_inverse
+from ._polynomial import PiecewisePolynomial, batch_abs_max
+
+if TYPE_CHECKING:
+    from ..contract._types import PlanRequest
 
 ORDERS = 5
 """Derivative orders 0..4 per knot."""
@@ -32,19 +36,9 @@ ORDERS = 5
 def _hermite9() -> tuple[np.ndarray, np.ndarray]:
     """(Hinv, Qh): nonic coefficients q = Hinv u from normalised end data u (orders 0..4 at τ=0,
     then τ=1), and Qh with uᵀQh u = ∫₀¹ (q⁽⁵⁾)² dτ."""
-    H = np.zeros((10, 10))
-    for side, tau in ((0, 0.0), (1, 1.0)):
-        for n in range(ORDERS):
-            for k in range(n, 10):
-                H[side * ORDERS + n, k] = math.factorial(k) / math.factorial(k - n) * tau ** (k - n)
-    Hinv = np.linalg.inv(H)
-    Q = np.zeros((10, 10))
-    for k in range(5, 10):
-        for m in range(5, 10):
-            Q[k, m] = (math.factorial(k) / math.factorial(k - 5)) * (math.factorial(m) / math.factorial(m - 5)) / (k + m - 9)
-    Qh = Hinv.T @ Q @ Hinv
+    Hinv = hermite_inverse(9)  # end data orders 0..4 at τ = 0, then τ = 1
+    Qh = Hinv.T @ crackle_gram(9) @ Hinv
     Qh = 0.5 * (Qh + Qh.T)
-    Hinv.setflags(write=False)
     Qh.setflags(write=False)
     return Hinv, Qh
 

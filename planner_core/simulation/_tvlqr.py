@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from ._flatmap import _PAIRS, N_FEATURES, N_TRIG, ReducedDynamics
+from ..robot._dynamics import _PAIRS, N_FEATURES, N_TRIG, ReducedDynamics
 
 PAPER_Q_DIAG = (3.0, 3.0, 1.0, 1.0, 0.1, 0.1, 0.01, 0.0)
 """The paper's Q (§VII), on [x, y, φ, θp, v_xb, v_yb, φ̇, θ̇p] (SI units)."""

@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 
-from ._errors import FieldError, InfeasibleError, SolverError
+from .._errors import FieldError, InfeasibleError, SolverError
 
 # variable layout per axis and segment: t1, t2, t3, d1, d3, vc ; per axis and knot: p, v
 _SEG_VARS = 6

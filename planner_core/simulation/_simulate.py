@@ -7,7 +7,7 @@ equation along the plan, so the reference is a trajectory of the plant itself an
 is left unbalanced about the lean axis.
 
 The plant is ``M_ζ(θp) ζ̈_b + h_ζ(θp, ζ̇_b) = H τ`` exactly as pinocchio gives it (the
-closed form of ``planner_core._flatmap.ReducedDynamics``, no small-angle or dropped
+closed form of ``planner_core.robot.ReducedDynamics``, no small-angle or dropped
 terms), integrated with fixed-step RK4 at ``sim_rate_hz``. The controller runs at
 ``control_rate_hz`` with a zero-order hold: τ = sat(τ_plan + K_k (X_plan − X_measured)).
 The whole closed loop is one CasADi function mapped over the control steps, so a 10 s
@@ -21,18 +21,17 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import functools
 import math
 import time
 from collections.abc import Mapping
 from typing import Any, Protocol
 
-import casadi as ca
 import numpy as np
 
-from ._errors import FieldError, RequestError
-from ._flatmap import ReducedDynamics
-from ._tvlqr import DEFAULT_Q_DIAG, PAPER_Q_DIAG, PAPER_R_DIAG, casadi_dynamics, tvlqr_gains
+from ..robot import RobotModel, default_model
+from ._options import SimulationOptions
+from ._plant import rollout
+from ._tvlqr import tvlqr_gains
 
 STATE_NAMES = ("x", "y", "yaw", "lean", "vx_body", "vy_body", "yaw_rate", "lean_rate")
 """Names of the 8 simulated state components, in order."""
@@ -62,164 +61,6 @@ class FlatTrajectory(Protocol):
     def duration(self) -> float: ...
 
     def at_time(self, t: Any, derivative: int = 0) -> np.ndarray: ...
-
-
-@dataclasses.dataclass(frozen=True)
-class SimulationOptions:
-    """How to simulate a plan. Defaults: nominal plant, no noise, the paper's Q and R."""
-
-    sim_rate_hz: float = 1000.0
-    """RK4 integration rate (Hz), ≥ 500 and an integer multiple of the control rate."""
-    control_rate_hz: float = 100.0
-    """Controller rate (Hz); torques are held between updates."""
-    q_diag: tuple[float, ...] = DEFAULT_Q_DIAG
-    """TVLQR state weights on [x, y, φ, θp, v_xb, v_yb, φ̇, θ̇p] (SI units); the paper's
-    are ``planner_core._tvlqr.PAPER_Q_DIAG`` (preset ``paper_gains``)."""
-    r_diag: tuple[float, ...] = PAPER_R_DIAG
-    """TVLQR torque weights per wheel ((N m)⁻²)."""
-    linearization: str = "upright"
-    """``upright`` (paper: stationary upright at the planned yaw) or ``trajectory``."""
-    feedback: bool = True
-    """False: feed-forward torques only (the plant is open-loop unstable)."""
-    initial_offset: tuple[float, ...] = (0.0,) * 8
-    """Initial state minus the planned initial state, on the 8 state components."""
-    body_mass_scale: float = 1.0
-    """Plant's body mass (and inertia) / the planner's (parameter mismatch)."""
-    com_height_scale: float = 1.0
-    """Plant's body COM heights above the lean axis / the planner's."""
-    sensor_noise_std: tuple[float, ...] = (0.0,) * 8
-    """Standard deviation of white noise on each measured state component (SI units)."""
-    push_time_s: float | None = None
-    """When a horizontal impulse hits the body (s), or None for no push."""
-    push_impulse_N_s: tuple[float, float] = (0.0, 0.0)
-    """The push, world frame [x, y] (N s)."""
-    push_height_m: float | None = None
-    """Height of the push above the lean axis along the body (m); None: the body COM."""
-    saturate_torque: bool = True
-    """Clip the applied torques at the motor limits."""
-    settle_s: float = 0.0
-    """Extra time simulated after the plan ends, holding its final state (s)."""
-    seed: int = 0
-    """Seed of the sensor noise."""
-
-    @classmethod
-    def realistic(cls, **overrides: Any) -> SimulationOptions:
-        """+10 % body mass, +10 % COM height, sensor noise (2 mm, 2 mm, 5 mrad, 2 mrad,
-        1 cm/s, 1 cm/s, 20 mrad/s, 10 mrad/s)."""
-        base = dict(body_mass_scale=1.1, com_height_scale=1.1,
-                    sensor_noise_std=(0.002, 0.002, 0.005, 0.002, 0.01, 0.01, 0.02, 0.01))
-        base.update(overrides)
-        return cls(**base)
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any] | None, pointer: str = "/simulation"
-                  ) -> SimulationOptions:
-        """Parse JSON options; unknown or bad fields raise RequestError naming them."""
-        if data is None:
-            return cls()
-        if not isinstance(data, Mapping):
-            raise RequestError("simulation options must be an object",
-                               [FieldError(pointer, "expected an object")])
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        errors: list[FieldError] = []
-        kwargs: dict[str, Any] = {}
-        preset = data.get("preset")
-        for key, value in data.items():
-            p = f"{pointer}/{key}"
-            if key == "preset":
-                if value not in ("nominal", "realistic"):
-                    errors.append(FieldError(p, "expected 'nominal' or 'realistic'"))
-                continue
-            if key == "paper_gains":
-                if not isinstance(value, bool):
-                    errors.append(FieldError(p, "expected true or false"))
-                elif value:
-                    kwargs["q_diag"] = PAPER_Q_DIAG
-                continue
-            if key not in fields:
-                errors.append(FieldError(p, "unknown field"))
-                continue
-            try:
-                kwargs[key] = _coerce(key, value)
-            except (TypeError, ValueError) as exc:
-                errors.append(FieldError(p, str(exc)))
-        if errors:
-            raise RequestError("invalid simulation options", errors)
-        opts = cls.realistic(**kwargs) if preset == "realistic" else cls(**kwargs)
-        opts.validate(pointer)
-        return opts
-
-    def validate(self, pointer: str = "/simulation") -> None:
-        """Raise RequestError (naming the field) for out-of-range values."""
-        errs: list[FieldError] = []
-
-        def bad(name: str, msg: str) -> None:
-            errs.append(FieldError(f"{pointer}/{name}", msg))
-
-        if not (500.0 <= self.sim_rate_hz <= 20000.0):
-            bad("sim_rate_hz", "must be between 500 and 20000 Hz")
-        if not (1.0 <= self.control_rate_hz <= self.sim_rate_hz):
-            bad("control_rate_hz", "must be between 1 Hz and sim_rate_hz")
-        elif abs(self.sim_rate_hz / self.control_rate_hz
-                 - round(self.sim_rate_hz / self.control_rate_hz)) > 1e-9:
-            bad("control_rate_hz", "sim_rate_hz must be an integer multiple of it")
-        if len(self.q_diag) != 8 or any(not (v >= 0 and math.isfinite(v)) for v in self.q_diag):
-            bad("q_diag", "expected 8 finite non-negative weights")
-        if len(self.r_diag) != 4 or any(not (v > 0 and math.isfinite(v)) for v in self.r_diag):
-            bad("r_diag", "expected 4 finite positive weights")
-        if self.linearization not in ("upright", "trajectory"):
-            bad("linearization", "expected 'upright' or 'trajectory'")
-        if len(self.initial_offset) != 8 or not all(map(math.isfinite, self.initial_offset)):
-            bad("initial_offset", "expected 8 finite numbers")
-        if len(self.sensor_noise_std) != 8 or any(
-                not (v >= 0 and math.isfinite(v)) for v in self.sensor_noise_std):
-            bad("sensor_noise_std", "expected 8 finite non-negative numbers")
-        for name in ("body_mass_scale", "com_height_scale"):
-            if not (0.5 <= getattr(self, name) <= 2.0):
-                bad(name, "must be between 0.5 and 2")
-        if self.push_time_s is not None and not (self.push_time_s >= 0
-                                                 and math.isfinite(self.push_time_s)):
-            bad("push_time_s", "must be a non-negative time")
-        if len(self.push_impulse_N_s) != 2 or not all(
-                math.isfinite(v) and abs(v) <= 1000 for v in self.push_impulse_N_s):
-            bad("push_impulse_N_s", "expected [x, y] impulse, |each| ≤ 1000 N s")
-        if self.push_height_m is not None and not (0 <= self.push_height_m <= 5):
-            bad("push_height_m", "must be between 0 and 5 m")
-        if not (0.0 <= self.settle_s <= 60.0):
-            bad("settle_s", "must be between 0 and 60 s")
-        if errs:
-            raise RequestError("invalid simulation options", errs)
-
-    def to_json(self) -> dict:
-        d = dataclasses.asdict(self)
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
-
-
-def _coerce(key: str, value: Any) -> Any:
-    tuple_fields = {"q_diag", "r_diag", "initial_offset", "sensor_noise_std",
-                    "push_impulse_N_s"}
-    if key in tuple_fields:
-        if not isinstance(value, (list, tuple)) or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            raise TypeError("expected a list of numbers")
-        return tuple(float(v) for v in value)
-    if key in ("feedback", "saturate_torque"):
-        if not isinstance(value, bool):
-            raise TypeError("expected true or false")
-        return value
-    if key == "linearization":
-        if not isinstance(value, str):
-            raise TypeError("expected a string")
-        return value
-    if key == "seed":
-        if not isinstance(value, int) or isinstance(value, bool):
-            raise TypeError("expected an integer")
-        return value
-    if value is None and key in ("push_time_s", "push_height_m"):
-        return None
-    if not isinstance(value, (int, float)) or isinstance(value, bool):
-        raise TypeError("expected a number")
-    return float(value)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -301,69 +142,6 @@ class SimulationResult:
         return out
 
 
-# ----------------------------------------------------------------------------- plant
-@functools.lru_cache(maxsize=16)
-def _closed_loop_step(dyn: ReducedDynamics, substeps: int, dt: float, gravity: bool = True,
-                      friction: bool = True) -> ca.Function:
-    """One controller period: measure, control, push, then ``substeps`` RK4 steps."""
-    x, u, xdot, m = casadi_dynamics(dyn, gravity=gravity, friction=friction)
-    f = ca.Function("f", [x, u], [xdot])
-    mfun = ca.Function("m", [x], [m])
-    xs = ca.SX.sym("X", 8)
-    kg = ca.SX.sym("K", 4, 8)
-    xref = ca.SX.sym("Xref", 8)
-    uff = ca.SX.sym("uff", 4)
-    noise = ca.SX.sym("noise", 8)
-    push = ca.SX.sym("push", 3)  # world impulse x, y (N s), height (m)
-    umax = ca.SX.sym("umax", 4)
-    err = xref - (xs + noise)
-    uu = uff + ca.mtimes(kg, err)
-    uu = ca.fmin(ca.fmax(uu, -umax), umax)
-    # Push: Δζ̇ = M⁻¹ Jᵀ P_b for a horizontal impulse at height hp on the body.
-    c, s = ca.cos(xs[2]), ca.sin(xs[2])
-    pb = ca.vertcat(c * push[0] + s * push[1], -s * push[0] + c * push[1])
-    th, hp = xs[3], push[2]
-    jac = ca.SX.zeros(2, 4)
-    jac[0, 0] = 1.0
-    jac[0, 3] = hp * ca.cos(th)
-    jac[1, 1] = 1.0
-    jac[1, 2] = hp * ca.sin(th)
-    dz = ca.solve(mfun(xs), ca.mtimes(jac.T, pb))
-    xk = xs + ca.vertcat(ca.SX.zeros(4), dz)
-    h = dt / substeps
-    for _ in range(substeps):
-        k1 = f(xk, uu)
-        k2 = f(xk + 0.5 * h * k1, uu)
-        k3 = f(xk + 0.5 * h * k2, uu)
-        k4 = f(xk + h * k3, uu)
-        xk = xk + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("step", [xs, kg, xref, uff, noise, push, umax], [xk, uu])
-
-
-@functools.lru_cache(maxsize=16)
-def _rollout(dyn: ReducedDynamics, substeps: int, dt: float, n: int, gravity: bool,
-             friction: bool) -> ca.Function:
-    return _closed_loop_step(dyn, substeps, dt, gravity, friction).mapaccum("roll", n)
-
-
-def integrate(dyn: ReducedDynamics, x0: np.ndarray, torque_Nm: np.ndarray, dt: float,
-              substeps: int, *, gravity: bool = True, friction: bool = True) -> np.ndarray:
-    """Open-loop plant: hold ``torque_Nm[k]`` (N, 4) over step k of length dt, with
-    ``substeps`` RK4 steps each. Returns the states (N + 1, 8)."""
-    n = torque_Nm.shape[0]
-    roll = _rollout(dyn, substeps, float(dt), n, gravity, friction)
-    zeros8 = np.zeros((8, n))
-    xs, _ = roll(np.asarray(x0, float), np.zeros((4, 8 * n)), zeros8, torque_Nm.T, zeros8,
-                 np.zeros((3, n)), np.full((4, n), np.inf))
-    return np.vstack([np.asarray(x0, float)[None], np.asarray(xs).T])
-
-
-def kinetic_energy(dyn: ReducedDynamics, states: np.ndarray) -> np.ndarray:
-    """½ ζ̇ᵀ M_ζ(θp) ζ̇ per state row (J), for integrator checks."""
-    m = dyn.mass_matrix(states[:, 3])
-    zd = states[:, 4:8]
-    return 0.5 * np.einsum("ni,nij,nj->n", zd, m, zd)
-
 
 # ----------------------------------------------------------------------------- simulate
 def _flat_at(plan: FlatTrajectory, t: np.ndarray) -> np.ndarray:
@@ -381,7 +159,7 @@ def _state_of(ms) -> np.ndarray:
 
 
 def simulate(plan: FlatTrajectory, options: SimulationOptions | Mapping | None = None, *,
-             model: Any = None) -> SimulationResult:
+             model: RobotModel | None = None) -> SimulationResult:
     """Track ``plan`` (a ``PlanResult`` or anything with ``duration`` and
     ``at_time(t, derivative)``) in closed loop on the simulated robot.
 
@@ -395,7 +173,6 @@ def simulate(plan: FlatTrajectory, options: SimulationOptions | Mapping | None =
     else:
         options.validate()
     if model is None:
-        from ._model import default_model
         model = default_model()
     opts = options
     dt = 1.0 / opts.control_rate_hz
@@ -470,7 +247,7 @@ def simulate(plan: FlatTrajectory, options: SimulationOptions | Mapping | None =
                       else plant.body_com_height_m)
     umax = np.tile(limit if opts.saturate_torque else np.full(4, np.inf), (n, 1))
     x0 = x_ref[0] + np.asarray(opts.initial_offset)
-    roll = _rollout(plant.dynamics, substeps, dt, n, True, True)
+    roll = rollout(plant.dynamics, substeps, dt, n, True, True)
     k_flat = gains.transpose(1, 0, 2).reshape(4, n * 8)  # [K_0 | K_1 | …]
     timings["build"] = (time.perf_counter() - t0) * 1e3
     t0 = time.perf_counter()

@@ -1,0 +1,64 @@
+"""The planner's tuning, in one frozen object passed down the pipeline.
+
+``plan(request, settings=PlannerSettings(...))`` changes how hard the planner works, never
+what it guarantees: every plan is still certified against the request's limits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+CERTIFY_TOL = 1e-6
+"""A plan is certified when every exact velocity peak is within (1 + CERTIFY_TOL) × its limit."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerSettings:
+    """Tuning of the pipeline's loops and tolerances (dimensionless unless named)."""
+
+    active_set_rounds: int = 6
+    """Rounds of the active-set certificate strategy before certifying every piece at once
+    (0: certify every piece side from the first solve)."""
+    active_set_prior: float | None = None
+    """Piece sides where the velocity-unconstrained optimum peaks above this fraction of the
+    limit are certified from the first round (None: none; the first round is the sampled
+    relaxation alone, which predicts the certified solution better, see docs/benchmarks.md)."""
+    active_set_near: float = 0.98
+    """When a round ends with an uncertified side over the limit, every side whose exact peak
+    reaches this fraction of the limit gets a certificate in the next round."""
+    time_stretches: tuple[float, ...] = (1.002, 1.01, 1.03, 1.1)
+    """Successive stretches of the allocated durations: the trapezoid's minimum time leaves
+    the SDP no strict interior where a segment cruises at the limit throughout; each failure
+    (solver status or certification) retries with the next."""
+    guaranteed_stretches: int = 2
+    """``accel_limit=guaranteed`` tries only this many of ``time_stretches``: an infeasible
+    round grows the offending segments instead."""
+    accel_start_scale: float = 2.2
+    """κ: ``accel_limit=guaranteed`` allocates with accel / κ; a smooth rest-to-rest velocity
+    change peaks at 35/16 ≈ 2.19× its mean acceleration."""
+    accel_growth_rounds: int = 6
+    """``accel_limit=guaranteed``: at most this many rounds of growing the offending segments."""
+    accel_growth_min: float = 1.02
+    """Smallest growth of an offending segment's duration in one round."""
+    accel_growth_max: float = 1.3
+    """Largest growth of one segment's duration in one round."""
+    accel_growth_all: float = 1.1
+    """Growth of every segment in a round where no segment offends without the limit, yet the
+    certified program is infeasible (a thin interior)."""
+    allocation_accel_retries: tuple[float, ...] = (1.0, 2.0, 4.0)
+    """Accel/yaw_accel multipliers the time allocation tries in turn from a moving start or
+    end (``accel_limit=allocation`` only)."""
+    min_piece_fraction: float = 0.08
+    """Pieces shorter than this fraction of their segment are merged into a neighbour: they
+    add nothing to the motion and ruin the SDP's conditioning (crackle cost ∝ T⁻⁹)."""
+    min_piece_cap_s: float = 0.2
+    """...but a piece at least this long (s) is never merged away: a single rest-to-rest
+    nonic peaks at 2.46× its mean speed, so merging a long cruise's nonics breaks the plan."""
+    sign_threshold: float = 1e-3
+    """|a| / a_max below which a trapezoid phase counts as unaccelerated (no monotone sign)."""
+    certify_tol: float = CERTIFY_TOL
+    """Relative tolerance of the exact certification of every limit."""
+
+
+DEFAULT_SETTINGS = PlannerSettings()
+"""The settings :func:`planner_core.plan` uses when none are given."""

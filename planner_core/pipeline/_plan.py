@@ -1,0 +1,148 @@
+"""The planning pipeline: request → time allocation → pieces → SOS program per axis →
+certification (docs/conventions.md §3–§5).
+
+:func:`plan` is the entry point; the stages are :mod:`planner_core.allocation`,
+:mod:`planner_core.trajectory`, :mod:`planner_core.sos` and :mod:`planner_core._certify`,
+driven by :mod:`._stretch` (time stretches and the cone fallback), :mod:`._guaranteed` (the
+acceleration-limit growth rounds) and :mod:`._unconstrained` (``velocity_constraint=none``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from .._errors import FieldError, InfeasibleError, RequestError, SolverError
+from .._settings import DEFAULT_SETTINGS, PlannerSettings
+from ..allocation import allocate
+from ..contract._result import PlanResult
+from ..contract._types import AccelLimit, PlanRequest, SpeedLimit, VelocityConstraint, WarmStart
+from ..robot import RobotModel, default_model, resolve_start_state
+from ._context import PlanContext
+from ._guaranteed import plan_guaranteed
+from ._stretch import plan_from_allocation
+from ._unconstrained import plan_unconstrained
+
+
+def plan(
+    request: PlanRequest | Mapping,
+    *,
+    model: RobotModel | None = None,
+    warm_start: PlanResult | WarmStart | None = None,
+    settings: PlannerSettings | None = None,
+) -> PlanResult:
+    """Plan a trajectory. Raises a :class:`~planner_core.PlanError` subclass on failure.
+
+    ``model``: the robot (default: :func:`~planner_core.default_model`); it sets the safe
+    yaw-rate limit and turns a measured ``start.state`` into flat outputs. ``warm_start``
+    (or the request's ``previous``): the last plan, to seed the time allocation and the
+    certificates' active set; it never changes what is guaranteed. ``settings``: the
+    planner's tuning (:class:`~planner_core.PlannerSettings`).
+    """
+    t_start = time.perf_counter()
+    req = request if isinstance(request, PlanRequest) else PlanRequest.from_dict(request)
+    model = default_model() if model is None else model
+    settings = DEFAULT_SETTINGS if settings is None else settings
+    singular, yaw_cap = model.singularity_yaw_rate_rad_s, model.max_yaw_rate_rad_s
+    if req.limits.yaw_rate >= yaw_cap:
+        raise RequestError(
+            f"limits.yaw_rate {req.limits.yaw_rate:g} rad/s is at or above the robot's safe yaw-rate "
+            f"limit {yaw_cap:.3g} rad/s (flatness singularity at {singular:.3g} rad/s)",
+            [FieldError("/limits/yaw_rate", f"must be below {yaw_cap:.4g} rad/s")],
+        )
+    if req.start_state is not None:
+        req = resolve_start_state(req, model.constants, model.dynamics)
+    deadline = None if req.options.timeout_ms is None else t_start + req.options.timeout_ms / 1e3
+    ctx = PlanContext(req, settings, float(singular), t_start, deadline)
+    if req.options.velocity_constraint == VelocityConstraint.NONE:
+        result = plan_unconstrained(ctx)
+    else:
+        result = _plan_constrained(ctx, warm_start)
+    return result.with_model(model)
+
+
+def _check_boundaries(req: PlanRequest) -> None:
+    """Raise InfeasibleError when a boundary state already breaks a limit."""
+    vmax = req.limits.velocity_vector()
+    amax = req.limits.accel_vector()
+    errs = []
+    names = ("speed", "speed", "yaw_rate")
+    for side, b in (("start", req.start), ("end", req.end)):
+        v = np.asarray(b.velocity)
+        for a in range(3):
+            if abs(v[a]) > vmax[a] * (1 - 1e-9):
+                errs.append(FieldError(f"/{side}/velocity/{a}", f"|{v[a]:g}| is not below limits.{names[a]} = {vmax[a]:g}"))
+        if req.options.speed_limit == SpeedLimit.ISOTROPIC and np.hypot(v[0], v[1]) > vmax[0] * (1 - 1e-9):
+            errs.append(FieldError(f"/{side}/velocity", "planar speed is not below limits.speed"))
+        if req.options.accel_limit == AccelLimit.GUARANTEED:
+            acc = np.asarray(b.acceleration)
+            for a in range(3):
+                if abs(acc[a]) > amax[a] * (1 - 1e-9):
+                    errs.append(FieldError(f"/{side}/acceleration/{a}", f"|{acc[a]:g}| exceeds the guaranteed accel limit"))
+    if errs:
+        raise InfeasibleError("a boundary state violates the limits, so no trajectory from it can respect them", errs)
+
+
+def _usable_warm_start(req: PlanRequest, warm_start: Any) -> tuple[WarmStart | None, list[str]]:
+    """The warm start to use (the argument, else the request's ``previous``) and a warning
+    when one was given but does not fit this request."""
+    ws = warm_start if warm_start is not None else req.previous
+    if isinstance(ws, PlanResult):
+        ws = ws.warm_start
+    if ws is None:
+        return None, []
+    why = None
+    if ws.n_segments != req.n_segments:
+        why = f"it has {ws.n_segments} segments, this request {req.n_segments}"
+    elif ws.speed_limit != req.options.speed_limit.value:
+        why = f"it was planned with speed_limit {ws.speed_limit!r}"
+    if why:
+        return None, [f"previous: not used ({why})"]
+    return ws, []
+
+
+def _plan_constrained(ctx: PlanContext, warm_start: Any) -> PlanResult:
+    req = ctx.request
+    settings = ctx.settings
+    _check_boundaries(req)
+    opts = req.options
+    guaranteed = opts.accel_limit == AccelLimit.GUARANTEED
+    kappa = settings.accel_start_scale if guaranteed else 1.0
+    ws, ws_warnings = _usable_warm_start(req, warm_start)
+    t0 = time.perf_counter()
+    moving = bool(np.any(req.start.derivatives()[0]) or np.any(req.end.derivatives()[0]))
+    # From a moving start the trapezoid (accel a knob, not a limit, unless guaranteed) may
+    # have no solution where the smooth plan has one: allocate with a bolder knob, and say so.
+    knobs = settings.allocation_accel_retries if moving and not guaranteed and opts.durations is None else (1.0,)
+    for k, boost in enumerate(knobs):
+        try:
+            alloc = allocate(
+                req.positions(),
+                req.limits.velocity_vector(),
+                req.limits.accel_vector() * boost / kappa,
+                req.start.derivatives()[0],
+                req.end.derivatives()[0],
+                accel_weight=opts.accel_weight,
+                fixed_durations=None if opts.durations is None else np.array(opts.durations),
+                coupled_xy=opts.speed_limit == SpeedLimit.ISOTROPIC,
+                planar_speed_factor=float(np.cos(np.pi / (2 * opts.isotropic_directions))),
+                warm_start=ws,
+            )
+        except (InfeasibleError, SolverError):
+            if k == len(knobs) - 1:
+                raise
+            continue
+        if boost != 1.0:
+            ws_warnings = [
+                *ws_warnings,
+                f"time allocation: no trapezoid keeps accel/yaw_accel from this start state; allocated "
+                f"with {boost:g}× (an aggressiveness knob here, not a limit)",
+            ]
+        break
+    t_alloc = (time.perf_counter() - t0) * 1e3
+    if not guaranteed or opts.durations is not None:
+        return plan_from_allocation(ctx, alloc, t_alloc, kappa, ws, ws_warnings)
+    return plan_guaranteed(ctx, alloc, t_alloc, kappa, ws, ws_warnings)
