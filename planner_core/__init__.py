@@ -37,12 +37,14 @@ from .contract import (
     WarmStart,
     Waypoint,
 )
-from .pipeline import plan
+from .pipeline import evaluate, plan, respond
 from .robot import (
     FlatModelConstants,
     ModelSamples,
     RobotModel,
     RobotModelError,
+    RobotTrajectory,
+    TrajectorySummary,
     WheelSpec,
     default_model,
 )
@@ -91,18 +93,22 @@ __all__ = [
     "RobotModel",
     "RobotModelError",
     "RobotState",
+    "RobotTrajectory",
     "SimulationOptions",
     "SimulationResult",
     "SimulationStatus",
     "SolverError",
     "SpeedLimit",
     "Trajectory",
+    "TrajectorySummary",
     "VelocityConstraint",
     "WarmStart",
     "Waypoint",
     "WheelSpec",
     "default_model",
+    "evaluate",
     "plan",
+    "respond",
     "robot_singularity_rad_s",
     "simulate",
 ]

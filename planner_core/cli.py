@@ -14,6 +14,9 @@ import pathlib
 import sys
 
 from ._errors import PlanError, PlanStatus
+from .contract import AccelLimit, SpeedLimit, VelocityConstraint
+from .pipeline import respond
+from .robot import default_model
 
 _EXIT = {
     PlanStatus.INVALID_REQUEST: 2,
@@ -61,33 +64,31 @@ def _with_overrides(data, args):
     return req
 
 
-def plan_main(argv: list[str] | None = None) -> int:
-    from . import plan
+def _values(enum_cls) -> list[str]:
+    return [m.value for m in enum_cls]
 
+
+def plan_main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="cmd-plan", description="Plan a CMD trajectory; print the response JSON.")
     ap.add_argument("request", nargs="?", help="request or scenario JSON file ('-' for stdin)")
     ap.add_argument("--robot", action="store_true", help="print the robot's parameters (λ, singularity, limits) instead")
     ap.add_argument("--no-samples", action="store_true", help="omit samples (flat pieces and diagnostics only)")
     ap.add_argument("--indent", type=int, default=None, help="pretty-print with this indent")
-    ap.add_argument("--mode", choices=["monotone", "box", "sdsos", "dsos", "none"],
-                    help="override options.velocity_constraint")
-    ap.add_argument("--speed-limit", choices=["per_axis", "isotropic"], help="override options.speed_limit")
-    ap.add_argument("--accel-limit", choices=["allocation", "guaranteed"], help="override options.accel_limit")
+    ap.add_argument("--mode", choices=_values(VelocityConstraint), help="override options.velocity_constraint")
+    ap.add_argument("--speed-limit", choices=_values(SpeedLimit), help="override options.speed_limit")
+    ap.add_argument("--accel-limit", choices=_values(AccelLimit), help="override options.accel_limit")
     ap.add_argument("--sample-rate", type=float, help="override options.sample_rate (Hz)")
     ap.add_argument("--previous", metavar="RESPONSE.json",
                     help="warm-start from a previous response (or its warm_start member)")
     args = ap.parse_args(argv)
     if args.robot:
-        from .robot import default_model
-
         print(json.dumps(default_model().describe(), indent=args.indent))
         return 0
     if not args.request:
         ap.error("a request file is required (or --robot)")
     data = _with_overrides(_load(args.request), args)
     try:
-        result = plan(data)
-        out = result.to_json(include_samples=not args.no_samples)
+        out = respond(data, include_samples=not args.no_samples)
     except PlanError as exc:
         return _fail(exc)
     print(json.dumps(out, indent=args.indent))
@@ -95,27 +96,12 @@ def plan_main(argv: list[str] | None = None) -> int:
 
 
 def simulate_main(argv: list[str] | None = None) -> int:
-    from . import plan
-
     ap = argparse.ArgumentParser(prog="cmd-simulate", description="Plan, then simulate closed-loop tracking (TVLQR).")
     ap.add_argument("request", help="request or scenario JSON file ('-' for stdin)")
     ap.add_argument("--indent", type=int, default=None)
     args = ap.parse_args(argv)
-    data = _load(args.request)
     try:
-        from . import simulate  # provided by the tracking module
-    except ImportError:
-        print("cmd-simulate: the simulator is not available in this build", file=sys.stderr)
-        return 4
-    if isinstance(data, dict) and "request" in data and "waypoints" not in data:
-        data = data["request"]  # a scenario file
-    sim_options = data.get("simulation") if isinstance(data, dict) else None
-    request = {k: v for k, v in data.items() if k != "simulation"} if isinstance(data, dict) else data
-    try:
-        result = plan(request)
-        sim = simulate(result, sim_options)
-        out = result.to_json()
-        out["simulation"] = sim.to_json()
+        out = respond(_load(args.request), simulate_plan=True)
     except PlanError as exc:
         return _fail(exc)
     print(json.dumps(out, indent=args.indent))

@@ -121,7 +121,7 @@ def test_full_lean_map_converges_under_grid_refinement():
     for k in (1, 4, 16):
         tt = np.linspace(0.0, 8.0, 400 * k + 1)  # 20 ms, 5 ms, 1.25 ms
         ms = model.evaluate(_numeric(tt), t_s=tt)
-        assert ms.lean_map == "full" and ms.summary()["flatness_residual"] < 1e-4
+        assert ms.lean_map == "full" and ms.summary().flatness_residual < 1e-4
         out[k] = np.stack([ms.lean_rad, ms.lean_rate_rad_s, ms.lean_accel_rad_s2])[:, ::k]
     # inside; at the two end samples the differences are one-sided (θ̈p first order in h)
     err_coarse = np.abs(out[1] - out[16])[:, 1:-1].max(axis=1)
@@ -149,7 +149,7 @@ def test_full_lean_map_options_and_fallbacks():
     t_odd = np.append(tt[:-1], tt[-2] + 1e-7)
     odd = model.evaluate(_numeric(t_odd), t_s=t_odd)
     assert odd.lean_map == "full" and np.all(np.isfinite(odd.torque_Nm))
-    assert odd.summary()["flatness_residual"] < 1e-3
+    assert odd.summary().flatness_residual < 1e-3
     for bad in (tt[::-1], np.append(tt[:-1], tt[-2]), tt[:-1]):
         with pytest.raises(ValueError, match="t_s"):
             model.evaluate(flat, t_s=bad)

@@ -186,7 +186,7 @@ def test_static_balance_zero_torque_and_residual():
     np.testing.assert_allclose(ms.residual_Nm, 0.0, atol=1e-12)
     np.testing.assert_allclose(ms.x_m, flat[0, :, 0])
     np.testing.assert_allclose(ms.y_m, flat[0, :, 1])
-    assert ms.summary()["flatness_residual"] < 1e-9
+    assert ms.summary().flatness_residual < 1e-9
 
 
 def _urdf_masses():
@@ -283,12 +283,12 @@ def test_residual_vanishes_as_path_is_flown_slower():
     for s in (1, 2, 4, 8, 16):
         t = np.linspace(0.0, 8.0 * s, 1601)
         flat = wander(t, s)
-        rels.append(model.evaluate(flat).summary()["flatness_residual"])
+        rels.append(model.evaluate(flat).summary().flatness_residual)
         floor.append(evaluate_flat(flat, no_aw, model.dynamics,
-                                   model.torque_limit_Nm).summary()["flatness_residual"])
+                                   model.torque_limit_Nm).summary().flatness_residual)
         ms = model.evaluate(flat, t_s=t)
         assert ms.lean_map == "full"
-        full.append(ms.summary()["flatness_residual"])
+        full.append(ms.summary().flatness_residual)
     print("slowdown     1        2        4        8        16")
     print("with A_w    " + " ".join(f"{v:.1e}" for v in rels))
     print("without A_w " + " ".join(f"{v:.1e}" for v in floor))
@@ -328,7 +328,7 @@ def test_shape_acceleration_fig3():
     print(f"fig3: base x min {ms.x_m.min():.4f} m at t={t[np.argmin(ms.x_m)]:.2f} s, max "
           f"{ms.x_m.max():.4f} m; max lean {math.degrees(np.abs(ms.lean_rad).max()):.2f} deg, "
           f"max torque {np.abs(ms.torque_Nm).max():.2f} N m, residual "
-          f"{ms.summary()['flatness_residual']:.1e}")
+          f"{ms.summary().flatness_residual:.1e}")
 
 
 # --------------------------------------------------------------------------- pendulum limit
@@ -412,13 +412,14 @@ def test_state_json_and_summary():
     vxb, vyb = ms.velocity_body[:, 0], ms.velocity_body[:, 1]
     np.testing.assert_allclose(ms.vx_m_s, c * vxb - s * vyb, atol=1e-12)
     np.testing.assert_allclose(ms.vy_m_s, s * vxb + c * vyb, atol=1e-12)
-    assert len(ms.torque_json()) == t.size and len(ms.torque_json()[0]) == 4
+    assert ms.torque_Nm.shape == (t.size, 4)
     summ = ms.summary()
-    assert summ["torque_limit_exceeded"] is False and summ["max_torque"] < 12.0
+    assert summ.torque_limit_exceeded is False and summ.max_torque_Nm < 12.0
+    assert summ.max_wheel_speed_rad_s == np.abs(ms.wheel_rate_rad_s).max()
     fast = model.evaluate(wander(np.linspace(0, 4.0, 200), s=0.5)).summary()
-    assert fast["torque_limit_exceeded"] is (fast["max_torque"] > 12.0)
-    assert fast["max_torque"] > 12.0
-    json.dumps(summ)
+    assert fast.torque_limit_exceeded is (fast.max_torque_Nm > 12.0)
+    assert fast.max_torque_Nm > 12.0
+    json.dumps(summ.to_json())
 
 
 @pytest.mark.parametrize("shape", [(4, 10, 3), (5, 10, 2), (5,), (5, 2, 3, 1)])

@@ -316,7 +316,7 @@ def test_start_state_cannot_be_mixed_with_derivatives():
     assert err.value.errors[0].pointer == "/start/velocity"
 
 
-def test_response_states_and_torques_are_the_full_flat_maps(monkeypatch):
+def test_response_states_and_torques_are_the_full_flat_maps():
     """The response's samples come from the full flat map (the lean solves the full model's
     internal equation along the sample times), so the torques drive the modelled robot along
     the plan; if the lean solve fails, they are the first-order map's, and say so."""
@@ -335,15 +335,12 @@ def test_response_states_and_torques_are_the_full_flat_maps(monkeypatch):
     assert d["max_torque"] == np.abs(out["samples"]["torque"]).max()
     assert d["max_lean_correction"] == pytest.approx(np.abs(full.lean_rad - first.lean_rad).max(), rel=1e-12)
     assert 0.01 < d["max_lean_correction"] < 0.05  # 1.4° on the narrow gap
-    assert first.summary()["flatness_residual"] > 0.05  # what the first-order map left
+    assert first.summary().flatness_residual > 0.05  # what the first-order map left
     # Newton gives up: the first-order map, flagged
-    import planner_core.robot._flatmap as flatmap
-
-    monkeypatch.setattr(flatmap, "LEAN_NEWTON_MAX_ITERATIONS", 0)
-    out = res.to_json()
+    out = res.to_json(pc.evaluate(res, lean_newton_max_iterations=0))
     assert out["diagnostics"]["lean_map"] == "first_order" and out["diagnostics"]["max_lean_correction"] is None
     np.testing.assert_array_equal(out["samples"]["state"]["lean"], first.lean_rad)
-    assert out["diagnostics"]["flatness_residual"] == first.summary()["flatness_residual"]
+    assert out["diagnostics"]["flatness_residual"] == first.summary().flatness_residual
 
 
 def test_base_speed_is_reported_from_the_states():

@@ -53,14 +53,14 @@ def test_nominal_tracking_of_paper_scenarios(plans):
         print(f"{name}: {sim.status.value}, RMS x/y {sim.rms_error_m[0] * 1e3:.3f} / "
               f"{sim.rms_error_m[1] * 1e3:.3f} mm, max {sim.max_position_error_m * 1e3:.3f} mm, "
               f"peak torque {sim.peak_torque_Nm:.2f} N m, flatness residual "
-              f"{sim.planned['flatness_residual']:.1e}, {sim.timings_ms['total']:.0f} ms")
+              f"{sim.planned.flatness_residual:.1e}, {sim.timings_ms['total']:.0f} ms")
         assert sim.status is SimulationStatus.TRACKED
         # Issue 4: below 5 mm RMS on every paper scenario. The reference and feed-forward
         # come from the full flat map (the lean solves the full internal equation), so
         # nothing is left unbalanced about the lean axis. With the first-order map the
         # narrow gap's fast lean onset (0 → 17° in 0.3 s) left 4.4 N m unbalanced and
         # 12.6 mm RMS; now every scenario tracks to well under a millimetre.
-        assert sim.planned["flatness_residual"] < 1e-9, name
+        assert sim.planned.flatness_residual < 1e-9, name
         assert max(sim.rms_error_m) < 0.005, (name, sim.rms_error_m)
         assert max(sim.rms_error_m) < 0.001, (name, sim.rms_error_m)
         assert sim.rms_yaw_error_rad < 0.03
@@ -77,9 +77,9 @@ def test_tracking_error_vanishes_with_the_flatness_residual():
     for s in (1.0, 2.0, 4.0):
         sim = simulate(Analytic(s))
         errs.append(max(sim.rms_error_m))
-        print(f"slowdown {s:g}: residual {sim.planned['flatness_residual']:.1e}, "
+        print(f"slowdown {s:g}: residual {sim.planned.flatness_residual:.1e}, "
               f"RMS error {errs[-1] * 1e3:.4f} mm")
-        assert sim.planned["flatness_residual"] < 1e-4
+        assert sim.planned.flatness_residual < 1e-4
     assert errs[0] < 5e-5 and errs[2] < 1e-6 and errs[0] > errs[1] > errs[2]
 
 
@@ -195,11 +195,11 @@ def test_lean_and_torque_beyond_limits_are_reported():
         return f
 
     brisk = simulate(Analytic(1.0, 1.0, shake))
-    assert brisk.planned["max_lean"] < 0.5
-    assert brisk.planned["torque_limit_exceeded"] is True
+    assert brisk.planned.max_lean_rad < 0.5
+    assert brisk.planned.torque_limit_exceeded is True
     assert any("exceeds the motor limit" in w for w in brisk.warnings)
     assert brisk.peak_torque_Nm <= 12.0 + 1e-9  # saturation at the motor limit
-    print(f"brisk: planned max torque {brisk.planned['max_torque']:.1f} N m, simulated "
+    print(f"brisk: planned max torque {brisk.planned.max_torque_Nm:.1f} N m, simulated "
           f"{brisk.status.value}, saturated {brisk.saturated_fraction:.1%}")
 
 

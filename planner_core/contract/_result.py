@@ -112,10 +112,6 @@ class PlanResult:
         """(n_waypoints,) time each waypoint is passed, s."""
         return self.trajectory.waypoint_times
 
-    @property
-    def status(self) -> str:
-        return "ok"
-
     def at_time(self, t, derivative: int = 0) -> np.ndarray:
         """[S1, S2, S3] or a derivative (≤ 5) at t: (3,) for scalar t, (N, 3) otherwise."""
         return self.trajectory.at_time(t, derivative)
@@ -131,11 +127,18 @@ class PlanResult:
         t = self.trajectory.sample_times(rate)
         return FlatSamples(t, self.trajectory.derivatives(t))
 
-    def to_json(self, *, include_samples: bool = True, model: Any = "default") -> dict:
-        """The contract's response. ``model``: a RobotModel, ``"default"`` or None (no
-        states/torques)."""
+    def to_json(self, trajectory: Any = None, *, include_samples: bool = True, model: Any = "default") -> dict:
+        """The contract's response (docs/conventions.md §9).
+
+        ``trajectory``: this plan evaluated on its robot (:func:`planner_core.evaluate`), whose
+        states, torques and peaks the response carries. Without it the plan is evaluated here
+        on ``model`` (a RobotModel, ``"default"``: the one it was planned for, or None: flat
+        samples only). ``include_samples=False`` gives the flat pieces and diagnostics only.
+        """
         t0 = time.perf_counter()
         timings = dict(self.diagnostics.timings_ms)
+        # the time an evaluation passed in took counts in the total, as one made here does
+        before = sum(trajectory.timings_ms.values()) if trajectory is not None and include_samples else 0.0
         diag = self.diagnostics.to_json()
         out: dict[str, Any] = {
             "status": "ok",
@@ -144,36 +147,28 @@ class PlanResult:
             "flat": self.trajectory.to_json(),
         }
         if include_samples:
-            s = self.sample()
+            if trajectory is None and model is not None:
+                from ..pipeline._evaluate import evaluate  # the stage; this module stays model-free
+
+                trajectory = evaluate(self, None if model == "default" else model)
+            if trajectory is not None:
+                t, flat = trajectory.t_s, trajectory.flat_derivatives
+                timings.update(trajectory.timings_ms)
+            else:
+                s = self.sample()
+                t, flat = s.t, s.derivatives
+                timings["sampling"] = (time.perf_counter() - t0) * 1e3
             names = ("position", "velocity", "acceleration", "jerk", "snap")
-            samples: dict[str, Any] = {
-                "t": s.t.tolist(),
-                "flat": {n: s.derivatives[k].tolist() for k, n in enumerate(names)},
-            }
-            timings["sampling"] = (time.perf_counter() - t0) * 1e3
-            m = _resolve_model(model)
-            if m is not None:
-                t1 = time.perf_counter()
-                ms = m.evaluate(s.derivatives[:5], t_s=s.t)  # the full flat map
-                samples["state"] = ms.state_json()
-                samples["torque"] = np.asarray(ms.torque_Nm).tolist()
-                diag.update(ms.summary())
-                diag["warnings"] = [*diag["warnings"], *ms.limit_warnings(m.lean_limit_fell_rad)]
-                timings["model"] = (time.perf_counter() - t1) * 1e3
+            samples: dict[str, Any] = {"t": t.tolist(), "flat": {n: flat[k].tolist() for k, n in enumerate(names)}}
+            if trajectory is not None:
+                samples["state"] = trajectory.robot.state_json()
+                samples["torque"] = trajectory.robot.torque_Nm.tolist()
+                diag.update(trajectory.summary.to_json())
+                diag["warnings"] = [*diag["warnings"], *trajectory.warnings]
             out["samples"] = samples
         if self.warm_start is not None:
             out["warm_start"] = self.warm_start.to_json()
-        timings["total"] = timings.get("total", 0.0) + (time.perf_counter() - t0) * 1e3
+        timings["total"] = timings.get("total", 0.0) + before + (time.perf_counter() - t0) * 1e3
         diag["timings_ms"] = {k: round(v, 3) for k, v in timings.items()}
         out["diagnostics"] = diag
         return out
-
-
-def _resolve_model(model):
-    if model is None:
-        return None
-    if model != "default":
-        return model
-    from ..robot import default_model
-
-    return default_model()

@@ -6,7 +6,7 @@ from ._dynamics import FlatModelConstants, ReducedDynamics
 from ._flatmap import evaluate_flat
 from ._inverse import flat_from_state, resolve_start_state
 from ._model import RobotModel, RobotModelError, WheelSpec, default_model
-from ._samples import ModelSamples
+from ._samples import ModelSamples, RobotTrajectory, TrajectorySummary
 
 __all__ = [
     "FlatModelConstants",
@@ -14,6 +14,8 @@ __all__ = [
     "ReducedDynamics",
     "RobotModel",
     "RobotModelError",
+    "RobotTrajectory",
+    "TrajectorySummary",
     "WheelSpec",
     "default_model",
     "evaluate_flat",

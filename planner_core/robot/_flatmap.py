@@ -164,7 +164,7 @@ def _apply_stencil(weights: np.ndarray, v: np.ndarray) -> np.ndarray:
     return weights[:, 0] * v[c - 1] + weights[:, 1] * v[c] + weights[:, 2] * v[c + 1]
 
 
-def _solve_full_lean(dynamics: ReducedDynamics, fr: _FlatFrame, lam: float, t: np.ndarray,
+def _solve_full_lean(dynamics: ReducedDynamics, fr: _FlatFrame, lam: float, t: np.ndarray, max_iterations: int,
                      lean0: np.ndarray, rate0: np.ndarray, accel0: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int] | None:
     """The lean trajectory that satisfies the full internal equation at the inner samples.
@@ -182,7 +182,7 @@ def _solve_full_lean(dynamics: ReducedDynamics, fr: _FlatFrame, lam: float, t: n
     inner[1:-1] = True
     lam_u = np.array([-lam, 0.0, 0.0, 1.0])  # ∂ζ̇_b/∂θ̇p = ∂ζ̈_b/∂θ̈p
     delta = np.zeros(n)
-    for it in range(1, LEAN_NEWTON_MAX_ITERATIONS + 1):
+    for it in range(1, max_iterations + 1):
         rate = rate0 + np.where(inner, _apply_stencil(d1, delta), 0.0)
         accel = accel0 + np.where(inner, _apply_stencil(d2, delta), 0.0)
         lean = lean0 + delta
@@ -215,7 +215,8 @@ def _solve_full_lean(dynamics: ReducedDynamics, fr: _FlatFrame, lam: float, t: n
 
 
 def evaluate_flat(flat: np.ndarray, constants: FlatModelConstants, dynamics: ReducedDynamics,
-                  torque_limit_Nm: np.ndarray, t_s: np.ndarray | None = None) -> ModelSamples:
+                  torque_limit_Nm: np.ndarray, t_s: np.ndarray | None = None,
+                  lean_newton_max_iterations: int | None = None) -> ModelSamples:
     """The flat map at N samples.
 
     ``flat`` has shape (K, N, 3) with K ≥ 5: derivative orders 0..4 (more are ignored) of
@@ -228,7 +229,10 @@ def evaluate_flat(flat: np.ndarray, constants: FlatModelConstants, dynamics: Red
     needs to follow them (see :func:`_solve_full_lean`). The rates and accelerations of the
     lean's correction come from three-point differences, so their error is O(h²) in the
     sample spacing h (for the paper's scenarios at 100 Hz, a few mrad/s² in θ̈p).
+    ``lean_newton_max_iterations`` (default ``LEAN_NEWTON_MAX_ITERATIONS``) caps that solve;
+    when it does not converge the lean is the first-order map's.
     """
+    max_iter = LEAN_NEWTON_MAX_ITERATIONS if lean_newton_max_iterations is None else lean_newton_max_iterations
     flat = np.asarray(flat, dtype=float)
     if flat.ndim == 2:
         flat = flat[:, None, :]
@@ -264,7 +268,7 @@ def evaluate_flat(flat: np.ndarray, constants: FlatModelConstants, dynamics: Red
     lean, lean_rate, lean_accel = theta.d[0], theta.d[1], theta.d[2]
     lean_map, correction, iterations = "first_order", None, 0
     if t_s is not None and n >= 3:
-        solved = _solve_full_lean(dynamics, fr, lam, t_s, lean, lean_rate, lean_accel)
+        solved = _solve_full_lean(dynamics, fr, lam, t_s, max_iter, lean, lean_rate, lean_accel)
         if solved is not None:
             correction = solved[0] - lean
             lean, lean_rate, lean_accel, iterations = solved

@@ -181,12 +181,14 @@ class RobotModel:
             "lean needed to turn and accelerate grows without bound)"))]
 
     # ----------------------------------------------------------------- evaluation
-    def evaluate(self, flat: np.ndarray, t_s: np.ndarray | None = None) -> ModelSamples:
+    def evaluate(self, flat: np.ndarray, t_s: np.ndarray | None = None, *,
+                 lean_newton_max_iterations: int | None = None) -> ModelSamples:
         """States, torques and residual from flat derivatives of shape (≥5, N, 3)
         (orders 0..4 of [S1, S2, S3], world frame). With the sample times ``t_s`` (s,
         strictly increasing), the lean solves the full model's internal equation along
         them; without, it is the pointwise first-order map (``evaluate_flat``)."""
-        return evaluate_flat(flat, self.constants, self.dynamics, self.torque_limit_Nm, t_s)
+        return evaluate_flat(flat, self.constants, self.dynamics, self.torque_limit_Nm, t_s,
+                             lean_newton_max_iterations)
 
     def describe(self) -> dict:
         """The robot as JSON (``GET /v1/robot``, ``cmd-plan --robot``)."""

@@ -7,6 +7,47 @@ import dataclasses
 import numpy as np
 
 
+@dataclasses.dataclass(frozen=True)
+class TrajectorySummary:
+    """The robot's peaks along a plan's samples (``diagnostics`` in a response)."""
+
+    max_lean_rad: float
+    """max |θp|, rad."""
+    max_torque_Nm: float
+    """max |τ| over the four motors, N m."""
+    torque_limit_exceeded: bool
+    """Whether some motor's peak |τ| is above its limit."""
+    flatness_residual: float
+    """max |unactuated residual| / the generalised-force scale (dimensionless)."""
+    flatness_residual_Nm: float
+    """max |unactuated residual|, N m."""
+    max_yaw_rate_singularity_ratio: float
+    """max |φ̇| / the flatness singularity (dimensionless)."""
+    max_base_speed_m_s: float
+    """max ‖(ẋ, ẏ)‖ of the base (axle centre), world frame, m/s."""
+    max_wheel_speed_rad_s: float
+    """max |ψ̇| over the four wheel joints, rad/s."""
+    lean_map: str
+    """``"full"`` or ``"first_order"``: how the lean was obtained."""
+    max_lean_correction_rad: float | None
+    """max |θp − first-order θp|, rad (None for the first-order map)."""
+
+    def to_json(self) -> dict:
+        """The summary's members of ``diagnostics`` (docs/conventions.md §9)."""
+        return {
+            "max_lean": self.max_lean_rad,
+            "max_torque": self.max_torque_Nm,
+            "torque_limit_exceeded": self.torque_limit_exceeded,
+            "flatness_residual": self.flatness_residual,
+            "flatness_residual_Nm": self.flatness_residual_Nm,
+            "max_yaw_rate_singularity_ratio": self.max_yaw_rate_singularity_ratio,
+            "max_base_speed": self.max_base_speed_m_s,
+            "max_wheel_speed": self.max_wheel_speed_rad_s,
+            "lean_map": self.lean_map,
+            "max_lean_correction": self.max_lean_correction_rad,
+        }
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class ModelSamples:
     """Robot states, wheel torques and the flat map's residual at N samples."""
@@ -76,38 +117,27 @@ class ModelSamples:
             "lean_rate": self.lean_rate_rad_s.tolist(),
         }
 
-    def torque_json(self) -> list[list[float]]:
-        """``samples.torque``: N × 4 in wheel order."""
-        return self.torque_Nm.tolist()
-
-    def summary(self) -> dict:
-        """Diagnostics: max |lean| (rad), max |torque| (N m) and whether a motor limit is
-        exceeded, the flatness residual (max relative, and max N m), max |φ̇| as a
-        fraction of the singularity, the base's peak planar speed over the samples (m/s),
-        which lean map made them (``lean_map``) and the full map's largest lean
-        correction (rad; None for the first-order map)."""
+    def summary(self) -> TrajectorySummary:
+        """The peaks over the samples (zero for no samples)."""
         correction = (None if self.lean_correction_rad is None or self.n == 0
                       else float(np.max(np.abs(self.lean_correction_rad))))
         if self.n == 0:
-            return {"max_lean": 0.0, "max_torque": 0.0, "torque_limit_exceeded": False,
-                    "flatness_residual": 0.0, "flatness_residual_Nm": 0.0,
-                    "max_yaw_rate_singularity_ratio": 0.0, "max_base_speed": 0.0,
-                    "lean_map": self.lean_map, "max_lean_correction": correction}
+            return TrajectorySummary(0.0, 0.0, False, 0.0, 0.0, 0.0, 0.0, 0.0, self.lean_map, correction)
         max_abs_torque = np.max(np.abs(self.torque_Nm), axis=0)
-        return {
-            "max_lean": float(np.max(np.abs(self.lean_rad))),
-            "max_torque": float(np.max(max_abs_torque)),
-            "torque_limit_exceeded": bool(np.any(max_abs_torque > self.torque_limit_Nm)),
-            "flatness_residual": float(np.max(self.residual_rel)),
-            "flatness_residual_Nm": float(np.max(np.abs(self.residual_Nm))),
-            "max_yaw_rate_singularity_ratio": float(
+        return TrajectorySummary(
+            max_lean_rad=float(np.max(np.abs(self.lean_rad))),
+            max_torque_Nm=float(np.max(max_abs_torque)),
+            torque_limit_exceeded=bool(np.any(max_abs_torque > self.torque_limit_Nm)),
+            flatness_residual=float(np.max(self.residual_rel)),
+            flatness_residual_Nm=float(np.max(np.abs(self.residual_Nm))),
+            max_yaw_rate_singularity_ratio=float(
                 np.max(np.abs(self.yaw_rate_rad_s)) / self.singularity_yaw_rate_rad_s),
             # the base, not the flat output: it swings ahead of S while the body leans
-            "max_base_speed": float(np.max(np.hypot(self.vx_m_s, self.vy_m_s))),
-            "lean_map": self.lean_map,
-            "max_lean_correction": correction,
-        }
-
+            max_base_speed_m_s=float(np.max(np.hypot(self.vx_m_s, self.vy_m_s))),
+            max_wheel_speed_rad_s=float(np.max(np.abs(self.wheel_rate_rad_s))),
+            lean_map=self.lean_map,
+            max_lean_correction_rad=correction,
+        )
 
     def limit_warnings(self, lean_limit_rad: float) -> list[str]:
         """What the robot cannot do of this plan, in words: a lean at or past the fall
@@ -130,3 +160,23 @@ class ModelSamples:
                 f"{self.torque_limit_Nm[w]:.2f} N m ({len(over)} of 4 wheels over): lower limits.accel "
                 "or limits.speed, or set options.accel_limit = \"guaranteed\"")
         return out
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RobotTrajectory:
+    """A plan evaluated on a robot (:func:`planner_core.evaluate`): uniform samples of the flat
+    outputs and the robot's states, torques, wheel speeds and residual at them."""
+
+    t_s: np.ndarray
+    """(N,) sample times, s, from 0 to the duration inclusive."""
+    flat_derivatives: np.ndarray
+    """(6, N, 3): derivative order 0..5 of [S1, S2, S3], world frame (m, rad, per s^k)."""
+    robot: ModelSamples
+    """States, torques, wheel speeds and the flat map's residual at the samples."""
+    summary: TrajectorySummary
+    """The peaks along the samples."""
+    warnings: tuple[str, ...]
+    """What the robot cannot do of this plan (a lean past the fall limit, a torque over a
+    motor's limit), in words."""
+    timings_ms: dict[str, float]
+    """Wall time of ``sampling`` and ``model`` (the flat map), ms."""

@@ -28,7 +28,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ..robot import RobotModel, default_model
+from ..robot import RobotModel, TrajectorySummary, default_model
 from ._options import SimulationOptions
 from ._plant import rollout
 from ._tvlqr import tvlqr_gains
@@ -101,8 +101,8 @@ class SimulationResult:
     """Whether |lean| passed the fall limit."""
     fell_time_s: float | None
     """When it fell (s), None if it did not."""
-    planned: dict
-    """The plan's own model summary (max lean, max torque, limit flags, residual)."""
+    planned: TrajectorySummary
+    """The plan's own peaks on the model (lean, torque, wheel speed, residual)."""
     warnings: tuple[str, ...]
     """Things a user should know (e.g. planned torques beyond the motor limits)."""
     options: SimulationOptions
@@ -128,7 +128,7 @@ class SimulationResult:
             "saturated_fraction": self.saturated_fraction,
             "fell": self.fell,
             "fell_time": self.fell_time_s,
-            "planned": self.planned,
+            "planned": self.planned.to_json(),
             "warnings": list(self.warnings),
             "options": self.options.to_json(),
             "timings_ms": {k: round(v, 3) for k, v in self.timings_ms.items()},
@@ -199,8 +199,8 @@ def simulate(plan: FlatTrajectory, options: SimulationOptions | Mapping | None =
         warnings.append("the full lean equation did not converge along this plan: the "
                         "reference is the first-order flat map")
     limit = model.torque_limit_Nm
-    if planned["torque_limit_exceeded"]:
-        warnings.append(f"planned torque {planned['max_torque']:.2f} N m exceeds the motor "
+    if planned.torque_limit_exceeded:
+        warnings.append(f"planned torque {planned.max_torque_Nm:.2f} N m exceeds the motor "
                         f"limit {float(np.max(limit)):.2f} N m")
 
     def empty(status: SimulationStatus, detail: str) -> SimulationResult:
@@ -219,9 +219,9 @@ def simulate(plan: FlatTrajectory, options: SimulationOptions | Mapping | None =
                      f"{yaw_cap:.3f} rad/s (flatness singularity "
                      f"{model.singularity_yaw_rate_rad_s:.3f} rad/s): the planned states and "
                      "torques are not meaningful there")
-    if planned["max_lean"] >= model.lean_limit_fell_rad:
+    if planned.max_lean_rad >= model.lean_limit_fell_rad:
         return empty(SimulationStatus.NOT_SIMULATED,
-                     f"planned lean {planned['max_lean']:.3f} rad is beyond the fall limit "
+                     f"planned lean {planned.max_lean_rad:.3f} rad is beyond the fall limit "
                      f"{model.lean_limit_fell_rad:.3f} rad: the plan itself falls over")
 
     t0 = time.perf_counter()
