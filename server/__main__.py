@@ -61,6 +61,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--drain-timeout", type=_positive_float, default=20.0,
                    help="on SIGTERM, time allowed for in-flight requests, s")
     s.add_argument("--no-warm", action="store_true", help="skip the warm-up plan in each worker")
+    r = sub.add_parser("robot", help="robot descriptions").add_subparsers(dest="robot_command", required=True)
+    c = r.add_parser("check", help="lint a robot description; print what the planner derives (docs/robots.md)")
+    c.add_argument("params", nargs="+", metavar="PARAMS.json", help="robot params file(s)")
+    c.add_argument("--json", action="store_true", help="print the reports as JSON")
     return parser
 
 
@@ -139,6 +143,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "serve":
         return serve(args)
+    if args.command == "robot":
+        from planner_core.robot import check_main
+
+        return check_main([*args.params, *(["--json"] if args.json else [])])
     return 2
 
 
