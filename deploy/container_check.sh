@@ -2,7 +2,7 @@
 # Build the image from the unchanged Dockerfile with Podman, run it, query /healthz and
 # /v1/plan from the host, stop it with SIGTERM and check that it exits 0.
 #
-# Follows ../shared/design/CONTAINER.md: runc runtime, cgroupfs, a Debian bookworm base made
+# Podman without Docker or a registry: runc runtime, cgroupfs, a Debian bookworm base made
 # with debootstrap (cached), the host's CA bundle for pip. Run as root on a Debian host:
 #
 #   deploy/container_check.sh            # whole flow; about 3-10 minutes the first time

@@ -1,7 +1,7 @@
 """Access to the paper's scenarios.
 
-The canonical copies live in ``../shared/scenarios`` beside the repository (as laid for CI);
-``tests/scenarios/`` holds the same files so a clone anywhere else still runs the tests.
+The files are in ``tests/scenarios/`` (docs/conventions.md §7); ``CMD_PLANNER_SCENARIOS``
+points elsewhere.
 """
 
 from __future__ import annotations
@@ -11,11 +11,7 @@ import os
 import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-_SHARED = (ROOT.parent / "shared" / "scenarios").resolve()
-_VENDORED = ROOT / "tests" / "scenarios"
-SCENARIOS = pathlib.Path(
-    os.environ.get("CMD_PLANNER_SCENARIOS") or (_SHARED if _SHARED.is_dir() else _VENDORED)
-)
+SCENARIOS = pathlib.Path(os.environ.get("CMD_PLANNER_SCENARIOS") or ROOT / "tests" / "scenarios")
 
 
 def scenario(name: str) -> dict:

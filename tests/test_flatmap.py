@@ -63,7 +63,7 @@ def test_chain_rule_matches_casadi():
                     ms.vx_m_s, ms.vy_m_s, ms.velocity_body[:, 0], ms.velocity_body[:, 1],
                     ms.accel_body[:, 0], ms.accel_body[:, 1]], axis=1)
     np.testing.assert_allclose(got, ref, atol=1e-11, rtol=1e-10)
-    # wheel rates follow the Mecanum constraint of NOTES §2
+    # wheel rates follow the Mecanum constraint of docs/conventions.md §2
     r = model.wheel_radius_m
     for i, w in enumerate(model.wheels):
         expect = (ms.velocity_body[:, 0] - w.lateral_offset_m * ms.yaw_rate_rad_s

@@ -17,7 +17,7 @@ import threading
 import time
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-from tests._scenarios import SCENARIOS  # noqa: E402  (../shared/scenarios, or the vendored copy)
+from tests._scenarios import SCENARIOS  # noqa: E402
 
 NARROW_GAP = {
     "waypoints": [
@@ -28,7 +28,7 @@ NARROW_GAP = {
     ],
     "limits": {"speed": 1.0, "yaw_rate": 6.0, "accel": 1.1, "yaw_accel": 5.4},
 }
-"""The narrow-gap scenario's request (as in ../shared/scenarios/narrow_gap.json)."""
+"""The narrow-gap scenario's request (as in tests/scenarios/narrow_gap.json)."""
 
 SIMPLE = {
     "waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 1, "y": 0, "yaw": 0}],

@@ -60,7 +60,7 @@ def smoothstep9(t: np.ndarray, duration: float) -> np.ndarray:
 @dataclasses.dataclass
 class FullModel:
     """The unreduced pinocchio model and the constraint map, built here independently of
-    planner_core from the URDF and the params file (NOTES §2 formula)."""
+    planner_core from the URDF and the params file (docs/conventions.md §2)."""
 
     model: pin.Model
     t_map: np.ndarray  # (nv, 4)
@@ -358,11 +358,11 @@ def test_pendulum_limit_constants_match_hand_derivation():
     assert c.lambda_m == pytest.approx(b_ref / a_ref, rel=1e-9)
     assert c.singularity_yaw_rate_rad_s == pytest.approx(math.sqrt(6 * g * l_com) / a, rel=1e-8)
     print(f"pendulum limit: lambda {c.lambda_m:.4f} m, singularity "
-          f"{c.singularity_yaw_rate_rad_s:.3f} rad/s (NOTES: 10.85)")
+          f"{c.singularity_yaw_rate_rad_s:.3f} rad/s (docs/conventions.md §2: 10.85)")
 
 
 def test_constants_match_pinocchio_finite_differences():
-    """NOTES §2 recipe, applied directly to pinocchio (central differences here, in the
+    """The recipe of docs/conventions.md §2, applied directly to pinocchio (central differences here, in the
     test only): wᵀM_ζ at upright, wᵀh_ζ with (v_yb, φ̇) ≠ 0, and ∂(wᵀh_ζ)/∂θp."""
     model = default_model()
     w = np.array([model.wheel_radius_m, 0, 0, 1.0])

@@ -3,7 +3,7 @@
 
     /tmp/venv/bin/python tests/bench/bench_http.py [--n 30] [--workers 2]
 
-Cases: the narrow gap (../shared/scenarios/narrow_gap.json) and 11 random waypoints in one
+Cases: the narrow gap (tests/scenarios/narrow_gap.json) and 11 random waypoints in one
 flat output (the paper's fig. 5/6 setting, seeded).
 
 - 1 client: each round times an in-process ``plan()`` (then ``to_json()`` and

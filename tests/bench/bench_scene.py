@@ -7,7 +7,7 @@
    method the gizmo's drag-"end" callback calls, and the time until the new plan's path,
    plots, waypoint nodes and status are all sent is measured. Reported: median and p90 of
    the whole latency, with its parts: the debounce, planning (``diagnostics.timings_ms
-   .total``) and drawing. Cases: the narrow gap (../shared/scenarios/narrow_gap.json) and
+   .total``) and drawing. Cases: the narrow gap (tests/scenarios/narrow_gap.json) and
    11 waypoints (random, seeded, in one flat output as in the paper's fig. 5/6; and in the
    plane with free yaws).
 2. The playback loop at 30 Hz with one client connected (headless Chromium if
@@ -38,9 +38,7 @@ sys.path.insert(0, str(HERE.parents[2]))
 from server.scene import EditState, start_scene  # noqa: E402
 from tests.test_browser_scene import CHROMIUM, FLAGS  # noqa: E402  (one browser recipe)
 
-SCENARIOS = HERE.parents[3] / "shared" / "scenarios"
-if not SCENARIOS.exists():
-    SCENARIOS = HERE.parents[1] / "scenarios"
+SCENARIOS = HERE.parents[1] / "scenarios"
 
 
 def narrow_gap() -> EditState:

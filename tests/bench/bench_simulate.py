@@ -19,9 +19,7 @@ import pathlib
 import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-SCENARIOS = ROOT.parent / "shared" / "scenarios"
-if not SCENARIOS.is_dir():
-    SCENARIOS = ROOT / "tests" / "scenarios"
+SCENARIOS = ROOT / "tests" / "scenarios"
 
 
 def main() -> None:

@@ -3,7 +3,7 @@ and a table to docs/.
 
     python tests/bench/paper_figures.py [--out docs]
 
-For each of narrow gap, two turns and the square (``../shared/scenarios``) it:
+For each of narrow gap, two turns and the square (``tests/scenarios``) it:
 1. plans with ``planner_core.plan``;
 2. tracks the plan with TVLQR on the full nonlinear model, nominal and with a mismatched,
    noisy plant (+10 % body mass, +10 % COM height, sensor noise);
@@ -34,10 +34,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-SCENARIOS = ROOT.parent / "shared" / "scenarios"
-if not SCENARIOS.is_dir():
-    SCENARIOS = ROOT / "tests" / "scenarios"
-PAPER = {  # NOTES.md §6-7
+SCENARIOS = ROOT / "tests" / "scenarios"
+PAPER = {  # docs/conventions.md §6-7
     "narrow_gap": {"title": "Narrow gap (fig. 7)", "duration": 2.9, "solve_ms": 190.0,
                    "rms": None},
     "two_turns": {"title": "Two turns (fig. 8)", "duration": 3.2, "solve_ms": None, "rms": None},
