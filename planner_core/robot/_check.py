@@ -201,6 +201,11 @@ class _Checker:
 def check_robot(params_path: str | pathlib.Path) -> RobotReport:
     """Lint a robot description (its params file and the URDF it names) and, if the
     planner's model loads it, report the figures the planner derives."""
+    return check_and_load(params_path)[0]
+
+
+def check_and_load(params_path: str | pathlib.Path) -> tuple[RobotReport, RobotModel | None]:
+    """:func:`check_robot`, and the model it loaded (None if it did not load)."""
     params_path = pathlib.Path(params_path)
     ck = _Checker(params_path)
     params = ck.read_params()
@@ -210,22 +215,26 @@ def check_robot(params_path: str | pathlib.Path) -> RobotReport:
         tree = ck.read_urdf(urdf_path)
         if tree is not None:
             lint_urdf(ck, params, tree, urdf_path.parent)
-    figures = None
-    if params is not None and urdf_path is not None:
-        figures = _figures(ck, params_path)
-    return RobotReport(str(params_path), str(urdf_path) if urdf_path else None, figures,
-                       tuple(ck.problems))
+    model = _load(ck, params_path) if params is not None and urdf_path is not None else None
+    figures = _figures(model) if model is not None else None
+    report = RobotReport(str(params_path), str(urdf_path) if urdf_path else None, figures,
+                         tuple(ck.problems))
+    return report, model
 
 
-def _figures(ck: _Checker, params_path: pathlib.Path) -> DerivedFigures | None:
-    """The planner's own numbers; a refusal is a problem only if no lint explained it."""
+def _load(ck: _Checker, params_path: pathlib.Path) -> RobotModel | None:
+    """The planner's own model; a refusal is a problem only if no lint explained it."""
     try:
-        model = RobotModel.load(params_path=params_path)
+        return RobotModel.load(params_path=params_path)
     except Exception as exc:  # RobotModelError, or a KeyError/TypeError from a bad params file
         if not any(p.severity is Severity.ERROR for p in ck.problems):
             ck.problems.append(Problem(ProblemCode.MODEL_REJECTED,
                                        f"the planner's model refuses this robot: {exc}", ck.params_file))
         return None
+
+
+def _figures(model: RobotModel) -> DerivedFigures:
+    """The figures of a loaded model, as the planner has them."""
     c = model.constants
     h = model.dynamics.input_matrix
     sv = np.linalg.svd(h, compute_uv=False)
