@@ -26,6 +26,8 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+import robot_description
+
 from ._errors import FieldError
 from ._flatmap import (
     _PAIRS,
@@ -39,7 +41,7 @@ from ._flatmap import (
     trig_basis_derivative,
 )
 
-ROBOT_DIR = pathlib.Path(__file__).resolve().parent.parent / "robot_description"
+ROBOT_DIR = robot_description.directory()
 """Where the default robot description lives (override with ``CMD_PLANNER_ROBOT_PARAMS``)."""
 DEFAULT_PARAMS = ROBOT_DIR / "cmd_robot.params.json"
 

@@ -17,11 +17,12 @@ from jsonschema.exceptions import ValidationError
 from referencing import Registry, Resource
 from referencing.jsonschema import DRAFT202012
 
+import web_assets
 from planner_core import FieldError
 
 from ._strict_json import pointer_of
 
-WEB_ASSETS = pathlib.Path(__file__).resolve().parents[2] / "web_assets"
+WEB_ASSETS = web_assets.directory()
 """Directory of the served static files (the OpenAPI document and the doc page)."""
 
 _DOC_URI = "urn:cmd-planner:openapi"

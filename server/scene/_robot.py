@@ -17,7 +17,9 @@ from typing import Any
 
 import numpy as np
 
-ROBOT_DIR = Path(__file__).resolve().parents[2] / "robot_description"
+import robot_description
+
+ROBOT_DIR = robot_description.directory()
 """Where the project's robot description lives."""
 
 DEFAULT_URDF = ROBOT_DIR / "cmd_robot.urdf"
