@@ -24,7 +24,7 @@ from server.scene import (
     load_geometry,
     start_scene,
 )
-from server.scene._scene import _ground_hit
+from server.scene import ground_hit as _ground_hit
 
 ROBOT_PARAMS = json.loads(
     (
@@ -267,14 +267,14 @@ def test_infeasible_edit_notifies_and_keeps_the_last_good_plan(scene_factory):
     h = scene_factory()
     s = h.scene
     good = s.view
-    s._limit_sliders["yaw_rate"].value = 9.5  # above the robot's safe yaw rate
+    s.panel.limit_sliders["yaw_rate"].value = 9.5  # above the robot's safe yaw rate
     assert s.state.limits_dict["yaw_rate"] == 9.5
     assert s.wait_idle(60)
     assert s.view is good, "the last good plan stays on screen"
     assert s.last_error is not None and "yaw_rate" in s.last_error
     notice = s.notices[-1]
     assert notice.kind == "error" and "yaw" in notice.body and "last good plan" in notice.body
-    assert "rejected" in s._status_md.content
+    assert "rejected" in s.panel.status_md.content
     # Undo brings the limit back and a fresh plan clears the error.
     assert s.undo()
     assert s.wait_idle(60)
@@ -294,7 +294,7 @@ def test_click_on_ground_adds_and_inserts(scene_factory):
     # A ray pointing at the sky adds nothing.
     assert s.click_ground(origin, (0.0, 0.1, 1.0)) is None
     # With the insert toggle, a click near the segment W1-W2 inserts between them.
-    s._insert_box.value = True
+    s.panel.insert_box.value = True
     j = s.click_ground((1.0, -0.4, 3.0), (0.0, 0.45, -3.0))
     assert j == 2 and (s.waypoints[2].x_m, s.waypoints[2].y_m) == pytest.approx((1.0, 0.05))
     assert s.wait_idle(60)
@@ -304,21 +304,21 @@ def test_click_on_ground_adds_and_inserts(scene_factory):
 def test_yaw_field_free_yaw_checkbox_delete_and_mode(scene_factory):
     h = scene_factory()
     s = h.scene
-    s._sel_dropdown.value = "W1"
-    assert s.selected == 1 and s._yaw_number.value == pytest.approx(90.0)
-    s._yaw_number.value = 45.0
+    s.panel.sel_dropdown.value = "W1"
+    assert s.selected == 1 and s.panel.yaw_number.value == pytest.approx(90.0)
+    s.panel.yaw_number.value = 45.0
     assert s.waypoints[1].yaw_rad == pytest.approx(math.pi / 4)
-    s._free_yaw_box.value = True
+    s.panel.free_yaw_box.value = True
     assert s.waypoints[1].yaw_rad is None
     assert h.server.scene.get_handle_by_name("/waypoints/wp_1/label").text.endswith("free yaw")
     # The first waypoint's yaw cannot be freed.
-    s._sel_dropdown.value = "W0"
-    assert s._free_yaw_box.disabled
+    s.panel.sel_dropdown.value = "W0"
+    assert s.panel.free_yaw_box.disabled
     assert not s.set_yaw(0, None) and s.waypoints[0].yaw_rad == 0.0
-    s._mode_dropdown.value = "box"
+    s.panel.mode_dropdown.value = "box"
     assert s.state.mode == "box"
-    s._sel_dropdown.value = "W2"
-    s._delete_button.value = True  # clicks it
+    s.panel.sel_dropdown.value = "W2"
+    s.panel.delete_button.value = True  # clicks it
     assert len(s.waypoints) == 3
     assert s.wait_idle(60)
     assert s.last_error is None
@@ -341,7 +341,7 @@ def test_undo_redo_restores_states_and_plans(scene_factory):
     )
     s.redo()
     assert s.state == moved
-    s._undo_redo.value = "Undo"  # the button group
+    s.panel.undo_redo.value = "Undo"  # the button group
     assert s.state == original
     assert s.wait_idle(60)
     assert s.view.request["waypoints"] == original.to_request()["waypoints"]
@@ -351,18 +351,18 @@ def test_limit_sliders_and_replan_button(scene_factory):
     h = scene_factory()
     s = h.scene
     d0 = s.view.duration_s
-    s._limit_sliders["speed"].value = 0.5
+    s.panel.limit_sliders["speed"].value = 0.5
     assert s.wait_idle(60)
     assert s.view.request["limits"]["speed"] == 0.5
     assert s.view.duration_s > d0
     assert s.view.response["diagnostics"]["max_speed_ratio"] <= 1 + 1e-6
     drawn = s.plans_drawn
-    s._replan_button.value = True
+    s.panel.replan_button.value = True
     assert s.wait_idle(60)
     assert s.last_error is None, s.last_error
     assert s.plans_drawn == drawn + 1
-    assert "Duration" in s._status_md.content and "certified" in s._status_md.content
-    assert "Solve (ms)" in s._status_md.content
+    assert "Duration" in s.panel.status_md.content and "certified" in s.panel.status_md.content
+    assert "Solve (ms)" in s.panel.status_md.content
 
 
 # ---------------------------------------------------------------------------------------
@@ -372,20 +372,20 @@ def test_limit_sliders_and_replan_button(scene_factory):
 def test_play_pause_scrub_speed(scene_factory):
     h = scene_factory()
     s = h.scene
-    s._loop_box.value = False
-    s._speed_slider.value = 2.0
-    s._play_button.value = True  # Play
-    assert s.playing and s._play_button.label == "Pause"
+    s.panel.loop_box.value = False
+    s.panel.speed_slider.value = 2.0
+    s.panel.play_button.value = True  # Play
+    assert s.playing and s.panel.play_button.label == "Pause"
     time.sleep(0.5)
-    s._play_button.value = True  # Pause
-    assert not s.playing and s._play_button.label == "Play"
+    s.panel.play_button.value = True  # Pause
+    assert not s.playing and s.panel.play_button.label == "Play"
     t_paused = s.t_s
     assert 0.4 < t_paused < 2.0, t_paused  # about 2 × 0.5 s, generous for a busy machine
     time.sleep(0.3)
     assert s.t_s == t_paused, "pausing stops the clock"
     assert s.last_pose.t_s == pytest.approx(t_paused)
     # Scrubbing moves the robot while paused, and leaves it there.
-    s._time_slider.value = 0.75
+    s.panel.time_slider.value = 0.75
     assert s.t_s == pytest.approx(0.75) and s.last_pose.t_s == pytest.approx(0.75)
     time.sleep(0.2)
     assert s.last_pose.t_s == pytest.approx(0.75)
@@ -459,7 +459,7 @@ def test_autosave_survives_a_restart(scene_factory, tmp_path):
     assert h2.scene.restored_from_autosave
     assert h2.scene.state == saved
     assert h2.scene.view.request["waypoints"] == saved.to_request()["waypoints"]
-    assert len(h2.scene._wp_handles) == 5
+    assert len(h2.scene.nodes.wp_handles) == 5
 
 
 def test_binds_loopback_by_default(scene_factory):
@@ -522,7 +522,7 @@ def test_ghost_shows_the_simulated_tvlqr_robot_beside_the_planned_one(scene_fact
     s = h.scene
     ghost_root = h.server.scene.get_handle_by_name("/ghost")
     assert not ghost_root.visible
-    s._ghost_box.value = True
+    s.panel.ghost_box.value = True
     s.set_show_ghost(True, wait=True)
     assert s.ghost is not None and s.ghost.plan is s.view
     assert ghost_root.visible
@@ -541,8 +541,8 @@ def test_ghost_shows_the_simulated_tvlqr_robot_beside_the_planned_one(scene_fact
         np.hypot(ghost_root.position[0] - s.last_pose.x_m, ghost_root.position[1] - s.last_pose.y_m)
         < 0.05
     )
-    assert "RMS position error" in s._ghost_md.content
-    s._ghost_box.value = False
+    assert "RMS position error" in s.panel.ghost_md.content
+    s.panel.ghost_box.value = False
     assert not ghost_root.visible
 
 

@@ -4,14 +4,22 @@ interactive waypoint editing that replans in the background.
 ``cmd-planner serve`` calls :func:`start_scene`; ``python -m server.scene`` runs it alone.
 This package uses :mod:`planner_core` and never imports ``server.api`` (nor vice versa).
 See ``docs/scene.md``.
+
+Layout: ``_controller`` (edits, planning outcomes, playback time, notices, autosave; no
+viser), ``_replanner`` (the scene's replan thread), ``_playback``, ``_ghost``, ``_status``,
+``_edits`` and ``_view`` (pure), and the viser side: ``_nodes`` (3D nodes), ``_panel``
+(GUI), ``_plots`` (uPlot charts), ``_scene`` (the controller drawn by them), ``_server``.
 """
 
+from ._controller import NARROW_GAP, Notice, SceneController, WarmPlanner, ground_hit
 from ._edits import EditHistory, EditState, EditWaypoint, atomic_write_json, load_autosave
+from ._ghost import GhostView
+from ._playback import PlaybackClock
+from ._replanner import PlanOutcome, Replanner
 from ._robot import DEFAULT_URDF, RobotGeometry, WheelGeometry, load_geometry
-from ._scene import NARROW_GAP, Notice, PlannerScene
+from ._scene import PlannerScene
 from ._server import SceneHandle, start_scene
 from ._view import PlanView, RobotPose, speed_colours
-from ._worker import PlanOutcome, ReplanWorker
 
 __all__ = [
     "DEFAULT_URDF",
@@ -19,16 +27,21 @@ __all__ = [
     "EditHistory",
     "EditState",
     "EditWaypoint",
+    "GhostView",
     "Notice",
     "PlanOutcome",
     "PlanView",
     "PlannerScene",
-    "ReplanWorker",
+    "PlaybackClock",
+    "Replanner",
     "RobotGeometry",
     "RobotPose",
+    "SceneController",
     "SceneHandle",
+    "WarmPlanner",
     "WheelGeometry",
     "atomic_write_json",
+    "ground_hit",
     "load_autosave",
     "load_geometry",
     "speed_colours",

@@ -103,7 +103,7 @@ def bench_drag(name: str, state: EditState, n: int, moved: int, dx: float, dy: f
             "p90_ms": 1e3 * pct(total, 90) if total else float("nan"),
             "plan_median_ms": statistics.median(plan_ms) if plan_ms else float("nan"),
             "draw_median_ms": 1e3 * statistics.median(draw) if draw else float("nan"),
-            "debounce_ms": 1e3 * s._worker._debounce_s,
+            "debounce_ms": 1e3 * s._replanner._debounce_s,
             "samples": len(s.view.t_s),
         }
     finally:

@@ -1,4 +1,4 @@
-"""A background replanner: latest edit wins.
+"""The scene's replan thread (not the HTTP solver processes): latest edit wins.
 
 Edits submit a request with an increasing generation number. One worker thread waits a
 short debounce for the edits to settle, plans the newest request, and hands the outcome to
@@ -37,7 +37,7 @@ class PlanOutcome:
         return self.error is None
 
 
-class ReplanWorker:
+class Replanner:
     """Runs ``plan_fn(request)`` in one background thread, newest request first."""
 
     def __init__(

@@ -1,0 +1,625 @@
+"""(Over 400 lines: one class owns the editable state and its lock; splitting it would spread
+that lock across modules.)
+
+The scene's controller: the operator's edits, undo/redo, planning outcomes, playback
+time, notices and autosave. No viser here: what is drawn is left to hook methods
+(``_render_*``) that :class:`~server.scene.PlannerScene` overrides, so the behaviour can be
+tested without a browser.
+
+Threading: viser runs sync callbacks on a thread pool, so they can overlap and arrive out of
+order. Every public method changes the editable state only under ``self._lock`` (one
+re-entrant lock, short sections, no planning inside it). Planning happens in the
+:class:`Replanner` thread: latest edit wins, the GUI never waits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import planner_core as pc
+
+from ._edits import (
+    DEFAULT_LIMITS,
+    LIMIT_NAMES,
+    MODES,
+    OPTION_CHOICES,
+    EditHistory,
+    EditState,
+    EditWaypoint,
+    atomic_write_json,
+    load_autosave,
+)
+from ._ghost import GhostSimulator, GhostView
+from ._playback import PlaybackClock
+from ._replanner import PlanOutcome, Replanner
+from ._robot import RobotGeometry
+from ._view import PlanView, RobotPose
+
+SCENE_SAMPLE_RATE_HZ = 50.0
+"""``options.sample_rate`` of the scene's plan requests: enough for 30 Hz playback and plots."""
+
+NARROW_GAP = EditState(
+    waypoints=(
+        EditWaypoint(0.0, 0.0, 0.0),
+        EditWaypoint(0.8, 0.0, math.pi / 2),
+        EditWaypoint(1.2, 0.0, math.pi / 2),
+        EditWaypoint(2.0, 0.0, math.pi),
+    ),
+    limits=tuple((k, DEFAULT_LIMITS[k]) for k in LIMIT_NAMES),
+    mode="box",
+)
+"""The scene's starting work when there is no autosave: the paper's narrow gap (§7)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Notice:
+    """A notification the scene showed to every connected client."""
+
+    title: str
+    """Short headline, e.g. "Plan infeasible"."""
+    body: str
+    """What happened and why, for a person."""
+    kind: str
+    """"error", "warning" or "info"."""
+    at: float
+    """``time.time()`` when it was raised."""
+
+
+class WarmPlanner:
+    """``planner_core.plan`` warm-started from the previous good plan when the edit kept
+    the waypoint count and mode (the time allocation then starts from its durations)."""
+
+    def __init__(self) -> None:
+        self._last: tuple[int, str, Any] | None = None
+
+    def __call__(self, request: dict) -> Any:
+        key = (len(request["waypoints"]), request.get("options", {}).get("velocity_constraint"))
+        warm = self._last[2] if self._last is not None and self._last[:2] == key else None
+        result = pc.plan(request, warm_start=warm)
+        self._last = (*key, result)
+        return result
+
+
+def ground_hit(
+    origin: tuple[float, float, float], direction: tuple[float, float, float]
+) -> tuple[float, float] | None:
+    """Where the ray meets the ground z = 0 in front of the camera (None if it does not)."""
+    oz, dz = float(origin[2]), float(direction[2])
+    if abs(dz) < 1e-9:
+        return None
+    s = -oz / dz
+    if s <= 0:
+        return None
+    return float(origin[0] + s * direction[0]), float(origin[1] + s * direction[1])
+
+
+class SceneController:
+    """The scene's state and behaviour. Plain methods (``move_waypoint``, ``add_waypoint``,
+    ``click_ground``, ``undo``, ``seek``, ...) are what the GUI callbacks call; tests call
+    them directly. Subclasses draw by overriding the ``_render_*`` hooks."""
+
+    def __init__(
+        self,
+        geometry: RobotGeometry,
+        *,
+        autosave_path: Path | None = None,
+        initial_state: EditState | None = None,
+        plan_fn: Callable[[dict], Any] | None = None,
+        debounce_s: float = 0.05,
+    ) -> None:
+        self.geometry = geometry
+        self.autosave_path = Path(autosave_path) if autosave_path is not None else None
+        self._lock = threading.RLock()
+        self._autosave_lock = threading.Lock()
+        restored = load_autosave(self.autosave_path)
+        self.restored_from_autosave = restored is not None and initial_state is None
+        self._history = EditHistory(initial_state or restored or NARROW_GAP)
+        self._generation = 0
+        self.view: PlanView | None = None
+        """The last good plan on screen (None until the first plan arrives)."""
+        self.last_error: str | None = None
+        """Why the newest edit has no plan, or None if it has one."""
+        self.failed_waypoints: frozenset[int] = frozenset()
+        self.notices: list[Notice] = []
+        self.selected: int | None = None
+        self.insert_on_segment = False
+        self.click_adds = True
+        self.plans_drawn = 0
+        self.planning = False
+        """True from an edit's submission until its plan is drawn or rejected."""
+        self.last_edit_to_drawn_s: float | None = None
+        """Seconds from the edit (drag end, click, button) to its plan drawn (debounce,
+        planning and drawing)."""
+        self.last_draw_s: float | None = None
+        """Seconds spent drawing the last plan (scene nodes, plots, status)."""
+        self.show_ghost = False
+        """Whether the simulated (TVLQR) robot is shown beside the planned one."""
+        self.ghost: GhostView | None = None
+        """The simulation of the plan on screen (None until asked for and computed)."""
+        self._result_for_view: dict[int, Any] = {}
+        self.clock = PlaybackClock()
+        """Playback time and state (under ``self._lock``)."""
+        self._pose_dirty = True
+        self.last_pose: RobotPose | None = None
+        self.last_cfg: np.ndarray | None = None
+        self._joint_names = tuple(mj.name for mj in geometry.moving_joints)
+        self._ghost_sim = GhostSimulator(
+            self._on_ghost_done, self._render_ghost_message, lambda v: self.view is v
+        )
+        self._replanner = Replanner(plan_fn or WarmPlanner(), self._on_outcome, debounce_s=debounce_s)
+
+    # ------------------------------------------------------------------ hooks
+
+    def _render_edit(self) -> None:
+        """The waypoint nodes and the panel show the current state (after any edit)."""
+
+    def _render_waypoints(self) -> None:
+        """The waypoint nodes show the current state (colours, failed ones)."""
+
+    def _render_plan(self, view: PlanView) -> None:
+        """Draw a new plan (path, plots)."""
+
+    def _render_status(self) -> None:
+        """Refresh the status text."""
+
+    def _render_pose(
+        self, pose: RobotPose, cfg: np.ndarray, ghost_pose: np.ndarray | None, *,
+        update_slider: bool, update_cursor: bool,
+    ) -> None:
+        """Draw the robot (and the ghost) at one instant."""
+
+    def _render_playing(self) -> None:
+        """The play button shows whether playback runs."""
+
+    def _render_ghost_visible(self, visible: bool) -> None:
+        """Show or hide the ghost robot."""
+
+    def _render_ghost_message(self, text: str) -> None:
+        """The tracking folder's text."""
+
+    def _broadcast(self, notice: Notice) -> None:
+        """Show a notice to every connected client."""
+
+    # ------------------------------------------------------------------ properties
+
+    @property
+    def state(self) -> EditState:
+        """The current editable state (an immutable snapshot)."""
+        with self._lock:
+            return self._history.current
+
+    @property
+    def waypoints(self) -> tuple[EditWaypoint, ...]:
+        return self.state.waypoints
+
+    @property
+    def generation(self) -> int:
+        with self._lock:
+            return self._generation
+
+    @property
+    def t_s(self) -> float:
+        return self.clock.t_s
+
+    @property
+    def playing(self) -> bool:
+        return self.clock.playing
+
+    # ------------------------------------------------------------------ editing
+
+    def _commit(self, new: EditState, *, replan: bool = True) -> bool:
+        """Make ``new`` the current state (undoable), autosave, resync, replan."""
+        with self._lock:
+            changed = self._history.push(new)
+            if not changed:
+                return False
+            n = len(new.waypoints)
+            if self.selected is not None and self.selected >= n:
+                self.selected = n - 1
+        self._after_state_change(replan=replan)
+        return True
+
+    def _after_state_change(self, *, replan: bool = True) -> None:
+        self._autosave()
+        self._render_edit()
+        if replan:
+            self._schedule_replan()
+
+    def move_waypoint(self, index: int, x_m: float, y_m: float) -> bool:
+        """Move waypoint ``index`` on the ground (what a gizmo drag end does)."""
+        with self._lock:
+            st = self._history.current
+            if not 0 <= index < len(st.waypoints):
+                return False
+            wps = list(st.waypoints)
+            wps[index] = dataclasses.replace(wps[index], x_m=float(x_m), y_m=float(y_m))
+            return self._commit(st.replace(waypoints=tuple(wps)))
+
+    def set_yaw(self, index: int, yaw_rad: float | None) -> bool:
+        """Fix waypoint ``index``'s yaw (radians, unwrapped) or free it (None). The first
+        waypoint's yaw cannot be freed (it is the start pose)."""
+        with self._lock:
+            st = self._history.current
+            if not 0 <= index < len(st.waypoints):
+                return False
+            if yaw_rad is None and index == 0:
+                self._notify(
+                    "Yaw required",
+                    "The first waypoint is the start pose: its yaw cannot be free.",
+                    "warning",
+                )
+                self._render_edit()
+                return False
+            if yaw_rad is not None and not math.isfinite(yaw_rad):
+                return False
+            wps = list(st.waypoints)
+            wps[index] = dataclasses.replace(
+                wps[index], yaw_rad=None if yaw_rad is None else float(yaw_rad)
+            )
+            return self._commit(st.replace(waypoints=tuple(wps)))
+
+    def add_waypoint(self, x_m: float, y_m: float, *, insert: bool | None = None) -> int:
+        """Add a waypoint at (x, y): at the end, or (``insert``, default: the GUI toggle)
+        on the nearest segment. The new waypoint has a free yaw. Returns its index."""
+        with self._lock:
+            st = self._history.current
+            wps = list(st.waypoints)
+            do_insert = self.insert_on_segment if insert is None else insert
+            p = np.array([x_m, y_m], dtype=float)
+            if do_insert and len(wps) >= 2:
+                best, best_d = 1, math.inf
+                for i in range(len(wps) - 1):
+                    a = np.array([wps[i].x_m, wps[i].y_m])
+                    b = np.array([wps[i + 1].x_m, wps[i + 1].y_m])
+                    ab = b - a
+                    s = float(np.clip(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-12), 0.0, 1.0))
+                    d = float(np.linalg.norm(a + s * ab - p))
+                    if d < best_d:
+                        best, best_d = i + 1, d
+                index = best
+            else:
+                index = len(wps)
+            wps.insert(index, EditWaypoint(float(x_m), float(y_m), None))
+            self._commit(st.replace(waypoints=tuple(wps)))
+            self.selected = index
+        self._render_edit()
+        return index
+
+    def click_ground(
+        self,
+        ray_origin: tuple[float, float, float],
+        ray_direction: tuple[float, float, float],
+        *,
+        insert: bool | None = None,
+    ) -> int | None:
+        """A click in the 3D view: add a waypoint where the ray meets the ground.
+        Returns the new waypoint's index, or None if the ray misses the ground or clicking
+        to add is switched off."""
+        if not self.click_adds:
+            return None
+        hit = ground_hit(ray_origin, ray_direction)
+        if hit is None:
+            return None
+        return self.add_waypoint(hit[0], hit[1], insert=insert)
+
+    def delete_waypoint(self, index: int) -> bool:
+        """Delete waypoint ``index`` (at least two must remain)."""
+        with self._lock:
+            st = self._history.current
+            if not 0 <= index < len(st.waypoints):
+                return False
+            if len(st.waypoints) <= 2:
+                self._notify("Cannot delete", "A plan needs at least two waypoints.", "warning")
+                return False
+            wps = list(st.waypoints)
+            del wps[index]
+            if index == 0 and wps[0].yaw_rad is None:
+                # The new start pose needs a yaw: keep the deleted start's.
+                wps[0] = dataclasses.replace(wps[0], yaw_rad=st.waypoints[0].yaw_rad)
+            ok = self._commit(st.replace(waypoints=tuple(wps)))
+            self.selected = None if not wps else min(index, len(wps) - 1)
+        self._render_edit()
+        return ok
+
+    def delete_selected(self) -> bool:
+        with self._lock:
+            sel = self.selected
+        return sel is not None and self.delete_waypoint(sel)
+
+    def select(self, index: int | None) -> None:
+        """Select waypoint ``index`` (None: no selection) for the yaw controls and delete."""
+        with self._lock:
+            n = len(self._history.current.waypoints)
+            self.selected = index if index is not None and 0 <= index < n else None
+        self._render_edit()
+
+    def set_limit(self, name: str, value: float) -> bool:
+        """Set one of the four limits (SI units) and replan."""
+        if name not in LIMIT_NAMES or not (
+            isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+        ):
+            return False
+        with self._lock:
+            st = self._history.current
+            lim = st.limits_dict
+            lim[name] = float(value)
+            return self._commit(st.replace(limits=tuple((k, lim[k]) for k in LIMIT_NAMES)))
+
+    def set_option(self, name: str, value: str) -> bool:
+        """Set ``options.speed_limit`` (per_axis / isotropic) or ``options.accel_limit``
+        (allocation / guaranteed) and replan."""
+        if value not in OPTION_CHOICES.get(name, ()):
+            return False
+        with self._lock:
+            return self._commit(self._history.current.with_option(name, value))
+
+    def set_mode(self, mode: str) -> bool:
+        """Set the velocity-constraint mode (box / monotone / sdsos / dsos / none) and replan."""
+        if mode not in MODES:
+            return False
+        with self._lock:
+            return self._commit(self._history.current.replace(mode=mode))
+
+    def undo(self) -> bool:
+        return self._step_history(self._history.undo)
+
+    def redo(self) -> bool:
+        return self._step_history(self._history.redo)
+
+    def _step_history(self, step: Any) -> bool:
+        """Undo or redo; a selection past the end of the restored waypoints is dropped."""
+        with self._lock:
+            ok = step()
+            if (
+                ok
+                and self.selected is not None
+                and self.selected >= len(self._history.current.waypoints)
+            ):
+                self.selected = None
+        if ok:
+            self._after_state_change()
+        return ok
+
+    def replan(self) -> int:
+        """Plan the current state now (the Replan button). Returns the generation."""
+        return self._schedule_replan(debounce=False)
+
+    def import_json(self, text: str | bytes) -> bool:
+        """Load a waypoint set / request / scenario / exported plan (contract JSON)."""
+        try:
+            data = json.loads(text)
+            new = EditState.from_json(data)
+        except (ValueError, UnicodeDecodeError) as exc:
+            self._notify(
+                "Import failed", f"Not a waypoint set in the contract format: {exc}", "error"
+            )
+            return False
+        with self._lock:
+            self.selected = None
+        self._commit(new)
+        self._notify("Imported", f"{len(new.waypoints)} waypoints, mode {new.mode}.", "info")
+        return True
+
+    def export_waypoints(self) -> dict:
+        """The current waypoint set, limits and mode as a request in the contract format."""
+        return self.state.to_request()
+
+    def export_plan(self) -> dict:
+        """The plan on screen as the contract's response, with its ``request`` added.
+        Raises LookupError if no plan has been made yet."""
+        view = self.view
+        if view is None:
+            raise LookupError("no plan yet")
+        out = dict(view.response)
+        out["request"] = view.request
+        return out
+
+    def yaw_for_unfreeing(self, index: int) -> float:
+        """The yaw a freed waypoint gets when fixed again: the plan's yaw there, else 0."""
+        view = self.view
+        if view is not None and index < len(view.waypoint_times_s):
+            return float(view.pose_at(float(view.waypoint_times_s[index])).yaw_rad)
+        return 0.0
+
+    # ------------------------------------------------------------------ ghost
+
+    def set_show_ghost(self, show: bool, *, wait: bool = False) -> None:
+        """Show or hide the simulated (TVLQR) robot. Simulates the plan on screen in the
+        background when needed (``wait``: block until done, for tests)."""
+        with self._lock:
+            self.show_ghost = bool(show)
+            view = self.view
+        self._render_ghost_visible(
+            bool(show) and self.ghost is not None and self.ghost.plan is view
+        )
+        if show and view is not None and (self.ghost is None or self.ghost.plan is not view):
+            th = self._start_ghost_simulation(view)
+            if wait and th is not None:
+                th.join()
+        self._pose_dirty = True
+
+    def _start_ghost_simulation(self, view: PlanView) -> threading.Thread | None:
+        result = self._result_for_view.get(id(view))
+        if result is None:
+            return None
+        return self._ghost_sim.start(view, result)
+
+    def _on_ghost_done(self, ghost: GhostView) -> None:
+        with self._lock:
+            self.ghost = ghost
+            self._pose_dirty = True
+        self._render_ghost_visible(self.show_ghost and self.view is ghost.plan)
+        self._render_ghost_message(ghost.summary())
+
+    # ------------------------------------------------------------------ playback
+
+    def play(self) -> None:
+        with self._lock:
+            self.clock.play(self.view.duration_s if self.view is not None else None)
+        self._render_playing()
+
+    def pause(self) -> None:
+        with self._lock:
+            self.clock.playing = False
+            self._pose_dirty = True
+        self._render_playing()
+        self._apply_pose_now()
+
+    def toggle_play(self) -> None:
+        if self.playing:
+            self.pause()
+        else:
+            self.play()
+
+    def seek(self, t_s: float) -> None:
+        """Put the robot at plan time ``t_s`` (clamped to the plan)."""
+        with self._lock:
+            self.clock.seek(t_s, self.view.duration_s if self.view is not None else 0.0)
+            self._pose_dirty = True
+        self._apply_pose_now()
+
+    def set_speed_factor(self, factor: float) -> None:
+        with self._lock:
+            self.clock.set_speed_factor(factor)
+
+    def set_loop(self, loop: bool) -> None:
+        with self._lock:
+            self.clock.loop = bool(loop)
+
+    def _advance(self, dt_s: float) -> None:
+        with self._lock:
+            if not self.clock.playing or self.view is None:
+                return
+            stopped = self.clock.advance(dt_s, self.view.duration_s)
+            self._pose_dirty = True
+        if stopped:
+            self._render_playing()
+
+    def _apply_pose_now(self, *, update_slider: bool = True, update_cursor: bool = True) -> None:
+        """Draw the robot at the current playback time."""
+        with self._lock:
+            view, t = self.view, self.clock.t_s
+            self._pose_dirty = False
+            ghost, show_ghost = self.ghost, self.show_ghost
+        if view is None:
+            w0 = self.state.waypoints[0]
+            pose = RobotPose(0.0, w0.x_m, w0.y_m, w0.yaw_rad or 0.0, 0.0, np.zeros(4))
+        else:
+            pose = view.pose_at(t)
+        cfg = self.geometry.joint_config(pose.lean_rad, pose.wheel_angle_rad, self.joint_names)
+        ghost_pose = (
+            ghost.pose_at(t) if ghost is not None and show_ghost and ghost.plan is view else None
+        )
+        self._render_pose(
+            pose, cfg, ghost_pose, update_slider=update_slider, update_cursor=update_cursor
+        )
+        self.last_pose, self.last_cfg = pose, cfg
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """The actuated joints, in the order the drawn URDF takes its configuration."""
+        return self._joint_names
+
+    # ------------------------------------------------------------------ planning
+
+    def _schedule_replan(self, *, debounce: bool = True) -> int:
+        with self._lock:
+            self._generation += 1
+            gen = self._generation
+            req = self._history.current.to_request(sample_rate_hz=SCENE_SAMPLE_RATE_HZ)
+            self.planning = True
+        self._replanner.submit(gen, req, debounce=debounce)
+        self._render_status()
+        return gen
+
+    def wait_idle(self, timeout: float = 60.0) -> bool:
+        """Block until the newest edit's plan is drawn or rejected (tests, benchmarks)."""
+        return self._replanner.wait_idle(timeout)
+
+    def _on_outcome(self, outcome: PlanOutcome) -> None:
+        if outcome.ok:
+            try:
+                response = outcome.result.to_json()
+                view = PlanView.from_response(response, outcome.request, self.geometry)
+            except Exception as exc:
+                outcome = dataclasses.replace(outcome, result=None, error=exc)
+            else:
+                with self._lock:
+                    self.view = view
+                    self.last_error = None
+                    self.failed_waypoints = frozenset()
+                    self.clock.t_s = min(self.clock.t_s, view.duration_s)
+                    self._pose_dirty = True
+                    self._result_for_view = {id(view): outcome.result}
+                self._render_plan(view)
+                if self.show_ghost:
+                    self._render_ghost_visible(False)  # until the new plan is simulated
+                    self._start_ghost_simulation(view)
+                self._apply_pose_now()
+                with self._lock:
+                    if self._replanner.is_latest(outcome.generation):
+                        self.planning = False
+                self._render_waypoints()
+                self._render_status()
+                now = time.perf_counter()
+                with self._lock:
+                    self.plans_drawn += 1
+                    self.last_edit_to_drawn_s = now - outcome.submitted_at
+                    self.last_draw_s = now - outcome.finished_at
+                return
+        # Failure: say why, keep the last good plan on screen.
+        err = outcome.error
+        detail = str(err)
+        failed: set[int] = set()
+        for fe in getattr(err, "errors", ()) or ():
+            parts = str(getattr(fe, "pointer", "")).split("/")
+            if len(parts) >= 3 and parts[1] == "waypoints" and parts[2].isdigit():
+                failed.add(int(parts[2]))
+        title = {
+            "infeasible": "Plan infeasible",
+            "invalid_request": "Invalid edit",
+            "deadline": "Planning timed out",
+        }.get(getattr(getattr(err, "status", None), "value", ""), "Planning failed")
+        with self._lock:
+            self.last_error = f"{title}: {detail}"
+            self.failed_waypoints = frozenset(failed)
+            if self._replanner.is_latest(outcome.generation):
+                self.planning = False
+        kept = "the last good plan is kept on screen" if self.view is not None else "no plan yet"
+        self._notify(title, f"{detail} — {kept}.", "error")
+        self._render_waypoints()
+        self._render_status()
+
+    # ------------------------------------------------------------------ notices, autosave
+
+    def _notify(self, title: str, body: str, kind: str = "info") -> None:
+        notice = Notice(title, body, kind, time.time())
+        with self._lock:
+            self.notices.append(notice)
+            del self.notices[:-100]
+        self._broadcast(notice)
+
+    def _autosave(self) -> None:
+        if self.autosave_path is None:
+            return
+        with self._autosave_lock:
+            data = self.state.to_request()
+            data["saved_by"] = "cmd-planner scene autosave"
+            try:
+                atomic_write_json(self.autosave_path, data)
+            except OSError as exc:
+                self._notify(
+                    "Autosave failed", f"{self.autosave_path}: {exc.strerror or exc}", "warning"
+                )
+
+    def stop(self) -> None:
+        self._replanner.stop()

@@ -1,0 +1,85 @@
+"""The tracking ghost: the plan on screen tracked by TVLQR on the full nonlinear model
+(``planner_core.simulate``), computed in the background. No viser here."""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+import planner_core as pc
+
+from ._view import PlanView
+
+
+@dataclasses.dataclass(frozen=True)
+class GhostView:
+    """The closed-loop (TVLQR) simulation of one plan, for the ghost robot."""
+
+    plan: PlanView
+    """The plan that was tracked."""
+    t_s: np.ndarray
+    """Controller instants, seconds, (M,)."""
+    pose: np.ndarray
+    """Simulated (x, y, yaw, lean) at those instants, (M, 4): m, m, rad, rad."""
+    rms_position_error_m: float
+    """RMS tracking error of the base position, metres."""
+    status: str
+    """The simulation's status."""
+
+    def pose_at(self, t: float) -> np.ndarray:
+        return np.array([np.interp(t, self.t_s, self.pose[:, i]) for i in range(4)])
+
+    @classmethod
+    def from_simulation(cls, plan: PlanView, sim: Any) -> GhostView:
+        st = np.asarray(sim.state)
+        return cls(
+            plan,
+            np.asarray(sim.t_s),
+            st[:, :4].copy(),
+            float(sim.rms_position_error_m),
+            getattr(sim.status, "value", str(sim.status)),
+        )
+
+    def summary(self) -> str:
+        return (
+            f"TVLQR tracking: {self.status}, RMS position error "
+            f"{1e3 * self.rms_position_error_m:.1f} mm"
+        )
+
+
+class GhostSimulator:
+    """Simulates one plan at a time in a background thread (a newer plan supersedes)."""
+
+    def __init__(
+        self,
+        on_done: Callable[[GhostView], None],
+        on_message: Callable[[str], None],
+        is_current: Callable[[PlanView], bool],
+        simulate_fn: Callable[[Any], Any] = pc.simulate,
+    ) -> None:
+        self._on_done = on_done
+        self._on_message = on_message
+        self._is_current = is_current
+        self._simulate = simulate_fn
+        self._busy = threading.Lock()
+
+    def start(self, view: PlanView, result: Any) -> threading.Thread:
+        def run() -> None:
+            with self._busy:
+                if not self._is_current(view):
+                    return  # superseded by a newer plan
+                self._on_message("simulating…")
+                try:
+                    sim = self._simulate(result)
+                except Exception as exc:
+                    self._on_message(f"simulation failed: {exc}")
+                    return
+                self._on_done(GhostView.from_simulation(view, sim))
+
+        th = threading.Thread(target=run, name="scene-ghost", daemon=True)
+        th.start()
+        return th

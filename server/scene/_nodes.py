@@ -1,0 +1,222 @@
+"""The 3D scene's nodes: the ground, the robot and its ghost from the URDF, the waypoint
+spheres/labels/gizmos, and the plan's path, flat path and heading arrows."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import viser
+from viser.extras import ViserUrdf
+
+from ._edits import DEFAULT_LIMITS, EditWaypoint
+from ._robot import RobotGeometry
+from ._view import PlanView, RobotPose
+
+if TYPE_CHECKING:
+    from ._controller import SceneController
+
+COLOUR_FIXED_YAW = (40, 90, 220)
+COLOUR_FREE_YAW = (240, 150, 30)
+COLOUR_SELECTED = (250, 215, 0)
+COLOUR_FAILED = (220, 30, 30)
+COLOUR_FLAT_PATH = (170, 170, 205)
+COLOUR_YAW_ARROW = (60, 60, 60)
+
+
+def wxyz_z(yaw: float) -> tuple[float, float, float, float]:
+    """A rotation by ``yaw`` about +z as a quaternion (w, x, y, z)."""
+    return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+
+
+def yaw_mark(w: EditWaypoint) -> tuple[np.ndarray, np.ndarray]:
+    """A fixed yaw: an arrow along x_b. A free yaw: a dashed ring."""
+    if w.yaw_rad is None:
+        angles = np.linspace(0, 2 * math.pi, 25)
+        pts = np.column_stack([0.13 * np.cos(angles), 0.13 * np.sin(angles), np.full(25, 0.01)])
+        segs = np.stack([pts[0:-1:2], pts[1::2]], axis=1)
+        return segs, np.array(COLOUR_FREE_YAW, dtype=np.uint8)
+    d = np.array([math.cos(w.yaw_rad), math.sin(w.yaw_rad), 0.0])
+    side = np.array([-d[1], d[0], 0.0])
+    z = np.array([0.0, 0.0, 0.01])
+    tip = z + 0.25 * d
+    segs = np.array(
+        [[z, tip], [tip, tip - 0.07 * d + 0.05 * side], [tip, tip - 0.07 * d - 0.05 * side]]
+    )
+    return segs, np.array(COLOUR_FIXED_YAW, dtype=np.uint8)
+
+
+class SceneNodes:
+    """Builds and updates every node under ``server.scene`` (shared by all tabs)."""
+
+    def __init__(
+        self, server: viser.ViserServer, geometry: RobotGeometry, controller: SceneController
+    ) -> None:
+        self.server = server
+        self.geometry = geometry
+        self.controller = controller
+        self._draw_lock = threading.Lock()
+        self._node_click_at: dict[int, float] = {}
+        self.wp_handles: list[dict[str, Any]] = []
+        s = server.scene
+        s.set_up_direction("+z")
+        s.add_grid("/ground", width=12.0, height=12.0, plane="xy", cell_size=0.25, section_size=1.0)
+        self.robot_root = s.add_frame("/robot", show_axes=False)
+        self._urdf = ViserUrdf(server, Path(geometry.urdf_path), root_node_name="/robot")
+        # The simulated (TVLQR) robot: a translucent copy, hidden until asked for.
+        self.ghost_root = s.add_frame("/ghost", show_axes=False, visible=False)
+        self._ghost_urdf = ViserUrdf(
+            server,
+            Path(geometry.urdf_path),
+            root_node_name="/ghost",
+            mesh_color_override=(0.55, 0.85, 0.55, 0.35),
+        )
+        self._lean_mj = next(mj for mj in geometry.moving_joints if mj.name == geometry.lean_joint)
+        self._ghost_lean = s.get_handle_by_name(f"/ghost/visual/{self._lean_mj.child_path}")
+        self.joint_names = tuple(self._urdf.get_actuated_joint_names())
+        # Pose the lean and wheel frames directly (5 rotations) instead of running the
+        # URDF's forward kinematics every frame; fixed joints never move.
+        self._joint_frames: list[tuple[int, Any, Any]] | None = []
+        for mj in geometry.moving_joints:
+            handle = s.get_handle_by_name(f"/robot/visual/{mj.child_path}")
+            if handle is None:
+                self._joint_frames = None
+                break
+            self._joint_frames.append((self.joint_names.index(mj.name), mj, handle))
+        server.initial_camera.position = (0.9, -3.3, 2.5)
+        server.initial_camera.look_at = (1.6, 0.2, 0.4)
+
+        @s.on_click()
+        async def _(event: viser.SceneClickEvent) -> None:
+            await self._on_scene_click(event, insert=None)
+
+        @s.on_click(modifier="shift")
+        async def _(event: viser.SceneClickEvent) -> None:
+            await self._on_scene_click(event, insert=True)
+
+    async def _on_scene_click(self, event: viser.SceneClickEvent, *, insert: bool | None) -> None:
+        # Async so that it runs in order after a waypoint sphere's click (also async):
+        # a click that selected a waypoint must not also add one.
+        if time.monotonic() - self._node_click_at.get(event.client_id, -1.0) < 0.5:
+            return
+        loop = asyncio.get_running_loop()
+        ctl = self.controller
+        await loop.run_in_executor(
+            None, lambda: ctl.click_ground(event.ray_origin, event.ray_direction, insert=insert)
+        )
+
+    # ---- waypoints
+
+    def sync_waypoints(
+        self, wps: tuple[EditWaypoint, ...], selected: int | None, failed: frozenset[int]
+    ) -> None:
+        """Create, update or remove the waypoint spheres, labels, yaw marks and gizmos."""
+        with self._draw_lock:
+            s = self.server.scene
+            while len(self.wp_handles) > len(wps):
+                h = self.wp_handles.pop()
+                h["gizmo"].remove()
+            for i, w in enumerate(wps):
+                if i >= len(self.wp_handles):
+                    self.wp_handles.append(self._make_waypoint_nodes(i))
+                h = self.wp_handles[i]
+                free = w.yaw_rad is None
+                key = (w, i == selected, i in failed)
+                if h.get("key") == key:
+                    continue
+                h["key"] = key
+                h["gizmo"].position = (w.x_m, w.y_m, 0.0)
+                colour = (
+                    COLOUR_FAILED
+                    if i in failed
+                    else COLOUR_SELECTED
+                    if i == selected
+                    else (COLOUR_FREE_YAW if free else COLOUR_FIXED_YAW)
+                )
+                h["sphere"].color = colour
+                yaw_txt = "free yaw" if free else f"{math.degrees(w.yaw_rad):.0f}°"
+                h["label"].text = f"W{i} · {yaw_txt}"
+                h["yaw"] = s.add_line_segments(
+                    f"/waypoints/wp_{i}/yaw", *yaw_mark(w), thickness=0.012
+                )
+
+    def _make_waypoint_nodes(self, i: int) -> dict[str, Any]:
+        s = self.server.scene
+        gizmo = s.add_transform_controls(
+            f"/waypoints/wp_{i}",
+            scale=0.35,
+            active_axes=(True, True, False),
+            disable_rotations=True,
+            depth_test=False,
+        )
+        sphere = s.add_icosphere(
+            f"/waypoints/wp_{i}/sphere",
+            radius=0.05,
+            color=COLOUR_FIXED_YAW,
+            subdivisions=2,
+            position=(0.0, 0.0, 0.05),
+        )
+        label = s.add_label(f"/waypoints/wp_{i}/label", f"W{i}", position=(0.0, 0.0, 0.16))
+        ctl = self.controller
+
+        @gizmo.on_update
+        def _(event: viser.TransformControlsEvent) -> None:
+            if event.phase == "end":
+                pos = event.target.position
+                ctl.move_waypoint(i, float(pos[0]), float(pos[1]))
+
+        @sphere.on_click
+        async def _(event: Any) -> None:
+            self._node_click_at[event.client_id] = time.monotonic()
+            loop = asyncio.get_running_loop()
+            await loop.run_in_executor(None, lambda: ctl.select(i))
+
+        return {"gizmo": gizmo, "sphere": sphere, "label": label}
+
+    # ---- the plan
+
+    def draw_plan(self, view: PlanView) -> None:
+        s = self.server.scene
+        limits = view.request.get("limits", {})
+        speed = float(limits.get("speed", DEFAULT_LIMITS["speed"]))
+        seg, cols = view.path_segments(speed)
+        with self._draw_lock, self.server.atomic():
+            s.add_line_segments("/plan/path", seg, cols, thickness=0.02)
+            s.add_line_segments(
+                "/plan/flat_path",
+                view.flat_segments(),
+                np.array(COLOUR_FLAT_PATH, dtype=np.uint8),
+                thickness=0.008,
+            )
+            s.add_line_segments(
+                "/plan/yaw_arrows",
+                view.yaw_arrows(),
+                np.array(COLOUR_YAW_ARROW, dtype=np.uint8),
+                thickness=0.01,
+            )
+
+    # ---- the robot
+
+    def set_pose(self, pose: RobotPose, cfg: np.ndarray, ghost_pose: np.ndarray | None) -> None:
+        """The robot (and the ghost, if given) at one instant, in one atomic batch."""
+        with self.server.atomic():
+            self.robot_root.position = (pose.x_m, pose.y_m, self.geometry.ground_offset_m)
+            self.robot_root.wxyz = pose.wxyz()
+            if self._joint_frames is not None:
+                for k, mj, handle in self._joint_frames:
+                    handle.wxyz = mj.child_wxyz(float(cfg[k]))
+            else:
+                self._urdf.update_cfg(cfg)
+            if ghost_pose is not None:
+                g = ghost_pose
+                self.ghost_root.position = (g[0], g[1], self.geometry.ground_offset_m)
+                self.ghost_root.wxyz = wxyz_z(g[2])
+                if self._ghost_lean is not None:
+                    self._ghost_lean.wxyz = self._lean_mj.child_wxyz(
+                        self.geometry.lean_axis_sign * g[3]
+                    )
