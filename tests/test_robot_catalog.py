@@ -10,6 +10,7 @@ import shutil
 
 import pytest
 
+import robot_description
 from planner_core import RequestError, RobotModel
 from planner_core.robot import (
     ROBOTS_ENV,
@@ -20,8 +21,8 @@ from planner_core.robot import (
 )
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-MINI = ROOT / "robot_description" / "mini_cmd" / "mini_cmd.params.json"
-BUILTIN = ROOT / "robot_description" / "cmd_robot.params.json"
+MINI = robot_description.path("mini_cmd/mini_cmd.params.json")
+BUILTIN = robot_description.path("cmd_robot.params.json")
 
 
 def copy_mini(dest: pathlib.Path, name: str | None = None) -> pathlib.Path:

@@ -15,11 +15,12 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
+import robot_description
 from planner_core import RobotModel
 from planner_core.robot import ProblemCode, Severity, check_main, check_robot, resolve_mesh_uri
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-DESC = ROOT / "robot_description"
+DESC = robot_description.directory()
 SHIPPED = sorted(p for p in DESC.rglob("*.params.json") if "test_models" not in p.parts)
 
 

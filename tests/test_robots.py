@@ -15,10 +15,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+import robot_description
 from planner_core import RobotModel
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-SHIPPED = sorted(p for p in (ROOT / "robot_description").rglob("*.params.json")
+SHIPPED = sorted(p for p in robot_description.directory().rglob("*.params.json")
                  if "test_models" not in p.parts)
 IDS = [p.name.removesuffix(".params.json") for p in SHIPPED]
 
