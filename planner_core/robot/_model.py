@@ -26,13 +26,15 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+import robot_description
+
 from .._errors import FieldError
 from ._build import RobotModelError, WheelSpec, _floats, _sym, build_fields
 from ._dynamics import FlatModelConstants, ReducedDynamics
 from ._flatmap import evaluate_flat
 from ._samples import ModelSamples
 
-ROBOT_DIR = pathlib.Path(__file__).resolve().parents[2] / "robot_description"
+ROBOT_DIR = robot_description.directory()
 """Where the default robot description lives (override with ``CMD_PLANNER_ROBOT_PARAMS``)."""
 DEFAULT_PARAMS = ROBOT_DIR / "cmd_robot.params.json"
 
