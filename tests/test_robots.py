@@ -209,8 +209,8 @@ def test_residual_vanishes_as_path_is_flown_slower(robot):
     for s in (1, 2, 4, 8, 16):
         t = np.linspace(0.0, 8.0 * s, 1601)
         flat = wander(t, s, full.size_m)
-        first.append(model.evaluate(flat).summary()["flatness_residual"])
-        fullmap.append(model.evaluate(flat, t_s=t).summary()["flatness_residual"])
+        first.append(model.evaluate(flat).summary().flatness_residual)
+        fullmap.append(model.evaluate(flat, t_s=t).summary().flatness_residual)
     print(model.name, "first order", " ".join(f"{v:.1e}" for v in first))
     print(model.name, "full map   ", " ".join(f"{v:.1e}" for v in fullmap))
     # First order: O(1/s²) per halving of speed, so ≥ 100× per two halvings.
