@@ -1,6 +1,7 @@
 """The Dockerfile and the deployment files: hadolint, and the properties the service relies
-on (base image argument, lock-file install, non-root user, ports, health check, exec-form
-CMD so SIGTERM reaches the server). The real build-and-run is deploy/container_check.sh;
+on (base image argument, a multi-stage build from the lock file's binary wheels and the
+planner's own wheel, non-root user, ports, health check, exec-form entrypoint so SIGTERM
+reaches the server). The Kubernetes manifests are tests/test_manifests.py. The real build-and-run is deploy/container_check.sh;
 it runs here only with CMD_PLANNER_CONTAINER_CHECK=1 (it takes minutes and needs root)."""
 
 from __future__ import annotations
@@ -51,26 +52,45 @@ def test_hadolint_catches_a_bad_dockerfile(tmp_path):
     assert proc.returncode != 0 and "DL" in proc.stdout
 
 
+def _stages() -> list[list[tuple[str, str]]]:
+    """The instructions of each build stage, in order (the ARGs before the first FROM dropped)."""
+    stages: list[list[tuple[str, str]]] = []
+    for op, rest in _instructions():
+        if op == "FROM":
+            stages.append([])
+        if stages:
+            stages[-1].append((op, rest))
+    return stages
+
+
 def test_dockerfile_properties():
     ins = _instructions()
-    ops = [op for op, _ in ins]
     assert ins[0] == ("ARG", "BASE=python:3.11-slim")
-    assert ("FROM", "${BASE}") in ins
-    runs = " ".join(rest for op, rest in ins if op == "RUN")
-    assert "-r requirements.lock" in runs
-    assert any(op == "COPY" and "requirements.lock" in rest for op, rest in ins)
-    user = [rest for op, rest in ins if op == "USER"]
+    build, runtime = _stages()  # multi-stage: what builds the venv is not in the image
+    assert build[0] == ("FROM", "${BASE} AS build") and runtime[0] == ("FROM", "${BASE}")
+    build_runs = " ".join(rest for op, rest in build if op == "RUN")
+    assert "-r requirements.lock" in build_runs and "--only-binary=:all:" in build_runs  # nothing compiled
+    assert "pip wheel" in build_runs and " -e " not in build_runs  # the wheel, with its package data
+    assert any(op == "COPY" and "requirements.lock" in rest for op, rest in build)
+    runtime_runs = " ".join(rest for op, rest in runtime if op == "RUN")
+    assert "pip install" not in runtime_runs
+    for tool in ("gcc", "g++", "build-essential", "-dev ", "cmake"):
+        assert tool not in build_runs + runtime_runs  # only runtime packages
+    assert ("COPY", "--from=build /opt/venv /opt/venv") in runtime
+    ops = [op for op, _ in runtime]
+    user = [rest for op, rest in runtime if op == "USER"]
     assert user and not user[-1].startswith(("root", "0"))
     assert ops.index("USER") > max(i for i, op in enumerate(ops) if op == "RUN")  # nothing runs as root after
-    expose = " ".join(rest for op, rest in ins if op == "EXPOSE").split()
+    expose = " ".join(rest for op, rest in runtime if op == "EXPOSE").split()
     assert {"8000", "8080"} <= set(expose)
-    health = " ".join(rest for op, rest in ins if op == "HEALTHCHECK")
+    health = " ".join(rest for op, rest in runtime if op == "HEALTHCHECK")
     assert "/healthz" in health and "CMD [" in health
-    cmd = [rest for op, rest in ins if op == "CMD"]
-    assert len(cmd) == 1
-    argv = json.loads(cmd[0])  # exec form: a JSON array, no shell in between
-    assert argv == ["cmd-planner", "serve", "--host", "0.0.0.0"]
-    assert "ENTRYPOINT" not in ops
+    # Exec form (JSON arrays, no shell in between): the server is PID 1 and gets SIGTERM;
+    # arguments after the image name (e.g. --robot) go to `cmd-planner serve`.
+    (entry,) = [rest for op, rest in runtime if op == "ENTRYPOINT"]
+    assert json.loads(entry) == ["cmd-planner", "serve", "--host", "0.0.0.0"]
+    (cmd,) = [rest for op, rest in runtime if op == "CMD"]
+    assert json.loads(cmd) == []
 
 
 def test_dockerignore_keeps_context_small():
@@ -79,28 +99,12 @@ def test_dockerignore_keeps_context_small():
         assert entry in ignored
     # Everything the image COPYs must not be ignored.
     for op, rest in _instructions():
-        if op == "COPY":
+        if op == "COPY" and not rest.startswith("--from="):
             src = rest.split()[0]
             assert src not in ignored
-
-
-def test_kubernetes_manifests():
-    yaml = pytest.importorskip("yaml")
-    dep = yaml.safe_load((REPO / "deploy/kubernetes/deployment.yaml").read_text())
-    svc = yaml.safe_load((REPO / "deploy/kubernetes/service.yaml").read_text())
-    assert dep["kind"] == "Deployment" and svc["kind"] == "Service"
-    c = dep["spec"]["template"]["spec"]["containers"][0]
-    assert c["livenessProbe"]["httpGet"]["path"] == "/healthz"
-    assert c["readinessProbe"]["httpGet"]["path"] == "/readyz"
-    args = c["args"]
-    workers = int(args[args.index("--workers") + 1])
-    assert workers == int(c["resources"]["requests"]["cpu"])  # one worker per requested core
-    assert args[args.index("--host") + 1] == "0.0.0.0"
-    drain = float(args[args.index("--drain-timeout") + 1])
-    assert dep["spec"]["template"]["spec"]["terminationGracePeriodSeconds"] > drain
-    assert svc["spec"]["selector"] == dep["spec"]["selector"]["matchLabels"]
-    port_names = {p["name"] for p in c["ports"]}
-    assert svc["spec"]["ports"][0]["targetPort"] in port_names
+            parents = [p.as_posix() for p in pathlib.PurePosixPath(src).parents if p.name]
+            if any(p in ignored for p in parents):  # inside an ignored folder: re-included by name
+                assert "!" + src in ignored, src
 
 
 def test_container_check_script_is_valid_bash():

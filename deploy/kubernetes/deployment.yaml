@@ -2,7 +2,10 @@
 # requested core (--workers 2 with cpu: "2"); scale with replicas behind the Service.
 # Sizing from tests/bench/bench_http.py (docs/service.md): a narrow-gap plan takes about
 # 38 ms of one core (about 26 plans/s per worker), plus about 4 ms of HTTP overhead, so a
-# 2-core replica serves roughly 40 to 50 such plans/s. Add replicas beyond that.
+# 2-core replica serves roughly 40 to 50 such plans/s. hpa.yaml adds replicas beyond that
+# (so this Deployment sets no replica count of its own: the autoscaler owns it).
+# Robots beyond the built-in one come from the ConfigMap of robots-configmap.yaml, mounted
+# read-only at /robots and named in CMD_PLANNER_ROBOTS (or by --robot in args).
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -10,7 +13,6 @@ metadata:
   labels:
     app.kubernetes.io/name: cmd-planner
 spec:
-  replicas: 2
   selector:
     matchLabels:
       app.kubernetes.io/name: cmd-planner
@@ -39,8 +41,11 @@ spec:
         - name: cmd-planner
           image: cmd-planner:0.1.0
           imagePullPolicy: IfNotPresent
-          args: ["cmd-planner", "serve", "--host", "0.0.0.0", "--port", "8000",
-                 "--workers", "2", "--viser-port", "0", "--drain-timeout", "20"]
+          # The image's entrypoint is `cmd-planner serve --host 0.0.0.0`; these are its options.
+          args: ["--port", "8000", "--workers", "2", "--viser-port", "0", "--drain-timeout", "20"]
+          env:
+            - name: CMD_PLANNER_ROBOTS      # params files, ":"-separated
+              value: /robots/mini_cmd/mini_cmd.params.json
           ports:
             - name: http
               containerPort: 8000
@@ -58,6 +63,9 @@ spec:
           volumeMounts:
             - name: tmp
               mountPath: /tmp
+            - name: robots
+              mountPath: /robots
+              readOnly: true
           startupProbe:
             httpGet: {path: /readyz, port: http}
             periodSeconds: 2
@@ -75,3 +83,17 @@ spec:
       volumes:
         - name: tmp
           emptyDir: {}
+        - name: robots
+          configMap:
+            name: cmd-planner-robots
+            # make_robots_configmap.py --items: each key back to its path in the robot's folder
+            items:
+              - {key: mini_cmd.params.json, path: mini_cmd/mini_cmd.params.json}
+              - {key: mini_cmd.urdf, path: mini_cmd/mini_cmd.urdf}
+              - {key: meshes__axle.stl, path: mini_cmd/meshes/axle.stl}
+              - {key: meshes__battery_front.obj, path: mini_cmd/meshes/battery_front.obj}
+              - {key: meshes__battery_rear.obj, path: mini_cmd/meshes/battery_rear.obj}
+              - {key: meshes__chassis.stl, path: mini_cmd/meshes/chassis.stl}
+              - {key: meshes__head.stl, path: mini_cmd/meshes/head.stl}
+              - {key: meshes__mast.stl, path: mini_cmd/meshes/mast.stl}
+              - {key: meshes__wheel.obj, path: mini_cmd/meshes/wheel.obj}
