@@ -1,7 +1,10 @@
 """``cmd-planner serve``: the HTTP API and (when available) the viser 3D view, one process.
 
 SIGTERM or SIGINT: stop accepting, let in-flight requests finish within
-``--drain-timeout``, stop the workers and the scene, exit 0.
+``--drain-timeout``, stop the solver processes and the scene, exit 0.
+
+``$CMD_PLANNER_API_TOKEN`` (when set) is the bearer token of the HTTP API; the 3D view's
+port has no authentication (``--viser-port 0`` turns it off).
 """
 
 from __future__ import annotations
@@ -50,7 +53,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=_nonneg_int, default=0, help="solver processes (default: one per core)")
     s.add_argument("--viser-port", type=_nonneg_int, default=8080, help="3D view port (0: no 3D view)")
     s.add_argument("--queue", type=_nonneg_int, default=0, help="queued jobs beyond busy workers (default 4 per worker)")
-    s.add_argument("--max-connections", type=_nonneg_int, default=64)
+    s.add_argument("--queue-per-client", type=_nonneg_int, default=0,
+                   help="queued jobs one client (peer address) may have (default: no share below --queue)")
+    s.add_argument("--max-connections", type=_nonneg_int, default=256, help="open connections in all")
+    s.add_argument("--max-connections-per-client", type=_nonneg_int, default=16,
+                   help="open connections from one peer address")
+    s.add_argument("--header-timeout", type=_positive_float, default=3.0,
+                   help="time for a request line and headers (and a new connection's first byte), s")
+    s.add_argument("--min-body-rate", type=_positive_float, default=8192.0,
+                   help="slowest accepted body upload after the header-timeout grace, bytes/s")
+    s.add_argument("--write-stall", type=_positive_float, default=2.0,
+                   help="drop a connection whose response makes no progress for this long, s")
     s.add_argument("--request-timeout", type=_positive_float, default=10.0,
                    help="total time for a request's headers and body, s")
     s.add_argument("--idle-timeout", type=_positive_float, default=5.0, help="keep-alive idle limit, s")
@@ -60,7 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-timeout-ms", type=_positive_float, default=60_000.0)
     s.add_argument("--drain-timeout", type=_positive_float, default=20.0,
                    help="on SIGTERM, time allowed for in-flight requests, s")
-    s.add_argument("--no-warm", action="store_true", help="skip the warm-up plan in each worker")
+    s.add_argument("--no-warm", action="store_true", help="skip the warm-up plan in each solver process")
+    s.add_argument("--allow-reference-solver", action="store_true",
+                   help="accept options.solver='cvxpy' (the slow reference path; off by default)")
     return parser
 
 
@@ -83,7 +98,7 @@ def _start_scene(host: str, port: int):
 
 
 def serve(args: argparse.Namespace) -> int:
-    from server.api import FAULT_ENV, ApiServer, HttpLimits, ServerConfig
+    from server.api import FAULT_ENV, TOKEN_ENV, ApiServer, HttpLimits, ServerConfig
 
     viser_url = None
     if args.viser_port:
@@ -94,8 +109,13 @@ def serve(args: argparse.Namespace) -> int:
         port=args.port,
         workers=args.workers,
         queue_size=args.queue,
+        queue_per_client=args.queue_per_client,
         http=HttpLimits(
             max_connections=max(1, args.max_connections),
+            max_connections_per_client=max(1, args.max_connections_per_client),
+            header_timeout_s=args.header_timeout,
+            min_body_rate_bytes_s=args.min_body_rate,
+            write_stall_s=args.write_stall,
             request_timeout_s=args.request_timeout,
             idle_timeout_s=args.idle_timeout,
             max_body_bytes=args.max_body_bytes,
@@ -104,6 +124,8 @@ def serve(args: argparse.Namespace) -> int:
         max_timeout_ms=args.max_timeout_ms,
         drain_timeout_s=args.drain_timeout,
         fault_injection=os.environ.get(FAULT_ENV) == "1",
+        allow_reference_solver=args.allow_reference_solver,
+        api_token=os.environ.get(TOKEN_ENV) or None,
         warm=not args.no_warm,
         viser_url=viser_url,
     )

@@ -1,19 +1,26 @@
-"""A small, hardened HTTP/1.1 server on the standard library (socket, selectors, threading).
+"""A small, hardened HTTP/1.1 server on the standard library (socket, select, threading).
 
 Why not :mod:`http.server`? Its socket timeout applies per ``recv``, so a client that
 drips one byte a second holds a thread forever; it has no connection cap and no body
 framing checks. This module keeps the same thread-per-connection model and adds:
 
-- one *total* deadline for the request line, headers and body (slow-drip clients get 408);
+- fair sharing: a cap on concurrent connections per client (peer address) under the
+  global cap; extras get a pre-built 503 at accept, without a thread or a parse;
+- a short header deadline (line and headers), a minimum body data rate and one total
+  deadline per request (slow-drip clients get 408 and their thread back);
+- a write-stall limit: a client that stops reading is dropped once a send makes no
+  progress for ``write_stall_s``;
 - a keep-alive idle limit, and a cap on requests per connection;
-- a cap on concurrent connections (extra connections get 503 at once);
 - caps on the request line (414), header count and size (431) and body (413);
 - ``Content-Length`` required for bodies and digits only (411 missing, 400 malformed),
-  ``Transfer-Encoding`` refused (411), obsolete line folding and bad header names refused;
-- ``TCP_NODELAY``; the connection is closed whenever a body was not read.
+  ``Transfer-Encoding`` refused (411), bare LF, obsolete folding, two ``Host`` fields and
+  bad header names refused (400) as soon as they arrive; absolute-form targets accepted;
+- a ``precheck`` hook that can answer (401, 503) from the head alone, before a body is read;
+- drain: idle connections are closed at once, unread; a request that arrives after the
+  drain began gets 503 ``draining``; requests in flight finish.
 
-The application is a callable ``handler(request) -> Response``; framing errors are answered
-here with an RFC 9457 body built by ``problem_factory``.
+The application is a callable ``handler(request) -> Response``; errors are answered here
+with the RFC 9457 bodies of :mod:`._problem`.
 """
 
 from __future__ import annotations
@@ -22,30 +29,40 @@ import contextlib
 import dataclasses
 import email.utils
 import http
+import itertools
+import os
 import re
-import selectors
+import select
 import socket
 import threading
 import time
-import uuid
 from collections.abc import Callable
 
-_TOKEN = re.compile(rb"^[!#$%&'*+\-.^_`|~0-9A-Za-z]+$")
-_REQUEST_LINE = re.compile(rb"^([A-Z]{1,16}) (\S{1,8192}) HTTP/(\d)\.(\d)$")
+from ._http_parse import HttpError, check_line_endings, content_length, parse_head
+from ._problem import PROBLEM_JSON, problem_bytes
+
 _REQUEST_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
-_BAD_VALUE = re.compile(rb"[\x00-\x08\x0a-\x1f\x7f]")
+_DISCARD_MAX = 65536
+"""A refused request's body up to this size is read and dropped to keep the connection."""
 
 
 @dataclasses.dataclass(frozen=True)
 class HttpLimits:
     """Caps and timeouts of the HTTP layer."""
 
-    max_connections: int = 64
-    """Concurrent connections; extras are answered 503 and closed."""
+    max_connections: int = 256
+    """Concurrent connections in all; extras are answered 503 and closed."""
+    max_connections_per_client: int = 16
+    """Concurrent connections from one peer address; extras are answered 503 and closed."""
+    header_timeout_s: float = 3.0
+    """Time for a request line and headers from the request's first byte (and for a new
+    connection's first byte), s."""
+    min_body_rate_bytes_s: float = 8192.0
+    """Slowest accepted body upload after a ``header_timeout_s`` grace, bytes/s."""
     request_timeout_s: float = 10.0
-    """Total time from a request's first byte to its last body byte, s (slow-drip guard)."""
+    """Total time from a request's first byte to its last body byte, s."""
     idle_timeout_s: float = 5.0
-    """How long an idle keep-alive connection (or a new one) may wait for a first byte, s."""
+    """How long an idle keep-alive connection may wait for its next request, s."""
     max_request_line: int = 8192
     """Longest request line, bytes (414 beyond)."""
     max_header_bytes: int = 16384
@@ -56,8 +73,10 @@ class HttpLimits:
     """Largest accepted body, bytes (413 beyond)."""
     max_requests_per_connection: int = 1000
     """Requests served on one keep-alive connection before it is closed."""
+    write_stall_s: float = 2.0
+    """A response send that makes no progress for this long drops the connection, s."""
     write_timeout_s: float = 30.0
-    """Time allowed to send one response, s."""
+    """Total time allowed to send one response, s."""
 
 
 @dataclasses.dataclass
@@ -78,6 +97,8 @@ class Request:
     """Per-stage times, ms (``read`` is filled by the server)."""
     t_start: float
     """``time.perf_counter()`` at the request's first byte."""
+    t_start_monotonic: float = 0.0
+    """``time.monotonic()`` at the request's first byte (deadlines count from it)."""
 
 
 @dataclasses.dataclass
@@ -91,32 +112,20 @@ class Response:
     """Extra fields for the access log line."""
 
 
-class HttpError(Exception):
-    """A framing error answered by the HTTP layer itself."""
-
-    def __init__(self, status: int, detail: str, *, close: bool = True, headers: dict | None = None,
-                 pointer: str | None = None):
-        super().__init__(detail)
-        self.status = status
-        self.detail = detail
-        self.close = close
-        self.headers = headers or {}
-        self.pointer = pointer
-
-
 class _ClosedError(Exception):
     """The peer closed the connection (or it idled out) between requests."""
 
 
+@dataclasses.dataclass(frozen=True)
 class Route:
     """What the server needs to know about a path before reading the body."""
 
-    def __init__(self, methods: tuple[str, ...], needs_json_body: bool = False):
-        self.methods = methods
-        self.needs_json_body = needs_json_body
-
-
-ProblemFactory = Callable[[int, str, str, dict], bytes]
+    methods: tuple[str, ...]
+    """Allowed methods (405 with ``Allow`` otherwise)."""
+    needs_json_body: bool = False
+    """POST with a JSON body: ``Content-Length`` and ``Content-Type`` are required."""
+    handler: str = ""
+    """Name of the application's method that answers it."""
 
 
 class HttpServer:
@@ -128,32 +137,38 @@ class HttpServer:
         port: int,
         handler: Callable[[Request], Response],
         routes: dict[str, Route],
-        problem_factory: ProblemFactory,
         limits: HttpLimits = HttpLimits(),
         access_log: Callable[[dict], None] | None = None,
         on_connection: Callable[[str], None] | None = None,
+        precheck: Callable[[Request, Route], Response | None] | None = None,
     ):
         self.limits = limits
         self.handler = handler
         self.routes = routes
-        self.problem = problem_factory
+        self.precheck = precheck or (lambda req, route: None)
         self.access_log = access_log or (lambda rec: None)
         self.on_connection = on_connection or (lambda event: None)
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         sock = socket.socket(family, socket.SOCK_STREAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         sock.bind((host, port))
-        sock.listen(128)
+        sock.listen(512)
         sock.setblocking(False)
         self._sock = sock
         self.address = sock.getsockname()[:2]
         self._stopping = threading.Event()
+        self.drain_started = float("inf")
+        """``time.monotonic()`` when the drain began (inf before)."""
         self._lock = threading.Lock()
         self._active = 0
+        self._per_client: dict[str, int] = {}
         self._busy = 0
         self._idle_cv = threading.Condition(self._lock)
-        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r, self._wake_w = os.pipe()
         self._thread: threading.Thread | None = None
+        self._rid_prefix = os.urandom(8).hex()  # + a 16-digit counter: 32 hex digits, as a uuid4 hex
+        self._rid_counter = itertools.count()
+        self._reject_log: dict[str, list] = {}
 
     # -- lifecycle ------------------------------------------------------------------------
     @property
@@ -168,15 +183,20 @@ class HttpServer:
     def draining(self) -> bool:
         return self._stopping.is_set()
 
+    def new_request_id(self) -> str:
+        return f"{self._rid_prefix}{next(self._rid_counter):016x}"
+
     def start(self) -> None:
         self._thread = threading.Thread(target=self._accept_loop, name="http-accept", daemon=True)
         self._thread.start()
 
     def shutdown(self, drain_timeout_s: float) -> bool:
-        """Stop accepting, let in-flight requests finish (up to the bound). True if drained."""
+        """Stop accepting, close idle connections, let in-flight requests finish (up to the
+        bound). True if drained."""
+        self.drain_started = time.monotonic()
         self._stopping.set()
         with contextlib.suppress(OSError):
-            self._wake_w.send(b"x")
+            os.write(self._wake_w, b"x")  # never read: every waiter sees it readable
         if self._thread is not None:
             self._thread.join(5)
         end = time.monotonic() + drain_timeout_s
@@ -184,7 +204,6 @@ class HttpServer:
             while self._busy > 0 and time.monotonic() < end:
                 self._idle_cv.wait(min(0.1, max(0.0, end - time.monotonic())))
             drained = self._busy == 0
-        # Idle keep-alive connections notice the flag within one poll slice.
         end2 = time.monotonic() + 1.0
         with self._lock:
             while self._active > 0 and time.monotonic() < end2:
@@ -192,69 +211,97 @@ class HttpServer:
         return drained
 
     def _accept_loop(self) -> None:
-        sel = selectors.DefaultSelector()
-        sel.register(self._sock, selectors.EVENT_READ)
-        sel.register(self._wake_r, selectors.EVENT_READ)
         try:
             while not self._stopping.is_set():
-                for key, _ in sel.select(timeout=1.0):
-                    if key.fileobj is self._wake_r:
-                        return
+                ready, _, _ = select.select([self._sock, self._wake_r], [], [], 1.0)
+                if self._wake_r in ready:
+                    return
+                for _ in range(64):  # accept a burst before selecting again
                     try:
                         conn, addr = self._sock.accept()
                     except (BlockingIOError, InterruptedError):
-                        continue
+                        break
                     except OSError:
-                        continue
+                        break
                     self._admit(conn, addr)
         finally:
-            sel.close()
             with contextlib.suppress(OSError):
                 self._sock.close()
 
     def _admit(self, conn: socket.socket, addr) -> None:
-        conn.setblocking(True)
-        with contextlib.suppress(OSError):
-            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        peer = addr[0]
+        lim = self.limits
         with self._lock:
-            full = self._active >= self.limits.max_connections
-            if not full:
+            if self._active >= lim.max_connections:
+                why = f"too many concurrent connections (limit {lim.max_connections})"
+                reason = "connection_cap"
+            elif self._per_client.get(peer, 0) >= lim.max_connections_per_client:
+                why = f"too many concurrent connections from {peer} (limit {lim.max_connections_per_client} per client)"
+                reason = "client_connection_cap"
+            else:
+                why = reason = ""
                 self._active += 1
-        if full:
-            self.on_connection("rejected")
-            rid = uuid.uuid4().hex
-            body = self.problem(503, "overloaded", f"too many concurrent connections (limit {self.limits.max_connections})",
-                                {"request_id": rid})
-            data = _head(503, "application/problem+json", len(body),
-                         {"Retry-After": "1", "Connection": "close", "X-Request-Id": rid}) + body
-            try:
-                conn.settimeout(0.5)
-                conn.sendall(data)
-                conn.shutdown(socket.SHUT_WR)
-            except OSError:
-                pass
-            conn.close()
-            self.access_log({"event": "access", "request_id": rid, "remote": addr[0], "status": 503,
-                             "outcome": "connection_cap"})
+                self._per_client[peer] = self._per_client.get(peer, 0) + 1
+        if why:
+            self._reject(conn, peer, why, reason)
             return
         self.on_connection("accepted")
-        t = threading.Thread(target=self._serve_connection, args=(conn, addr), daemon=True, name="http-conn")
-        t.start()
+        try:
+            t = threading.Thread(target=self._serve_connection, args=(conn, addr), daemon=True, name="http-conn")
+            t.start()
+        except RuntimeError:  # no thread to be had: give the slot back
+            self._release(peer)
+            self._reject(conn, peer, "the server cannot take another connection now", "threads")
+
+    def _reject(self, conn: socket.socket, peer: str, why: str, reason: str) -> None:
+        """503 at accept: a few microseconds (no thread, no read, no parse)."""
+        self.on_connection("rejected")
+        rid = self.new_request_id()
+        body = problem_bytes(503, "overloaded", why, request_id=rid)
+        data = _head(503, PROBLEM_JSON, len(body), {"Retry-After": "1", "Connection": "close", "X-Request-Id": rid}) + body
+        try:
+            conn.setblocking(False)
+            conn.send(data)  # fits the empty send buffer; never waits
+            conn.shutdown(socket.SHUT_WR)
+        except OSError:
+            pass
+        conn.close()
+        # One log line per reason and second, with a count: a flood must not become a log flood.
+        now = time.monotonic()
+        entry = self._reject_log.setdefault(reason, [0.0, 0])
+        entry[1] += 1
+        if now - entry[0] >= 1.0:
+            self.access_log({"event": "access", "request_id": rid, "remote": peer, "status": 503,
+                             "outcome": reason, "rejected_since_last": entry[1]})
+            entry[0], entry[1] = now, 0
+
+    def _release(self, peer: str) -> None:
+        with self._lock:
+            self._active -= 1
+            n = self._per_client.get(peer, 1) - 1
+            if n > 0:
+                self._per_client[peer] = n
+            else:
+                self._per_client.pop(peer, None)
+            self._idle_cv.notify_all()
 
     # -- one connection ---------------------------------------------------------------------
     def _serve_connection(self, conn: socket.socket, addr) -> None:
         buf = bytearray()
         served = 0
         try:
-            while not self._stopping.is_set() and served < self.limits.max_requests_per_connection:
+            with contextlib.suppress(OSError):
+                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            while served < self.limits.max_requests_per_connection:
+                wait = self.limits.header_timeout_s if served == 0 else self.limits.idle_timeout_s
                 try:
-                    self._wait_first_byte(conn, buf)
+                    self._wait_first_byte(conn, buf, wait)
                 except _ClosedError:
                     return
                 with self._lock:
                     self._busy += 1
                 try:
-                    keep = self._serve_one(conn, addr, buf, served)
+                    keep = self._serve_one(conn, addr, buf)
                 finally:
                     with self._lock:
                         self._busy -= 1
@@ -267,31 +314,30 @@ class HttpServer:
         finally:
             with contextlib.suppress(OSError):
                 conn.close()
-            with self._lock:
-                self._active -= 1
-                self._idle_cv.notify_all()
+            self._release(addr[0])
 
-    def _wait_first_byte(self, conn: socket.socket, buf: bytearray) -> None:
+    def _wait_first_byte(self, conn: socket.socket, buf: bytearray, timeout_s: float) -> None:
+        """Until the next request's first byte. On drain: an idle connection with nothing
+        waiting is closed unread; bytes already waiting are read (the request gets 503)."""
         if buf:
             return
-        end = time.monotonic() + self.limits.idle_timeout_s
-        while True:
-            if self._stopping.is_set():
-                raise _ClosedError
-            remaining = end - time.monotonic()
-            if remaining <= 0:
-                raise _ClosedError
-            conn.settimeout(min(remaining, 0.25))
-            try:
-                data = conn.recv(65536)
-            except TimeoutError:
-                continue
-            except OSError:
-                raise _ClosedError from None
-            if not data:
-                raise _ClosedError
-            buf += data
-            return
+        ready, _, _ = select.select([conn, self._wake_r], [], [], timeout_s)
+        if conn not in ready:
+            if self._wake_r not in ready:
+                raise _ClosedError  # idle limit
+            ready, _, _ = select.select([conn], [], [], 0)
+            if not ready:
+                raise _ClosedError  # draining: close before reading anything
+        try:
+            conn.settimeout(0)
+            data = conn.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            raise _ClosedError from None
+        except OSError:
+            raise _ClosedError from None
+        if not data:
+            raise _ClosedError
+        buf += data
 
     def _recv_until(self, conn: socket.socket, buf: bytearray, deadline: float, cond: Callable[[], bool],
                     on_timeout: str) -> None:
@@ -310,37 +356,36 @@ class HttpServer:
                 raise _ClosedError
             buf += data
 
-    def _serve_one(self, conn: socket.socket, addr, buf: bytearray, served: int) -> bool:
+    def _serve_one(self, conn: socket.socket, addr, buf: bytearray) -> bool:
         t_first = time.perf_counter()
-        deadline = time.monotonic() + self.limits.request_timeout_s
-        rid = uuid.uuid4().hex
+        t_mono = time.monotonic()
+        rid = self.new_request_id()
         log: dict = {"event": "access", "request_id": rid, "remote": addr[0]}
         timings: dict[str, float] = {}
         try:
-            req, keep = self._read_request(conn, addr, buf, deadline, rid, t_first, timings, log)
+            req, keep, resp = self._read_request(conn, addr, buf, t_mono, rid, t_first, timings, log)
         except _ClosedError:
             return False
         except HttpError as err:
             log.update(status=err.status, outcome="framing", detail=err.detail)
             extra = {"request_id": log["request_id"]}
-            if err.pointer is not None:
-                extra["errors"] = [{"pointer": err.pointer, "message": err.detail}]
-            body = self.problem(err.status, _slug(err.status), err.detail, extra)
+            errors = [{"pointer": err.pointer, "message": err.detail}] if err.pointer is not None else []
+            body = problem_bytes(err.status, _slug(err.status), err.detail, errors, **extra)
             headers = {"X-Request-Id": log["request_id"], **err.headers}
             if err.close:
                 headers["Connection"] = "close"
-            self._send(conn, err.status, "application/problem+json", body, headers,
-                       head_only=log.get("method") == "HEAD")
+            self._send(conn, err.status, PROBLEM_JSON, body, headers, head_only=log.get("method") == "HEAD")
             timings["total"] = (time.perf_counter() - t_first) * 1e3
             log["timings_ms"] = _round(timings)
             self.access_log(log)
             return not err.close
-        try:
-            resp = self.handler(req)
-        except Exception:  # the application must not crash the connection or leak a traceback
-            body = self.problem(500, "internal_error", "unexpected server error; it has been logged",
-                                {"request_id": req.request_id})
-            resp = Response(500, body, "application/problem+json", log={"outcome": "internal_error"})
+        if resp is None:
+            try:
+                resp = self.handler(req)
+            except Exception:  # the application must not crash the connection or leak a traceback
+                body = problem_bytes(500, "internal_error", "unexpected server error; it has been logged",
+                                     request_id=req.request_id)
+                resp = Response(500, body, PROBLEM_JSON, log={"outcome": "internal_error"})
         keep = keep and not resp.close and not self._stopping.is_set()
         headers = {"X-Request-Id": req.request_id, **resp.headers}
         headers["Connection"] = "keep-alive" if keep else "close"
@@ -352,127 +397,134 @@ class HttpServer:
         timings["total"] = (time.perf_counter() - t_first) * 1e3
         log.update(method=req.method, path=req.path, status=resp.status, bytes_in=len(req.body),
                    bytes_out=len(resp.body), **resp.log)
+        if not ok:
+            log["write_failed"] = True
         log["timings_ms"] = _round(req.timings | timings)
         self.access_log(log)
         return keep and ok
 
-    def _read_request(self, conn, addr, buf: bytearray, deadline: float, rid: str, t_first: float,
+    def _read_request(self, conn, addr, buf: bytearray, t_mono: float, rid: str, t_first: float,
                       timings: dict, log: dict):
+        """(request, keep_alive, early_response): the response is set when the precheck or
+        the drain answered from the head alone."""
         lim = self.limits
-        # Request line.
-        self._recv_until(conn, buf, deadline, lambda: b"\r\n" in buf or len(buf) > lim.max_request_line + 2,
-                         "the request line did not arrive in time")
+        deadline = t_mono + lim.request_timeout_s
+        head_deadline = min(deadline, t_mono + lim.header_timeout_s)
+
+        def line_done() -> bool:
+            nl = buf.find(b"\n")
+            if nl >= 0:
+                check_line_endings(buf, nl + 1)
+                return True
+            return len(buf) > lim.max_request_line + 2
+
+        self._recv_until(conn, buf, head_deadline, line_done, "the request line did not arrive in time")
         line_end = buf.find(b"\r\n")
         if line_end < 0 or line_end > lim.max_request_line:
             raise HttpError(414, f"request line longer than {lim.max_request_line} bytes")
-        line = bytes(buf[:line_end])
-        m = _REQUEST_LINE.match(line)
-        if not m:
-            if len(line) > 0 and b" HTTP/" not in line and _TOKEN.match(line.split(b" ")[0] or b"-"):
-                raise HttpError(400, "malformed request line (expected 'METHOD target HTTP/1.1')")
-            raise HttpError(400, "malformed request line")
-        method = m.group(1).decode()
-        target = m.group(2).decode("latin-1")
-        version = (int(m.group(3)), int(m.group(4)))
-        log.update(method=method, path=target[:200])
-        if version[0] != 1:
-            raise HttpError(505, "only HTTP/1.0 and HTTP/1.1 are supported")
-        # Headers.
+        log["path"] = bytes(buf[:min(line_end, 200)]).decode("latin-1").partition(" ")[2][:200]
         head_cap = line_end + 2 + lim.max_header_bytes
-        self._recv_until(conn, buf, deadline, lambda: buf.find(b"\r\n\r\n", 0, head_cap + 4) >= 0 or len(buf) > head_cap + 4,
-                         "the request headers did not arrive in time")
+
+        def head_done() -> bool:
+            end = buf.find(b"\r\n\r\n", 0, head_cap + 4)
+            check_line_endings(buf, end + 4 if end >= 0 else min(len(buf), head_cap + 4))
+            return end >= 0 or len(buf) > head_cap + 4
+
+        self._recv_until(conn, buf, head_deadline, head_done, "the request headers did not arrive in time")
         head_end = buf.find(b"\r\n\r\n", 0, head_cap + 4)
         if head_end < 0:
             raise HttpError(431, f"request headers larger than {lim.max_header_bytes} bytes")
-        if head_end == line_end:
-            raw_headers: list[bytes] = []
-        else:
-            raw_headers = bytes(buf[line_end + 2 : head_end]).split(b"\r\n")
+        line = bytes(buf[:line_end])
+        raw_headers = [] if head_end == line_end else bytes(buf[line_end + 2 : head_end]).split(b"\r\n")
         del buf[: head_end + 4]
-        if len(raw_headers) > lim.max_headers:
-            raise HttpError(431, f"more than {lim.max_headers} header fields")
-        headers: dict[str, str] = {}
-        counts: dict[str, int] = {}
-        for raw in raw_headers:
-            if raw[:1] in (b" ", b"\t"):
-                raise HttpError(400, "obsolete header line folding is not accepted")
-            name, sep, value = raw.partition(b":")
-            if not sep or not _TOKEN.match(name):
-                raise HttpError(400, "malformed header field")
-            value = value.strip(b" \t")
-            if _BAD_VALUE.search(value):
-                raise HttpError(400, f"control character in header {name.decode()!r}")
-            key = name.decode("ascii").lower()
-            val = value.decode("latin-1")
-            counts[key] = counts.get(key, 0) + 1
-            headers[key] = f"{headers[key]}, {val}" if key in headers else val
-        client_rid = headers.get("x-request-id")
+        head = parse_head(line, raw_headers, lim.max_headers)
+        log.update(method=head.method, path=head.path[:200])
+        client_rid = head.headers.get("x-request-id")
         if client_rid is not None and _REQUEST_ID.match(client_rid):
             rid = client_rid
         log["request_id"] = rid
-        if version == (1, 1) and "host" not in headers:
-            raise HttpError(400, "HTTP/1.1 requests need a Host header")
-        conn_tokens = {t.strip().lower() for t in headers.get("connection", "").split(",")}
-        keep = ("close" not in conn_tokens) if version == (1, 1) else ("keep-alive" in conn_tokens)
-        # Framing.
-        if "transfer-encoding" in headers:
-            raise HttpError(411, "Transfer-Encoding is not accepted; send the body with a Content-Length")
-        length = 0
-        if "content-length" in headers:
-            cl = headers["content-length"]
-            if counts["content-length"] > 1 or not cl.isascii() or not cl.isdigit() or len(cl) > 12:
-                raise HttpError(400, "Content-Length must be a single decimal number")
-            length = int(cl)
-        path, _, query = target.partition("?")
-        route = self.routes.get(path)
-        if route is not None and method not in route.methods:
+        conn_tokens = {t.strip().lower() for t in head.headers.get("connection", "").split(",")}
+        keep = ("close" not in conn_tokens) if head.version == (1, 1) else ("keep-alive" in conn_tokens)
+        length = content_length(head)
+        body_len = length or 0
+        body_deadline = min(deadline, time.monotonic() + lim.header_timeout_s + body_len / lim.min_body_rate_bytes_s)
+        route = self.routes.get(head.path)
+        if route is not None and head.method not in route.methods:
             allow = ", ".join(route.methods)
-            err = HttpError(405, f"{method} is not allowed on {path}; allowed: {allow}",
-                            close=length > lim.max_body_bytes, headers={"Allow": allow})
-            self._discard(conn, buf, length, deadline, err)
+            err = HttpError(405, f"{head.method} is not allowed on {head.path}; allowed: {allow}",
+                            close=body_len > lim.max_body_bytes, headers={"Allow": allow})
+            self._discard(conn, buf, body_len, body_deadline, err)
             raise err
         if route is None:
-            err = HttpError(404, f"no resource at {path[:200]}", close=length > lim.max_body_bytes)
-            self._discard(conn, buf, length, deadline, err)
+            err = HttpError(404, f"no resource at {head.path[:200]}", close=body_len > lim.max_body_bytes)
+            self._discard(conn, buf, body_len, body_deadline, err)
             raise err
         if route.needs_json_body:
-            if "content-length" not in headers:
+            if length is None:
                 raise HttpError(411, "a Content-Length header is required")
             if length > lim.max_body_bytes:
                 raise HttpError(413, f"body of {length} bytes exceeds the {lim.max_body_bytes}-byte limit")
-            ctype = headers.get("content-type", "").split(";")[0].strip().lower()
+            ctype = head.headers.get("content-type", "").split(";")[0].strip().lower()
             if ctype != "application/json":
                 raise HttpError(415, f"Content-Type must be application/json, got {ctype or 'none'!r}")
-        elif length > lim.max_body_bytes:
+        elif body_len > lim.max_body_bytes:
             raise HttpError(413, f"body of {length} bytes exceeds the {lim.max_body_bytes}-byte limit")
-        if length and headers.get("expect", "").lower() == "100-continue" and len(buf) < length:
+        req = Request(head.method, head.target, head.path, head.query, head.version, head.headers, b"",
+                      addr, rid, timings, t_first, t_mono)
+        early = None
+        if t_mono >= self.drain_started:
+            body = problem_bytes(503, "draining", "the server is shutting down; retry on a new connection",
+                                 request_id=rid)
+            early = Response(503, body, PROBLEM_JSON, headers={"Retry-After": "1"}, close=True,
+                             log={"outcome": "draining"})
+        else:
+            early = self.precheck(req, route)
+        if early is not None:
+            if body_len and (body_len > _DISCARD_MAX or not self._drop_body(conn, buf, body_len, body_deadline)):
+                early.close = True
+            timings["read"] = (time.perf_counter() - t_first) * 1e3
+            return req, keep, early
+        if body_len and head.headers.get("expect", "").lower() == "100-continue" and len(buf) < body_len:
             try:
                 conn.sendall(b"HTTP/1.1 100 Continue\r\n\r\n")
             except OSError:
                 raise _ClosedError from None
-        self._recv_until(conn, buf, deadline, lambda: len(buf) >= length, "the request body did not arrive in time")
-        body = bytes(buf[:length])
-        del buf[:length]
+        self._recv_until(conn, buf, body_deadline, lambda: len(buf) >= body_len,
+                         "the request body did not arrive in time (or slower than "
+                         f"{lim.min_body_rate_bytes_s:g} bytes/s)")
+        req.body = bytes(buf[:body_len])
+        del buf[:body_len]
         timings["read"] = (time.perf_counter() - t_first) * 1e3
-        req = Request(method, target, path, query, version, headers, body, addr, rid, timings, t_first)
-        return req, keep
+        return req, keep, None
+
+    def _drop_body(self, conn, buf: bytearray, length: int, deadline: float) -> bool:
+        try:
+            self._recv_until(conn, buf, deadline, lambda: len(buf) >= length, "")
+        except (HttpError, _ClosedError):
+            return False
+        del buf[:length]
+        return True
 
     def _discard(self, conn, buf: bytearray, length: int, deadline: float, err: HttpError) -> None:
         if err.close or length == 0:
             return
-        try:
-            self._recv_until(conn, buf, deadline, lambda: len(buf) >= length, "the request body did not arrive in time")
-            del buf[:length]
-        except HttpError:
+        if not self._drop_body(conn, buf, length, deadline):
             err.close = True
 
     def _send(self, conn, status: int, ctype: str, body: bytes, headers: dict, head_only: bool) -> bool:
+        """Send a response; False (drop the connection) on a stall or the total limit."""
         data = _head(status, ctype, len(body), headers)
         if not head_only:
             data += body
+        view = memoryview(data)
+        end = time.monotonic() + self.limits.write_timeout_s
         try:
-            conn.settimeout(self.limits.write_timeout_s)
-            conn.sendall(data)
+            conn.settimeout(self.limits.write_stall_s)  # per send: no progress for this long
+            off = 0
+            while off < len(view):
+                if time.monotonic() > end:
+                    return False
+                off += conn.send(view[off:])
             return True
         except OSError:
             return False

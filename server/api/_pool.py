@@ -1,43 +1,53 @@
-"""A pool of pre-started solver processes with per-request deadlines.
+"""A pool of pre-started solver processes behind a fair, bounded queue.
 
-Each worker process is owned by one dispatcher thread in the server. A dispatcher takes a
-job from the bounded queue, sends it to its process and waits for the answer until the
-job's deadline. If the deadline passes, the process is killed (SIGKILL) and replaced, and
-the job gets a 504. If the process dies, the job gets a 500 ``solver_crashed`` and the
-process is replaced. A full queue is refused at once (the HTTP layer answers 503 with
-``Retry-After``).
+Each solver process is owned by one dispatcher thread in the server. A dispatcher takes a
+job from the queue, sends it to its process and waits for the answer until the job's
+deadline. If the deadline passes, the process is killed (SIGKILL) and replaced, and the job
+gets a 504. If the process dies while solving, the job gets a 500 ``solver_crashed`` and the
+process is replaced. An idle process is checked every :data:`HEALTH_CHECK_S` and again just
+before a job is sent to it; a job whose process is found dead then goes back to the front of
+the queue once, for a healthy process (nothing has been sent to it or back).
+
+The queue serves clients (peer addresses) round-robin, so one client's backlog cannot delay
+another client's job by more than one job per busy client. A full queue, a full per-client
+share, or an expected wait beyond the job's deadline is refused at once (the HTTP layer
+answers 503 with ``Retry-After``).
 """
 
 from __future__ import annotations
 
 import atexit
+import collections
 import contextlib
 import dataclasses
 import itertools
 import json
 import multiprocessing as mp
 import os
-import queue
 import sys
 import threading
 import time
 from collections.abc import Callable
 from typing import Any
 
-from ._worker import PROBLEM_JSON, _dumps, problem_body, worker_main
+from ._problem import PROBLEM_JSON, problem_bytes
+from ._solver_process import JobMessage, solver_process_main
 
 KILL_GRACE_S = 0.25
-"""Time past the deadline before a silent worker is killed (lets the planner's own
+"""Time past the deadline before a silent process is killed (lets the planner's own
 DeadlineError arrive first)."""
+
+HEALTH_CHECK_S = 0.5
+"""How often an idle dispatcher checks that its process is still alive, s."""
 
 
 class QueueFullError(Exception):
-    """Every worker is busy and the queue is full."""
+    """No room for the job (``str(exc)`` says why: ``draining``, ``queue full``, ...)."""
 
 
 @dataclasses.dataclass
 class Job:
-    """One solve, from the HTTP thread to a worker and back."""
+    """One solve, from the HTTP thread to a solver process and back."""
 
     kind: str
     """``plan`` or ``simulate``."""
@@ -46,12 +56,16 @@ class Job:
     deadline: float
     """``time.monotonic()`` by which the answer must be in, s."""
     timeout_ms: float
-    """The budget handed to the planner, ms."""
+    """The request's whole budget, ms (for messages)."""
     fault: str | None = None
     """Test-only fault to inject (None unless enabled at server start)."""
+    client: str = ""
+    """Peer address: the key of the fair queue."""
     enqueued: float = dataclasses.field(default_factory=time.monotonic)
     started: float | None = None
     finished: float | None = None
+    retried: bool = False
+    """Already handed back once after its process was found dead."""
     result: tuple[int, str, bytes, dict] | None = None
     done: threading.Event = dataclasses.field(default_factory=threading.Event)
 
@@ -61,13 +75,91 @@ class Job:
         self.done.set()
 
 
-def _problem(status: int, kind: str, title: str, detail: str, **extra) -> tuple[int, str, bytes, dict]:
-    body = problem_body(status, f"urn:cmd-planner:{kind}", title, detail, **extra)
-    return status, PROBLEM_JSON, _dumps(body), {"outcome": kind}
+def _problem(status: int, kind: str, detail: str, **extra) -> tuple[int, str, bytes, dict]:
+    return status, PROBLEM_JSON, problem_bytes(status, kind, detail, **extra), {"outcome": kind}
+
+
+class FairQueue:
+    """Waiting jobs per client, handed out round-robin across clients."""
+
+    def __init__(self, capacity: int, per_client: int):
+        self.capacity = capacity
+        self.per_client = per_client
+        self._cv = threading.Condition()
+        self._jobs: dict[str, collections.deque[Job]] = {}
+        self._turn: collections.deque[str] = collections.deque()
+        self._n = 0
+        self._closed = False
+
+    def __len__(self) -> int:
+        return self._n
+
+    def refusal(self, client: str) -> str | None:
+        """Why a job from ``client`` would be refused now, or None (a cheap, lock-free peek)."""
+        if self._closed:
+            return "draining"
+        if self._n >= self.capacity:
+            return "queue full"
+        q = self._jobs.get(client)
+        if q is not None and len(q) >= self.per_client:
+            return "client share full"
+        return None
+
+    def put(self, job: Job, *, front: bool = False) -> None:
+        with self._cv:
+            if not front:
+                why = self.refusal(job.client)
+                if why is not None:
+                    raise QueueFullError(why)
+            q = self._jobs.get(job.client)
+            if q is None:
+                q = self._jobs[job.client] = collections.deque()
+                if front:
+                    self._turn.appendleft(job.client)
+                else:
+                    self._turn.append(job.client)
+            if front:
+                q.appendleft(job)
+            else:
+                q.append(job)
+            self._n += 1
+            self._cv.notify()
+
+    def get(self, timeout: float) -> Job | None:
+        """The next job, None after ``timeout`` s; raises EOFError once closed and empty."""
+        with self._cv:
+            end = time.monotonic() + timeout
+            while self._n == 0:
+                if self._closed:
+                    raise EOFError
+                left = end - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cv.wait(left)
+            client = self._turn.popleft()
+            q = self._jobs[client]
+            job = q.popleft()
+            if q:
+                self._turn.append(client)
+            else:
+                del self._jobs[client]
+            self._n -= 1
+            return job
+
+    def close(self) -> list[Job]:
+        """Refuse new jobs, wake every dispatcher, and return the jobs still waiting."""
+        with self._cv:
+            self._closed = True
+            left = [j for q in self._jobs.values() for j in q]
+            self._jobs.clear()
+            self._turn.clear()
+            self._n = 0
+            self._cv.notify_all()
+            return left
 
 
 class _Slot:
-    """One worker process and the thread that feeds it."""
+    """One solver process and the dispatcher thread that feeds it."""
 
     def __init__(self, pool: WorkerPool, index: int):
         self.pool = pool
@@ -78,14 +170,14 @@ class _Slot:
         self.busy = False
         self.info: dict = {}
         self._job_ids = itertools.count()
-        self.thread = threading.Thread(target=self._run, name=f"worker-slot-{index}", daemon=True)
+        self.thread = threading.Thread(target=self._run, name=f"solver-dispatch-{index}", daemon=True)
 
     # -- process lifetime ---------------------------------------------------------------
     def _start_process(self) -> bool:
         ctx = self.pool.ctx
         parent, child = ctx.Pipe(duplex=True)
-        proc = ctx.Process(target=worker_main, args=(child, self.pool.warm), daemon=True,
-                           name=f"cmd-planner-worker-{self.index}")
+        proc = ctx.Process(target=solver_process_main, args=(child, self.pool.warm), daemon=True,
+                           name=f"cmd-planner-solver-{self.index}")
         proc.start()
         child.close()
         self.proc, self.conn = proc, parent
@@ -106,6 +198,9 @@ class _Slot:
         self.pool.log({"event": "worker_start_failed", "slot": self.index, "exitcode": proc.exitcode})
         self._kill()
         return False
+
+    def _alive(self) -> bool:
+        return self.proc is not None and self.proc.is_alive()
 
     def _kill(self) -> None:
         self.ready = False
@@ -143,31 +238,51 @@ class _Slot:
             time.sleep(backoff)
             backoff = min(backoff * 2, 10)
         while True:
-            job = self.pool._queue.get()
-            if job is None:
+            try:
+                job = self.pool._queue.get(HEALTH_CHECK_S)
+            except EOFError:
                 return
-            if self.proc is None and not self._start_process():
-                job.finish(*_problem(503, "unavailable", "service unavailable", "no solver worker could be started"))
+            if job is None:  # idle: is the process still there?
+                if self.proc is not None and not self._alive() and not self.pool.stopping.is_set():
+                    self._replace("died_idle")
                 continue
+            if not self._alive():
+                if not job.retried and self.pool.size > 1:
+                    job.retried = True  # nothing was sent: a healthy process takes it
+                    self.pool._queue.put(job, front=True)
+                    self._replace("died_idle")
+                    continue
+                if self.proc is not None:
+                    self._replace("died_idle")
+                if self.proc is None and not self._start_process():
+                    job.finish(*_problem(503, "unavailable", "no solver process could be started",
+                                         title="service unavailable"))
+                    continue
             self.busy = True
             try:
                 self._serve(job)
             finally:
                 self.busy = False
+            self.pool._observe(job)
 
     def _serve(self, job: Job) -> None:
         now = time.monotonic()
         job.started = now
         if now >= job.deadline:
-            job.finish(*_problem(504, "deadline", "deadline exceeded",
-                                 f"the request waited {1e3 * (now - job.enqueued):.0f} ms in the queue, past its {job.timeout_ms:.0f} ms deadline"))
+            job.finish(*_problem(504, "deadline",
+                                 f"the request waited {1e3 * (now - job.enqueued):.0f} ms in the queue, past its {job.timeout_ms:.0f} ms deadline",
+                                 title="deadline exceeded"))
             return
-        remaining_ms = max(1.0, (job.deadline - now) * 1e3)
         job_id = next(self._job_ids)
         try:
-            self.conn.send((job_id, job.kind, job.payload, remaining_ms, job.fault))
+            self.conn.send(tuple(JobMessage(job_id, job.kind, job.payload, job.deadline, job.fault)))
         except (OSError, ValueError):
-            job.finish(*_problem(500, "solver_crashed", "solver crashed", "the solver worker was gone; it has been replaced"))
+            if not job.retried and self.pool.size > 1:
+                job.retried = True
+                self.pool._queue.put(job, front=True)
+            else:
+                job.finish(*_problem(500, "solver_crashed", "the solver process was gone; it has been replaced",
+                                     title="solver crashed"))
             self._replace("crash")
             return
         kill_at = job.deadline + KILL_GRACE_S
@@ -176,36 +291,40 @@ class _Slot:
             try:
                 if wait > 0 and self.conn.poll(min(wait, 1.0)):
                     msg = self.conn.recv()
+                    body = self.conn.recv_bytes()
                     if msg[0] != job_id:
                         continue  # a stale answer from an earlier job; cannot happen, but be safe
-                    _, status, ctype, body, info = msg
+                    _, status, ctype, info = msg
                     info["worker_slot"] = self.index
                     job.finish(status, ctype, body, info)
                     return
             except (EOFError, OSError):
-                exitcode = self.proc.exitcode if self.proc is not None else None
+                exitcode = None
                 if self.proc is not None:
                     self.proc.join(1)
                     exitcode = self.proc.exitcode
-                job.finish(*_problem(500, "solver_crashed", "solver crashed",
-                                     f"the solver worker died (exit code {exitcode}) while planning; it has been replaced"))
+                job.finish(*_problem(500, "solver_crashed",
+                                     f"the solver process died (exit code {exitcode}) while planning; it has been replaced",
+                                     title="solver crashed"))
                 self._replace("crash")
                 return
             if time.monotonic() >= kill_at:
-                job.finish(*_problem(504, "deadline", "deadline exceeded",
-                                     f"the plan did not finish within {job.timeout_ms:.0f} ms; the solver worker was stopped and replaced"))
+                job.finish(*_problem(504, "deadline",
+                                     f"the plan did not finish within {job.timeout_ms:.0f} ms; the solver process was stopped and replaced",
+                                     title="deadline exceeded"))
                 self._replace("deadline")
                 return
 
 
 class WorkerPool:
-    """Pre-started solver processes behind a bounded queue."""
+    """Pre-started solver processes behind a fair, bounded queue."""
 
     def __init__(
         self,
         workers: int,
         queue_size: int,
         *,
+        queue_per_client: int = 0,
         warm: bool = True,
         startup_timeout_s: float = 180.0,
         start_method: str = "forkserver",
@@ -214,28 +333,30 @@ class WorkerPool:
         if workers < 1:
             raise ValueError("workers must be >= 1")
         for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-            os.environ.setdefault(var, "1")  # one core per worker
+            os.environ.setdefault(var, "1")  # one core per solver process
         methods = mp.get_all_start_methods()
         self.ctx = mp.get_context(start_method if start_method in methods else "spawn")
         if self.ctx.get_start_method() == "forkserver":
-            self.ctx.set_forkserver_preload(["server.api._worker"])
+            self.ctx.set_forkserver_preload(["server.api._solver_process"])
         self.warm = warm
         self.startup_timeout_s = startup_timeout_s
         self.stopping = threading.Event()
-        self._queue: queue.Queue[Job | None] = queue.Queue(maxsize=queue_size)
         self.queue_size = queue_size
+        self._queue = FairQueue(queue_size, queue_per_client if queue_per_client > 0 else queue_size)
         self._slots = [_Slot(self, i) for i in range(workers)]
         self._lock = threading.Lock()
         self.restarts: dict[str, int] = {}
-        self.capabilities: dict = {}
+        self.robot: Any = None
+        """The robot model's description, as the first ready process reported it."""
         self.warmed_once = threading.Event()
+        self._service_s = 0.05  # running mean of a job's time in a process, for admission
         self._log = log or (lambda rec: print(json.dumps(rec), file=sys.stderr, flush=True))
 
     def log(self, rec: dict) -> None:
         self._log(rec)
 
     def start(self) -> None:
-        # The workers ignore SIGTERM (the pool stops them), and multiprocessing's own exit
+        # The processes ignore SIGTERM (the pool stops them), and multiprocessing's own exit
         # hook SIGTERMs daemon children and then joins them without a timeout: an exit
         # that skips stop() would hang there. This hook, registered later, runs first.
         atexit.register(self._kill_at_exit)
@@ -249,11 +370,8 @@ class WorkerPool:
 
     def _on_ready(self, slot: _Slot, info: dict) -> None:
         with self._lock:
-            self.capabilities = {
-                "has_plan": info.get("has_plan"),
-                "has_simulate": info.get("has_simulate"),
-                "robot": info.get("robot"),
-            }
+            if self.robot is None:
+                self.robot = info.get("robot")
         self.log({"event": "worker_ready", "slot": slot.index, "pid": info.get("pid"),
                   "warm_ms": round(info.get("warm_ms", 0.0), 1), "warm_ok": info.get("warm_ok")})
         if all(s.ready for s in self._slots):
@@ -277,31 +395,40 @@ class WorkerPool:
 
     @property
     def queue_depth(self) -> int:
-        return self._queue.qsize()
+        return len(self._queue)
+
+    def expected_wait_s(self) -> float:
+        """Rough wait of a job queued now: jobs ahead × mean service time / processes, s."""
+        return (len(self._queue) + self.busy_count) * self._service_s / self.size
+
+    def refusal(self, client: str, budget_s: float | None = None) -> str | None:
+        """Why a job from ``client`` would be refused now (None: it would be queued). A
+        microsecond check, done before a request body is parsed."""
+        if self.stopping.is_set():
+            return "draining"
+        why = self._queue.refusal(client)
+        if why is None and budget_s is not None and self.busy_count >= self.size:
+            wait = self.expected_wait_s()
+            if wait > budget_s:
+                why = f"expected wait {wait * 1e3:.0f} ms exceeds the deadline"
+        return why
 
     def submit(self, job: Job) -> Job:
         """Queue a job; raises :class:`QueueFullError` at once when there is no room."""
         if self.stopping.is_set():
             raise QueueFullError("draining")
-        try:
-            self._queue.put_nowait(job)
-        except queue.Full:
-            raise QueueFullError("queue full") from None
+        self._queue.put(job)
         return job
 
+    def _observe(self, job: Job) -> None:
+        if job.started is not None and job.finished is not None:
+            self._service_s += 0.1 * ((job.finished - job.started) - self._service_s)
+
     def stop(self, timeout_s: float = 5.0) -> None:
-        """Stop every worker (jobs still queued get 503)."""
+        """Stop every process (jobs still queued get 503)."""
         self.stopping.set()
-        while True:
-            try:
-                job = self._queue.get_nowait()
-            except queue.Empty:
-                break
-            if job is not None:
-                job.finish(*_problem(503, "unavailable", "service unavailable", "the server is shutting down"))
-        for _ in self._slots:
-            with contextlib.suppress(queue.Full):
-                self._queue.put(None, timeout=1)
+        for job in self._queue.close():
+            job.finish(*_problem(503, "unavailable", "the server is shutting down", title="service unavailable"))
         end = time.monotonic() + timeout_s
         for s in self._slots:
             s.thread.join(max(0.1, end - time.monotonic()))

@@ -1,8 +1,9 @@
-"""The planning service: routes, validation, dispatch to the worker pool, metrics, logs."""
+"""The planning service: routes, validation, dispatch to the solver pool, metrics, logs."""
 
 from __future__ import annotations
 
 import dataclasses
+import hmac
 import json
 import math
 import os
@@ -17,15 +18,22 @@ from planner_core import Limits, RequestError
 from ._http import HttpLimits, HttpServer, Request, Response, Route
 from ._metrics import Metrics
 from ._pool import Job, QueueFullError, WorkerPool
+from ._problem import PROBLEM_JSON, dumps, problem_bytes
 from ._schema import WEB_ASSETS, OpenApi
-from ._strict_json import JsonError, loads_strict
-from ._worker import MAX_SAMPLES
+from ._solver_process import MAX_SAMPLES
+from ._strict_json import JsonError, JsonShapeError, ShapeLimits, loads_strict
 
 FAULT_ENV = "CMD_PLANNER_FAULT_INJECTION"
 """Set to ``1`` when the server starts to honour the test-only ``X-Fault-Inject`` header."""
 
+TOKEN_ENV = "CMD_PLANNER_API_TOKEN"
+"""When set (non-empty) at start, every route but :data:`OPEN_PATHS` needs
+``Authorization: Bearer <token>``."""
+
+OPEN_PATHS = frozenset({"/healthz", "/readyz"})
+"""Probes stay open when a token is set (they carry no plan data)."""
+
 FAULT_HEADER = "x-fault-inject"
-PROBLEM_JSON = "application/problem+json"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,21 +47,28 @@ class ServerConfig:
     workers: int = 0
     """Solver processes; 0 means one per core."""
     queue_size: int = 0
-    """Jobs that may wait for a worker; 0 means 4 per worker. Beyond it: 503."""
+    """Jobs that may wait for a solver process; 0 means one per allowed connection (the
+    wait is then bounded by the connection caps and each job's deadline). Beyond it: 503."""
+    queue_per_client: int = 0
+    """Jobs one client (peer address) may have waiting; 0 means no share below ``queue_size``."""
     http: HttpLimits = dataclasses.field(default_factory=HttpLimits)
     """Caps and timeouts of the HTTP layer."""
     default_timeout_ms: float = 10_000.0
-    """Deadline of a solve when the request gives no ``options.timeout_ms``, ms."""
+    """Deadline of a request without ``options.timeout_ms``, ms (from its first byte)."""
     max_timeout_ms: float = 60_000.0
     """Largest deadline a request may ask for, ms."""
     drain_timeout_s: float = 20.0
     """On SIGTERM, how long in-flight requests may take to finish, s."""
     fault_injection: bool = False
     """Honour ``X-Fault-Inject`` (tests only; from the environment at start)."""
+    allow_reference_solver: bool = False
+    """Accept ``options.solver: "cvxpy"`` (the slow reference path) over HTTP."""
+    api_token: str | None = None
+    """Bearer token every route but /healthz and /readyz requires; None: no authentication."""
     warm: bool = True
-    """Warm each worker with one plan before it takes requests."""
+    """Warm each solver process with one plan before it takes requests."""
     start_method: str = "forkserver"
-    """multiprocessing start method of the workers."""
+    """multiprocessing start method of the solver processes."""
     viser_url: str | None = None
     """Where the 3D view is served, for the doc page's link."""
 
@@ -61,52 +76,46 @@ class ServerConfig:
         return self.workers if self.workers > 0 else max(1, len(os.sched_getaffinity(0)))
 
     def resolved_queue(self) -> int:
-        return self.queue_size if self.queue_size > 0 else 4 * self.resolved_workers()
-
-
-def _problem_bytes(status: int, kind: str, detail: str, extra: dict) -> bytes:
-    body = {
-        "type": f"urn:cmd-planner:{kind}",
-        "title": kind.replace("_", " "),
-        "status": status,
-        "detail": detail,
-        "errors": extra.pop("errors", []),
-        **extra,
-    }
-    return json.dumps(body, separators=(",", ":")).encode()
+        return self.queue_size if self.queue_size > 0 else self.http.max_connections
 
 
 def _problem(req: Request, status: int, kind: str, detail: str, errors=(), headers=None, **extra) -> Response:
-    body = _problem_bytes(status, kind, detail,
-                          {"errors": [e.to_json() if hasattr(e, "to_json") else e for e in errors],
-                           "request_id": req.request_id, **extra})
+    body = problem_bytes(status, kind, detail, errors, request_id=req.request_id, **extra)
     return Response(status, body, PROBLEM_JSON, headers=headers or {}, log={"outcome": kind})
+
+
+def _json(status: int, obj: Any, headers: dict | None = None) -> Response:
+    return Response(status, dumps(obj), "application/json", headers={"Cache-Control": "no-store", **(headers or {})})
 
 
 class ApiServer:
     """The HTTP API: an :class:`HttpServer` in front of a :class:`WorkerPool`."""
 
     ROUTES: ClassVar[dict[str, Route]] = {
-        "/v1/plan": Route(("POST",), needs_json_body=True),
-        "/v1/simulate": Route(("POST",), needs_json_body=True),
-        "/v1/robot": Route(("GET", "HEAD")),
-        "/healthz": Route(("GET", "HEAD")),
-        "/readyz": Route(("GET", "HEAD")),
-        "/metrics": Route(("GET", "HEAD")),
-        "/openapi.json": Route(("GET", "HEAD")),
-        "/": Route(("GET", "HEAD")),
-        "/index.html": Route(("GET", "HEAD")),
+        "/v1/plan": Route(("POST",), needs_json_body=True, handler="_plan"),
+        "/v1/simulate": Route(("POST",), needs_json_body=True, handler="_simulate"),
+        "/v1/robot": Route(("GET", "HEAD"), handler="_robot"),
+        "/healthz": Route(("GET", "HEAD"), handler="_health"),
+        "/readyz": Route(("GET", "HEAD"), handler="_ready"),
+        "/metrics": Route(("GET", "HEAD"), handler="_metrics"),
+        "/openapi.json": Route(("GET", "HEAD"), handler="_openapi"),
+        "/": Route(("GET", "HEAD"), handler="_page"),
+        "/index.html": Route(("GET", "HEAD"), handler="_page"),
     }
+    """The one route table: path → methods, body framing, and the method that answers."""
 
     def __init__(self, config: ServerConfig, log_stream: TextIO | None = None):
         self.config = config
         self._log_stream = log_stream or sys.stderr
         self._log_lock = threading.Lock()
         self.openapi = OpenApi()
+        self._shape = ShapeLimits.from_schemas(self.openapi.document["components"]["schemas"])
+        self._token = config.api_token.encode() if config.api_token else None
         self.metrics = Metrics()
         self.pool = WorkerPool(
             config.resolved_workers(),
             config.resolved_queue(),
+            queue_per_client=config.queue_per_client,
             warm=config.warm,
             start_method=config.start_method,
             log=self.log,
@@ -116,20 +125,20 @@ class ApiServer:
             config.port,
             self.handle,
             self.ROUTES,
-            _problem_bytes,
             config.http,
             access_log=self._access,
             on_connection=self.metrics.connection,
+            precheck=self._precheck,
         )
         self._index = self._load_index()
         m = self.metrics
-        m.gauge("cmd_planner_queue_depth", "Jobs waiting for a worker.", lambda: self.pool.queue_depth)
-        m.gauge("cmd_planner_workers_busy", "Workers solving now.", lambda: self.pool.busy_count)
-        m.gauge("cmd_planner_workers_ready", "Workers warm and alive.", lambda: self.pool.ready_count)
-        m.gauge("cmd_planner_workers", "Configured workers.", lambda: self.pool.size)
+        m.gauge("cmd_planner_queue_depth", "Jobs waiting for a solver process.", lambda: self.pool.queue_depth)
+        m.gauge("cmd_planner_workers_busy", "Solver processes solving now.", lambda: self.pool.busy_count)
+        m.gauge("cmd_planner_workers_ready", "Solver processes warm and alive.", lambda: self.pool.ready_count)
+        m.gauge("cmd_planner_workers", "Configured solver processes.", lambda: self.pool.size)
         m.gauge("cmd_planner_connections_active", "Open client connections.", lambda: self.http.active_connections)
         m.gauge("cmd_planner_draining", "1 while shutting down.", lambda: float(self.http.draining))
-        m.counter_family("cmd_planner_worker_restarts_total", "Workers replaced, by reason.", "reason",
+        m.counter_family("cmd_planner_worker_restarts_total", "Solver processes replaced, by reason.", "reason",
                          lambda: dict(self.pool.restarts))
 
     # -- lifecycle ------------------------------------------------------------------------
@@ -142,7 +151,8 @@ class ApiServer:
         self.http.start()
         self.log({"event": "listening", "host": self.http.address[0], "port": self.http.port,
                   "workers": self.pool.size, "queue": self.pool.queue_size,
-                  "fault_injection": self.config.fault_injection})
+                  "fault_injection": self.config.fault_injection, "auth": self._token is not None,
+                  "reference_solver": self.config.allow_reference_solver})
 
     def shutdown(self) -> bool:
         t0 = time.monotonic()
@@ -164,8 +174,8 @@ class ApiServer:
                 pass
 
     def _access(self, rec: dict) -> None:
-        route = rec.get("path", "")
-        route = route.split("?")[0] if route.split("?")[0] in self.ROUTES else "unmatched"
+        path = rec.get("path", "")
+        route = path if path in self.ROUTES else "unmatched"
         total = rec.get("timings_ms", {}).get("total", 0.0) / 1e3
         if "status" in rec:
             self.metrics.observe_request(route, rec.get("method", "-"), rec["status"], total)
@@ -173,28 +183,43 @@ class ApiServer:
 
     # -- routing ------------------------------------------------------------------------------
     def handle(self, req: Request) -> Response:
-        p = req.path
-        if p in ("/v1/plan", "/v1/simulate"):
-            return self._solve(req, "plan" if p == "/v1/plan" else "simulate")
-        if p == "/healthz":
-            return self._json(200, {"status": "alive", "draining": self.http.draining})
-        if p == "/readyz":
-            return self._ready()
-        if p == "/metrics":
-            return Response(200, self.metrics.render().encode(), "text/plain; version=0.0.4; charset=utf-8")
-        if p == "/openapi.json":
-            return Response(200, self.openapi.raw_bytes, "application/json", headers={"Cache-Control": "no-cache"})
-        if p in ("/", "/index.html"):
-            return Response(200, self._index, "text/html; charset=utf-8",
-                            headers={"Content-Security-Policy": "default-src 'self'; style-src 'self' 'unsafe-inline'; script-src 'self' 'unsafe-inline'"})
-        if p == "/v1/robot":
-            return self._robot(req)
-        return _problem(req, 404, "not_found", f"no resource at {p[:200]}")  # unreachable: routed above
+        return getattr(self, self.ROUTES[req.path].handler)(req)
 
-    @staticmethod
-    def _json(status: int, obj: Any, headers: dict | None = None) -> Response:
-        return Response(status, json.dumps(obj, separators=(",", ":")).encode(), "application/json",
-                        headers={"Cache-Control": "no-store", **(headers or {})})
+    def _precheck(self, req: Request, route: Route) -> Response | None:
+        """Answers from the head alone, before the body is read: 401 without the token, 503
+        when the request could not be queued (a microsecond check, no parse)."""
+        if self._token is not None and req.path not in OPEN_PATHS:
+            scheme, _, cred = req.headers.get("authorization", "").partition(" ")
+            if scheme.lower() != "bearer" or not hmac.compare_digest(cred.strip().encode("latin-1"), self._token):
+                return _problem(req, 401, "unauthorized", "this server needs 'Authorization: Bearer <token>'",
+                                headers={"WWW-Authenticate": 'Bearer realm="cmd-planner"'})
+        if route.needs_json_body:
+            why = self.pool.refusal(req.client[0], self.config.max_timeout_ms / 1e3)
+            if why is not None:
+                return self._overloaded(req, why)
+        return None
+
+    def _overloaded(self, req: Request, why: str) -> Response:
+        self.metrics.outcome("overloaded")
+        detail = {
+            "draining": "the server is shutting down",
+            "queue full": f"all {self.pool.size} solver processes are busy and {self.pool.queue_size} requests are queued",
+            "client share full": "this client already has its share of queued requests",
+        }.get(why, why)
+        return _problem(req, 503, "overloaded", detail, headers={"Retry-After": "1"})
+
+    def _health(self, req: Request) -> Response:
+        return _json(200, {"status": "alive", "draining": self.http.draining})
+
+    def _metrics(self, req: Request) -> Response:
+        return Response(200, self.metrics.render().encode(), "text/plain; version=0.0.4; charset=utf-8")
+
+    def _openapi(self, req: Request) -> Response:
+        return Response(200, self.openapi.raw_bytes, "application/json", headers={"Cache-Control": "no-cache"})
+
+    def _page(self, req: Request) -> Response:
+        return Response(200, self._index, "text/html; charset=utf-8",
+                        headers={"Content-Security-Policy": "default-src 'self'; style-src 'self' 'unsafe-inline'; script-src 'self' 'unsafe-inline'"})
 
     def _load_index(self) -> bytes:
         path = WEB_ASSETS / "index.html"
@@ -205,33 +230,41 @@ class ApiServer:
         url = self.config.viser_url or ""
         return html.replace("{{VISER_URL}}", url).encode()
 
-    def _ready(self) -> Response:
+    def _ready(self, req: Request) -> Response:
         draining = self.http.draining or self.pool.stopping.is_set()
         ready = self.pool.ready_count
         ok = not draining and self.pool.warmed_once.is_set() and ready > 0
         status = "ready" if ok else ("draining" if draining else "warming")
         body = {"status": status, "workers_ready": ready, "workers": self.pool.size, "draining": draining}
-        return self._json(200 if ok else 503, body, {} if ok else {"Retry-After": "1"})
+        return _json(200 if ok else 503, body, {} if ok else {"Retry-After": "1"})
 
     def _robot(self, req: Request) -> Response:
-        caps = self.pool.capabilities
-        if not caps:
-            return _problem(req, 503, "unavailable", "no solver worker has started yet; retry shortly",
+        if not self.pool.warmed_once.is_set() and self.pool.ready_count == 0:
+            return _problem(req, 503, "unavailable", "no solver process has started yet; retry shortly",
                             headers={"Retry-After": "1"})
-        robot = caps.get("robot")
+        robot = self.pool.robot
         body = {
             "available": robot is not None,
             "model": robot,
             "default_limits": dataclasses.asdict(Limits()),
             "axes": list(planner_core.AXES),
         }
-        return self._json(200, body)
+        return _json(200, body)
 
     # -- solving ------------------------------------------------------------------------------
+    def _plan(self, req: Request) -> Response:
+        return self._solve(req, "plan")
+
+    def _simulate(self, req: Request) -> Response:
+        return self._solve(req, "simulate")
+
     def _solve(self, req: Request, kind: str) -> Response:
         t0 = time.perf_counter()
         try:
-            data = loads_strict(req.body)
+            data = loads_strict(req.body, shape=self._shape)
+        except JsonShapeError as exc:  # a schema bound, found while parsing (before any walk)
+            return _problem(req, 400, "invalid_request", f"{exc.pointer or 'the request'} {exc.message}",
+                            [{"pointer": exc.pointer, "message": exc.message}], plan_status="invalid_request")
         except JsonError as exc:
             return _problem(req, 400, "invalid_json", f"the body is not acceptable JSON: {exc.message}",
                             [{"pointer": exc.pointer, "message": exc.message}])
@@ -247,12 +280,67 @@ class ApiServer:
         except RequestError as err:
             return _problem(req, 400, "invalid_request", err.detail, err.errors, plan_status="invalid_request")
         if kind == "simulate":
-            sim_options = getattr(planner_core, "SimulationOptions", None)
-            if sim_options is not None and hasattr(sim_options, "from_dict"):
-                try:
-                    sim_options.from_dict(data.get("simulation"))
-                except RequestError as err:
-                    return _problem(req, 400, "invalid_request", err.detail, err.errors, plan_status="invalid_request")
+            try:
+                planner_core.SimulationOptions.from_dict(data.get("simulation"))
+            except RequestError as err:
+                return _problem(req, 400, "invalid_request", err.detail, err.errors, plan_status="invalid_request")
+        refused = self._refuse_semantics(req, parsed)
+        if refused is not None:
+            return refused
+        req.timings["validate"] = (time.perf_counter() - t1) * 1e3
+        timeout_ms = parsed.options.timeout_ms or self.config.default_timeout_ms
+        timeout_ms = min(float(timeout_ms), self.config.max_timeout_ms)
+        fault = req.headers.get(FAULT_HEADER) if self.config.fault_injection else None
+        deadline = req.t_start_monotonic + timeout_ms / 1e3  # from the request's first byte
+        why = self.pool.refusal(req.client[0], deadline - time.monotonic())
+        if why is not None:
+            return self._overloaded(req, why)
+        job = Job(kind, _compact_previous(data), deadline, timeout_ms, fault=fault, client=req.client[0])
+        try:
+            self.pool.submit(job)
+        except QueueFullError as exc:
+            return self._overloaded(req, str(exc))
+        if not job.done.wait(max(0.0, deadline - time.monotonic()) + 30.0):
+            self.metrics.outcome("deadline")
+            return _problem(req, 504, "deadline", f"no answer within {timeout_ms:.0f} ms")
+        req.timings["handoff"] = max(0.0, (time.monotonic() - job.finished) * 1e3)
+        status, ctype, body, info = job.result
+        late_s = time.monotonic() - deadline
+        if status == 200 and late_s > 0:  # the answer came back after the deadline: never a late 200
+            status, ctype = 504, PROBLEM_JSON
+            body = problem_bytes(504, "deadline", f"the plan was ready {late_s * 1e3:.0f} ms after its "
+                                 f"{timeout_ms:.0f} ms deadline", title="deadline exceeded", plan_status="deadline")
+            info = {**info, "outcome": "deadline"}
+        started = job.started or job.finished
+        req.timings["queue"] = (started - job.enqueued) * 1e3
+        req.timings["worker"] = (job.finished - started) * 1e3
+        for k in ("solve_ms", "sample_ms", "json_ms"):
+            if k in info:
+                req.timings[k[:-3]] = info[k]
+        req.timings["dispatch"] = (time.perf_counter() - t0) * 1e3
+        outcome = info.get("outcome", "unknown")
+        self.metrics.outcome(outcome)
+        headers: dict[str, str] = {"Cache-Control": "no-store"}
+        if ctype == PROBLEM_JSON:
+            obj = json.loads(body)
+            obj["request_id"] = req.request_id
+            body = dumps(obj)
+            if status == 503:
+                headers["Retry-After"] = "1"
+        log = {"outcome": outcome, "worker_pid": info.get("pid"), "worker_slot": info.get("worker_slot")}
+        if "solver_status" in info:
+            log["solver_status"] = info["solver_status"]
+        return Response(status, body, ctype, headers=headers, log=log)
+
+    def _refuse_semantics(self, req: Request, parsed: planner_core.PlanRequest) -> Response | None:
+        """The server's own policies on a valid request: the reference solver, the sample cap."""
+        solver = parsed.options.solver
+        solver = getattr(solver, "value", solver)
+        if solver != "clarabel" and not self.config.allow_reference_solver:
+            msg = (f"{solver!r} is the reference solver (many times slower than clarabel); this server "
+                   "accepts it only when started with --allow-reference-solver")
+            return _problem(req, 400, "invalid_request", f"/options/solver {msg}",
+                            [{"pointer": "/options/solver", "message": msg}], plan_status="invalid_request")
         bound = _duration_lower_bound(parsed)
         rate = parsed.options.sample_rate
         if bound * rate + 1 > MAX_SAMPLES:
@@ -262,47 +350,16 @@ class ApiServer:
                 [{"pointer": "/options/sample_rate",
                   "message": f"must be <= {(MAX_SAMPLES - 1) / max(bound, 1e-9):.3g} Hz for this request"}],
                 plan_status="invalid_request")
-        req.timings["validate"] = (time.perf_counter() - t1) * 1e3
-        caps = self.pool.capabilities
-        if kind == "simulate" and caps and not caps.get("has_simulate"):
-            return _problem(req, 501, "not_implemented", "closed-loop simulation is not available in this build yet")
-        timeout_ms = parsed.options.timeout_ms or self.config.default_timeout_ms
-        timeout_ms = min(float(timeout_ms), self.config.max_timeout_ms)
-        fault = req.headers.get(FAULT_HEADER) if self.config.fault_injection else None
-        job = Job(kind, data, time.monotonic() + timeout_ms / 1e3, timeout_ms, fault=fault)
-        try:
-            self.pool.submit(job)
-        except QueueFullError as exc:
-            self.metrics.outcome("overloaded")
-            why = "the server is shutting down" if str(exc) == "draining" else (
-                f"all {self.pool.size} solver workers are busy and {self.pool.queue_size} requests are queued")
-            return _problem(req, 503, "overloaded", why, headers={"Retry-After": "1"})
-        if not job.done.wait(timeout_ms / 1e3 + 30.0):
-            self.metrics.outcome("deadline")
-            return _problem(req, 504, "deadline", f"no answer within {timeout_ms:.0f} ms")
-        t_end = time.perf_counter()
-        req.timings["handoff"] = max(0.0, (time.monotonic() - job.finished) * 1e3)
-        status, ctype, body, info = job.result
-        started = job.started or job.finished
-        req.timings["queue"] = (started - job.enqueued) * 1e3
-        req.timings["worker"] = (job.finished - started) * 1e3
-        for k in ("solve_ms", "sample_ms", "json_ms"):
-            if k in info:
-                req.timings[k[:-3]] = info[k]
-        req.timings["dispatch"] = (t_end - t0) * 1e3
-        outcome = info.get("outcome", "unknown")
-        self.metrics.outcome(outcome)
-        headers: dict[str, str] = {"Cache-Control": "no-store"}
-        if ctype == PROBLEM_JSON:
-            obj = json.loads(body)
-            obj["request_id"] = req.request_id
-            body = json.dumps(obj, separators=(",", ":")).encode()
-            if status == 503:
-                headers["Retry-After"] = "1"
-        log = {"outcome": outcome, "worker_pid": info.get("pid"), "worker_slot": info.get("worker_slot")}
-        if "solver_status" in info:
-            log["solver_status"] = info["solver_status"]
-        return Response(status, body, ctype, headers=headers, log=log)
+        return None
+
+
+def _compact_previous(data: dict) -> dict:
+    """A whole previous response sent as ``previous`` is only read for its ``warm_start``:
+    queue and pickle just that (a whole response can be most of the 1 MiB body)."""
+    prev = data.get("previous")
+    if isinstance(prev, dict) and "warm_start" in prev:
+        return {**data, "previous": {"warm_start": prev["warm_start"]}}
+    return data
 
 
 def _summary(errors) -> str:

@@ -1,0 +1,221 @@
+"""The solver process: planner and robot model preloaded, one job at a time.
+
+(Named apart from the 3D view's replan thread, ``server/scene``: this is a separate OS
+process that the HTTP server's pool owns.)
+
+Protocol over a :func:`multiprocessing.Pipe`:
+
+- child → parent, once after warm-up: ``("ready", info)`` with ``info`` a dict
+  (``pid``, ``warm_ms``, ``warm_ok``, ``robot``).
+- parent → child: a :class:`JobMessage` tuple; ``None`` asks the child to exit.
+- child → parent: ``(job_id, http_status, content_type, info)`` (pickled, small), then the
+  response body with ``send_bytes`` (never pickled).
+
+Nothing here imports HTTP code; a solver process never sees a socket.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import signal
+import sys
+import time
+import traceback
+from typing import Any, NamedTuple
+
+import planner_core as pc
+
+from ._problem import PROBLEM_JSON, dumps, problem_body
+
+MAX_SAMPLES = 20_000
+"""Largest number of samples (duration × sample_rate + 1) a response may carry."""
+
+LATE_SLACK_S = 0.002
+"""A result finished this long after its deadline is still sent (the clock check itself
+and the pipe take about this); anything later is a 504, never a late 200."""
+
+WARMUP_REQUEST = {
+    "waypoints": [
+        {"x": 0.0, "y": 0.0, "yaw": 0.0},
+        {"x": 0.8, "y": 0.0, "yaw": math.pi / 2},
+        {"x": 1.2, "y": 0.0, "yaw": math.pi / 2},
+        {"x": 2.0, "y": 0.0, "yaw": math.pi},
+    ],
+    "limits": {"speed": 1.0, "yaw_rate": 6.0, "accel": 1.1, "yaw_accel": 5.4},
+}
+"""The narrow-gap scenario: each process plans it once so first requests are warm."""
+
+
+class JobMessage(NamedTuple):
+    """One job, parent → child."""
+
+    job_id: int
+    """Echoed in the answer (a stale answer is recognised by it)."""
+    kind: str
+    """``plan`` or ``simulate``."""
+    payload: Any
+    """The validated request body (plain JSON values)."""
+    deadline: float
+    """``time.monotonic()`` (one clock for every process on the host) by which the whole
+    answer, samples and encoding included, must be ready, s."""
+    fault: str | None
+    """Test-only fault; None unless fault injection was enabled at server start."""
+
+
+def _robot_description() -> Any:
+    try:
+        desc = pc.default_model().describe()
+    except Exception as exc:  # a broken model must not stop the process
+        print(json.dumps({"event": "robot_model_error", "error": repr(exc)[:300]}), file=sys.stderr)
+        return None
+    return json.loads(dumps(desc))
+
+
+def error_status(err: pc.PlanError) -> int:
+    """HTTP status of an expected planning failure."""
+    if isinstance(err, pc.RequestError):
+        return 400
+    if isinstance(err, pc.InfeasibleError):
+        return 422
+    if isinstance(err, pc.DeadlineError):
+        return 504
+    return 500
+
+
+def _plan_error(err: pc.PlanError) -> tuple[int, str, bytes, str]:
+    status = error_status(err)
+    body = err.to_json()
+    body["status"] = status
+    if isinstance(err, pc.SolverError):
+        body["detail"] = (
+            f"{err.detail} (solver {err.solver or '?'} status {err.solver_status or '?'}; "
+            "a solver failure on a valid request is reported as 500)"
+        )
+    return status, PROBLEM_JSON, dumps(body), err.status.value
+
+
+def _problem(status: int, kind: str, detail: str, errors=(), **extra) -> tuple[int, str, bytes, str]:
+    return status, PROBLEM_JSON, dumps(problem_body(status, kind, detail, errors, **extra)), kind
+
+
+def _inject(fault: str | None, stage: str) -> None:
+    """Test-only misbehaviour: ``hang``, ``crash``, ``raise``, ``sleep:<ms>`` before the
+    plan; ``slow_samples:<ms>`` after the plan, before the samples are evaluated."""
+    if not fault:
+        return
+    name, _, arg = fault.partition(":")
+    if stage == "before":
+        if name == "hang":
+            while True:
+                time.sleep(3600)
+        if name == "crash":
+            os.kill(os.getpid(), signal.SIGKILL)
+        if name == "sleep":
+            time.sleep(min(float(arg), 60_000.0) / 1000.0)
+        if name == "raise":
+            raise RuntimeError("injected bug")
+    elif stage == "after_plan" and name == "slow_samples":
+        time.sleep(min(float(arg), 60_000.0) / 1000.0)
+
+
+def run_job(kind: str, payload: Any, deadline: float, fault: str | None = None):
+    """Plan (or simulate) one request. Returns (status, content_type, body, info)."""
+    t0 = time.perf_counter()
+    info: dict[str, Any] = {"pid": os.getpid()}
+    try:
+        _inject(fault, "before")
+        sim_options = None
+        if kind == "simulate":
+            sim_options = payload.get("simulation")
+            payload = {k: v for k, v in payload.items() if k != "simulation"}
+        request = pc.PlanRequest.from_dict(payload)
+        remaining_ms = (deadline - time.monotonic()) * 1e3
+        if remaining_ms <= 0:
+            raise pc.DeadlineError("the deadline passed before the plan started")
+        request = dataclasses.replace(request, options=dataclasses.replace(request.options, timeout_ms=remaining_ms))
+        result = pc.plan(request)
+        t1 = time.perf_counter()
+        rate = request.options.sample_rate
+        if result.duration * rate + 1 > MAX_SAMPLES:
+            n = int(result.duration * rate) + 1
+            best = (MAX_SAMPLES - 1) / max(result.duration, 1e-9)
+            st, ct, b, outcome = _problem(
+                400, "invalid_request",
+                f"the plan lasts {result.duration:.3f} s, so {rate:g} Hz gives {n} samples; at most {MAX_SAMPLES} are returned",
+                [{"pointer": "/options/sample_rate", "message": f"must be <= {best:.3g} Hz for this plan"}],
+                plan_status="invalid_request")
+            return st, ct, b, {**info, "outcome": outcome, "solve_ms": (t1 - t0) * 1e3}
+        _inject(fault, "after_plan")
+        if kind == "simulate":
+            sim = pc.simulate(result, sim_options)
+            t1 = time.perf_counter()
+            doc = {**result.to_json(), "simulation": sim.to_json()}
+        else:
+            doc = result.to_json()  # evaluates the samples (flat map, torques)
+        t2 = time.perf_counter()
+        body = dumps(doc)
+        t3 = time.perf_counter()
+        info.update(solve_ms=(t1 - t0) * 1e3, sample_ms=(t2 - t1) * 1e3, json_ms=(t3 - t2) * 1e3)
+        late_s = time.monotonic() - deadline
+        if late_s > LATE_SLACK_S:  # sampling and simulation count against timeout_ms too
+            st, ct, b, outcome = _problem(
+                504, "deadline",
+                f"the plan was ready but its samples took it {late_s * 1e3:.0f} ms past the deadline",
+                title="deadline exceeded", plan_status="deadline")
+            return st, ct, b, {**info, "outcome": outcome}
+        info["outcome"] = "ok"
+        return 200, "application/json", body, info
+    except pc.PlanError as err:
+        st, ct, b, outcome = _plan_error(err)
+        info.update(outcome=outcome, solve_ms=(time.perf_counter() - t0) * 1e3)
+        if isinstance(err, pc.SolverError):
+            info.update(solver=err.solver, solver_status=err.solver_status)
+        return st, ct, b, info
+    except Exception as exc:  # a bug: log it here, never send the traceback to a client
+        print(
+            json.dumps({"event": "worker_exception", "pid": os.getpid(), "error": repr(exc)[:500],
+                        "traceback": traceback.format_exc()[-4000:]}),
+            file=sys.stderr,
+            flush=True,
+        )
+        st, ct, b, outcome = _problem(500, "internal_error", "the planner hit an unexpected error; it has been logged")
+        return st, ct, b, {**info, "outcome": outcome}
+
+
+def solver_process_main(conn, warm: bool = True) -> None:
+    """Entry point of a solver process."""
+    # The parent decides when we stop (a sentinel on the pipe, then SIGKILL): a stop signal
+    # sent to the whole process group (Ctrl-C, ``kill -- -PGID``, systemd's default
+    # KillMode) must not kill a solve the parent is draining.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    t0 = time.perf_counter()
+    robot = _robot_description()
+    warm_ok = None
+    if warm:
+        try:
+            pc.plan(WARMUP_REQUEST)
+            warm_ok = True
+        except Exception as exc:
+            warm_ok = False
+            print(json.dumps({"event": "warmup_failed", "pid": os.getpid(), "error": repr(exc)[:300]}),
+                  file=sys.stderr, flush=True)
+    conn.send(("ready", {"pid": os.getpid(), "warm_ms": (time.perf_counter() - t0) * 1e3,
+                         "warm_ok": warm_ok, "robot": robot}))
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        job = JobMessage(*msg)
+        status, ctype, body, info = run_job(job.kind, job.payload, job.deadline, job.fault)
+        try:
+            conn.send((job.job_id, status, ctype, info))
+            conn.send_bytes(body)
+        except (BrokenPipeError, OSError):
+            return
