@@ -212,3 +212,101 @@ def post_raw(path: str, body: bytes, ctype: str = "application/json", extra: str
         f"POST {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: {ctype}\r\n"
         f"Content-Length: {len(body)}\r\n{extra}Connection: close\r\n\r\n"
     ).encode() + body
+
+
+# -- attack and probe clients (the fair-sharing test and tests/bench/bench_http.py) -------------
+
+def _drip(port: int, stop: threading.Event, counts: dict, lock: threading.Lock) -> None:
+    """A slow-drip client: a request head at 1 byte/s; reconnects at once when closed."""
+    payload = post_raw("/v1/plan", json.dumps(NARROW_GAP).encode())
+    while not stop.is_set():
+        try:
+            s = socket.create_connection(("127.0.0.1", port), timeout=5)
+        except OSError:
+            time.sleep(0.01)
+            continue
+        with lock:
+            counts["drip_connects"] += 1
+        try:
+            for b in payload:
+                if stop.is_set():
+                    break
+                s.sendall(bytes([b]))
+                if stop.wait(1.0):
+                    break
+        except OSError:
+            pass  # closed by the server: reconnect
+        finally:
+            s.close()
+
+
+def _pipeline(port: int, stop: threading.Event, counts: dict, lock: threading.Lock, request: dict) -> None:
+    """Pipelines plan requests and never reads; reconnects at once when closed."""
+    one = post_raw("/v1/plan", json.dumps(request).encode()).replace(b"Connection: close\r\n", b"")
+    while not stop.is_set():
+        try:
+            s = socket.create_connection(("127.0.0.1", port), timeout=5)
+        except OSError:
+            time.sleep(0.01)
+            continue
+        with lock:
+            counts["pipeline_connects"] += 1
+        s.setblocking(False)
+        pending = memoryview(one * 64)
+        try:
+            while not stop.is_set():  # keep pipelining, never read; a send error means dropped
+                try:
+                    pending = pending[s.send(pending):] or memoryview(one * 64)
+                except BlockingIOError:
+                    stop.wait(0.2)  # our send buffer is full: the server stopped reading too
+        except OSError:
+            pass  # dropped by the server: reconnect
+        finally:
+            s.close()
+
+
+def attack(port: float, drips: float, pipeliners: float, duration_s: float, request: str = "narrow_gap") -> dict:
+    """Run ``drips`` slow-drip and ``pipeliners`` never-reading clients (pipelining
+    ``request``: ``narrow_gap`` or ``simple``) from 127.0.0.1 for ``duration_s``; returns how
+    often each reconnected."""
+    body = NARROW_GAP if request == "narrow_gap" else SIMPLE
+    stop = threading.Event()
+    lock = threading.Lock()
+    counts = {"drip_connects": 0, "pipeline_connects": 0}
+    port = int(port)
+    threads = [threading.Thread(target=_drip, args=(port, stop, counts, lock), daemon=True) for _ in range(int(drips))]
+    threads += [threading.Thread(target=_pipeline, args=(port, stop, counts, lock, body), daemon=True)
+                for _ in range(int(pipeliners))]
+    for t in threads:
+        t.start()
+    stop.wait(duration_s)
+    stop.set()
+    for t in threads:
+        t.join(3)
+    return counts
+
+
+def start_attack(port: int, drips: int, pipeliners: int, duration_s: float, request: str = "narrow_gap",
+                 cpus: str | None = None) -> subprocess.Popen:
+    """:func:`attack` in its own process (its threads must not share the probe's GIL),
+    pinned to ``cpus`` (``taskset -c``) when given."""
+    code = ("import json, sys; sys.path.insert(0, sys.argv[1]); from test_http_common import attack; "
+            "a = sys.argv[2:]; print(json.dumps(attack(*map(float, a[:4]), a[4])), flush=True)")
+    args = [str(port), str(drips), str(pipeliners), str(duration_s), request]
+    pin = ["taskset", "-c", cpus] if cpus else []
+    return subprocess.Popen([*pin, sys.executable, "-c", code, str(REPO / "tests"), *args], cwd=REPO,
+                            stdout=subprocess.PIPE, text=True)
+
+
+def probe(port: int, body: dict, source: str = "127.0.0.2", timeout: float = 1.0) -> tuple[int | None, float]:
+    """One POST /v1/plan on a new connection from ``source``: (status or None, seconds)."""
+    t0 = time.perf_counter()
+    try:
+        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=timeout, source_address=(source, 0))
+        conn.request("POST", "/v1/plan", body=json.dumps(body).encode(), headers={"Content-Type": "application/json"})
+        resp = conn.getresponse()
+        resp.read()
+        conn.close()
+        return resp.status, time.perf_counter() - t0
+    except (OSError, http.client.HTTPException):
+        return None, time.perf_counter() - t0

@@ -398,8 +398,8 @@ class WorkerPool:
         return len(self._queue)
 
     def expected_wait_s(self) -> float:
-        """Rough wait of a job queued now: jobs ahead × mean service time / processes, s."""
-        return (len(self._queue) + self.busy_count) * self._service_s / self.size
+        """Rough wait of a job queued now: jobs waiting ahead × mean service time / processes, s."""
+        return len(self._queue) * self._service_s / self.size
 
     def refusal(self, client: str, budget_s: float | None = None) -> str | None:
         """Why a job from ``client`` would be refused now (None: it would be queued). A
@@ -407,7 +407,7 @@ class WorkerPool:
         if self.stopping.is_set():
             return "draining"
         why = self._queue.refusal(client)
-        if why is None and budget_s is not None and self.busy_count >= self.size:
+        if why is None and budget_s is not None and len(self._queue) > 0:
             wait = self.expected_wait_s()
             if wait > budget_s:
                 why = f"expected wait {wait * 1e3:.0f} ms exceeds the deadline"

@@ -46,7 +46,12 @@ WARMUP_REQUEST = {
     ],
     "limits": {"speed": 1.0, "yaw_rate": 6.0, "accel": 1.1, "yaw_accel": 5.4},
 }
-"""The narrow-gap scenario: each process plans it once so first requests are warm."""
+"""The narrow-gap scenario: each process plans it (in :data:`WARMUP_MODES`) and encodes
+the result before it reports ready, so first requests are warm."""
+
+WARMUP_MODES = ("box", "none")
+"""The default mode, and the unconstrained one (its first plan in a process takes about
+0.65 s cold against 0.05 s warm)."""
 
 
 class JobMessage(NamedTuple):
@@ -197,7 +202,8 @@ def solver_process_main(conn, warm: bool = True) -> None:
     warm_ok = None
     if warm:
         try:
-            pc.plan(WARMUP_REQUEST)
+            for mode in WARMUP_MODES:
+                dumps(pc.plan({**WARMUP_REQUEST, "options": {"velocity_constraint": mode}}).to_json())
             warm_ok = True
         except Exception as exc:
             warm_ok = False
