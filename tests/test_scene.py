@@ -193,28 +193,115 @@ def test_plots_show_the_plan_against_limits_with_a_cursor(scene_factory):
     h = scene_factory()
     s = h.scene
     result = planner_core.plan(s.view.request)
-    s.seek(1.0)
-    t, v1, v2, up, lo, cursor = s.plot_data("speed")
-    keep = np.isnan(cursor)
+    T = 1.013  # between samples (50 Hz)
+    s.seek(T)
+    # D1: every series finite (a NaN blanks a uPlot chart), the x axis is not a date.
+    for name in ("speed", "yaw_rate", "lean", "torque", "wheel_speed"):
+        data = s.plot_data(name)
+        assert all(np.all(np.isfinite(a)) for a in data), name
+        assert len({len(a) for a in data}) == 1
+        assert s.plots.handles[name].scales["x"]["time"] is False
+    t, cursor, v1, v2, over_hi, over_lo, up, lo = s.plot_data("speed")
+    assert s.plots.labels("speed")[1] == "now"
+    spike = np.flatnonzero(np.abs(t - T) < 1e-12)
+    assert len(spike) == 4
+    # The cursor spans the chart at t = T and lies on the first curve elsewhere.
+    assert cursor[spike].max() >= max(up.max(), v1.max()) and cursor[spike].min() <= lo.min()
+    rest = np.setdiff1d(np.arange(len(t)), spike)
+    np.testing.assert_array_equal(cursor[rest], v1[rest])
     np.testing.assert_allclose(
-        np.column_stack([v1[keep], v2[keep]]),
-        result.trajectory.at_time(t[keep], 1)[:, :2],
-        atol=1e-6,
+        np.column_stack([v1[rest], v2[rest]]), result.trajectory.at_time(t[rest], 1)[:, :2], atol=1e-6
     )
     assert np.all(up == 1.0) and np.all(lo == -1.0)
-    assert np.count_nonzero(~keep) == 2 and np.all(t[~keep] == pytest.approx(1.0))
-    ty, yr, yup, ylo, ycur = s.plot_data("yaw_rate")
-    ykeep = np.isnan(ycur)
-    np.testing.assert_allclose(yr[ykeep], result.trajectory.at_time(ty[ykeep], 1)[:, 2], atol=1e-6)
+    # Certified: the over-limit series stay on the limit lines.
+    np.testing.assert_allclose(over_hi, 1.0, atol=1e-6)
+    np.testing.assert_allclose(over_lo, -1.0, atol=1e-6)
+    ty, _, yr, _, _, yup, ylo = s.plot_data("yaw_rate")
+    keep = np.abs(ty - T) > 1e-12
+    np.testing.assert_allclose(yr[keep], result.trajectory.at_time(ty[keep], 1)[:, 2], atol=1e-6)
     assert np.all(yup == 6.0) and np.all(ylo == -6.0)
-    _, lean_deg, _ = s.plot_data("lean")
+    _, _, lean_deg, _, _, lup, _ = s.plot_data("lean")
     assert np.max(np.abs(lean_deg)) == pytest.approx(
         math.degrees(np.max(np.abs(s.view.lean_rad))), rel=0.05
     )
-    _, *tq = s.plot_data("torque")
-    torques, tup, tlo = np.column_stack(tq[:4]), tq[4], tq[5]
+    assert np.all(lup == pytest.approx(math.degrees(ROBOT_PARAMS["lean_limit_fell_rad"])))
+    _, _, *tq = s.plot_data("torque")
+    torques, tup, tlo = np.column_stack(tq[:4]), tq[6], tq[7]
     assert np.all(tup == 12.0) and np.all(tlo == -12.0)
     assert np.max(np.abs(torques)) > 0.1
+    # Wheel speed: the rolling constraint's rates (no limit in the parameter file).
+    tw, _, *w = s.plot_data("wheel_speed")
+    keep = np.abs(tw - T) > 1e-12
+    np.testing.assert_allclose(
+        np.column_stack(w)[keep], [s.view.wheel_rate_rad_s[np.searchsorted(s.view.t_s, x)] for x in tw[keep]],
+        atol=1e-9,
+    )
+
+
+def _fig4(scene_factory):
+    h = scene_factory()
+    s = h.scene
+    fig4 = (Path(__file__).parent / "scenarios" / "fig4_three_waypoints.json").read_text()
+    assert s.import_json(fig4)
+    assert s.wait_idle(120)
+    assert s.last_error is None
+    return h, s
+
+
+def test_over_torque_plan_is_not_shown_as_certified(scene_factory):
+    """D4: the paper's fig. 4 request at accel 2.0 needs more than the 12 N·m motors."""
+    h, s = _fig4(scene_factory)
+    resp = s.view.response
+    samples = np.abs(np.asarray(resp["samples"]["torque"]))
+    limit = ROBOT_PARAMS["motor_torque_limit_Nm"]
+    assert samples.max() > limit  # the reference: the plan's own torque samples
+    status = s.panel.status_md.content
+    assert "certified**" not in status
+    assert "LIMIT EXCEEDED" in status
+    assert f"torque {samples.max():.2f} N·m > {limit:.2f} N·m" in status
+    t = np.asarray(resp["samples"]["t"])
+    over_t = t[np.any(samples > limit * (1 + 1e-6), axis=1)]
+    assert f"at t {over_t[0]:.2f}–{over_t[-1]:.2f} s" in status
+    # Marked on the torque plot: the over-limit series leaves the limit where a torque does.
+    _, _, *tq = s.plot_data("torque")
+    over_hi, over_lo = tq[4], tq[5]
+    marked = (over_hi > limit) | (over_lo < -limit)
+    assert marked.any() and np.all(np.max(np.abs(np.column_stack(tq[:4])), axis=1)[marked] > limit)
+    assert "OVER" in s.plots.title("torque")
+    # ... and on the 3D path: a magenta band over exactly those stretches, with a label.
+    band = np.asarray(h.server.scene.get_handle_by_name("/plan/violations").points)
+    base = np.column_stack([resp["samples"]["state"]["x"], resp["samples"]["state"]["y"]])
+    for p in band[:, 0, :2]:
+        assert np.min(np.linalg.norm(base - p, axis=1)) < 1e-6
+    label = h.server.scene.get_handle_by_name("/plan/violation_label")
+    assert "torque" in label.text
+    # Back to a plan within every limit: the marks go.
+    s.undo()
+    assert s.wait_idle(120)
+    assert "certified**" in s.panel.status_md.content
+    assert h.server.scene.get_handle_by_name("/plan/violations") is None
+
+
+def test_replanning_indicator_shows_only_while_planning(scene_factory):
+    """D9: a visible indicator while a plan is computed, gone once it is drawn."""
+    import threading
+
+    gate = threading.Event()
+
+    def slow_plan(req):
+        gate.wait(30)
+        return planner_core.plan(req)
+
+    h = scene_factory()
+    s = h.scene
+    assert "replanning" not in s.panel.status_md.content
+    s._replanner._plan_fn = slow_plan
+    s.move_waypoint(3, 2.1, 0.1)
+    time.sleep(0.3)
+    assert s.planning and "replanning" in s.panel.status_md.content
+    gate.set()
+    assert s.wait_idle(120)
+    assert not s.planning and "replanning" not in s.panel.status_md.content
 
 
 # ---------------------------------------------------------------------------------------
@@ -362,7 +449,7 @@ def test_limit_sliders_and_replan_button(scene_factory):
     assert s.last_error is None, s.last_error
     assert s.plans_drawn == drawn + 1
     assert "Duration" in s.panel.status_md.content and "certified" in s.panel.status_md.content
-    assert "Solve (ms)" in s.panel.status_md.content
+    assert "Solve " in s.panel.status_md.content
 
 
 # ---------------------------------------------------------------------------------------

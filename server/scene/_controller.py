@@ -39,6 +39,7 @@ from ._edits import (
     load_autosave,
 )
 from ._ghost import GhostSimulator, GhostView
+from ._limits import LimitCheck, RobotLimits, check_limits
 from ._playback import PlaybackClock
 from ._replanner import PlanOutcome, Replanner
 from ._robot import RobotGeometry
@@ -117,6 +118,10 @@ class SceneController:
         debounce_s: float = 0.05,
     ) -> None:
         self.geometry = geometry
+        self.robot_limits = RobotLimits.from_model()
+        """The robot's own limits (fall lean, motor torque, yaw-rate cap)."""
+        self.limit_checks: tuple[LimitCheck, ...] = ()
+        """The plan on screen against every limit (empty until the first plan)."""
         self.autosave_path = Path(autosave_path) if autosave_path is not None else None
         self._lock = threading.RLock()
         self._autosave_lock = threading.Lock()
@@ -553,8 +558,10 @@ class SceneController:
             except Exception as exc:
                 outcome = dataclasses.replace(outcome, result=None, error=exc)
             else:
+                checks = check_limits(view, self.robot_limits)
                 with self._lock:
                     self.view = view
+                    self.limit_checks = checks
                     self.last_error = None
                     self.failed_waypoints = frozenset()
                     self.clock.t_s = min(self.clock.t_s, view.duration_s)
@@ -598,6 +605,10 @@ class SceneController:
         self._notify(title, f"{detail} — {kept}.", "error")
         self._render_waypoints()
         self._render_status()
+
+    def status_extra(self) -> tuple[str, ...]:
+        """More status lines (restores, drag locks, undo authors); under the lock."""
+        return ()
 
     # ------------------------------------------------------------------ notices, autosave
 

@@ -15,6 +15,7 @@ import viser
 from viser.extras import ViserUrdf
 
 from ._edits import DEFAULT_LIMITS, EditWaypoint
+from ._limits import LimitCheck
 from ._robot import RobotGeometry
 from ._view import PlanView, RobotPose
 
@@ -27,6 +28,7 @@ COLOUR_SELECTED = (250, 215, 0)
 COLOUR_FAILED = (220, 30, 30)
 COLOUR_FLAT_PATH = (170, 170, 205)
 COLOUR_YAW_ARROW = (60, 60, 60)
+COLOUR_VIOLATION = (255, 0, 255)
 
 
 def wxyz_z(yaw: float) -> tuple[float, float, float, float]:
@@ -180,7 +182,7 @@ class SceneNodes:
 
     # ---- the plan
 
-    def draw_plan(self, view: PlanView) -> None:
+    def draw_plan(self, view: PlanView, checks: tuple[LimitCheck, ...] = ()) -> None:
         s = self.server.scene
         limits = view.request.get("limits", {})
         speed = float(limits.get("speed", DEFAULT_LIMITS["speed"]))
@@ -199,6 +201,31 @@ class SceneNodes:
                 np.array(COLOUR_YAW_ARROW, dtype=np.uint8),
                 thickness=0.01,
             )
+            self._draw_violations(view, checks)
+
+    def _draw_violations(self, view: PlanView, checks: tuple[LimitCheck, ...]) -> None:
+        """The stretch of path where any limit is broken: a thick magenta band raised
+        above the path, and a label at its start naming the limits and by how much."""
+        s = self.server.scene
+        broken = [c for c in checks if not c.ok]
+        over = np.zeros(len(view.t_s), dtype=bool)
+        for c in broken:
+            over |= c.over_mask
+        seg_over = over[:-1] | over[1:]
+        if not broken or not seg_over.any():
+            for name in ("/plan/violations", "/plan/violation_label"):
+                h = s.get_handle_by_name(name)
+                if h is not None:
+                    h.remove()
+            return
+        p = np.column_stack([view.base_xy_m, np.full(len(view.t_s), 0.03)])
+        seg = np.stack([p[:-1], p[1:]], axis=1)[seg_over]
+        s.add_line_segments(
+            "/plan/violations", seg, np.array(COLOUR_VIOLATION, dtype=np.uint8), thickness=0.06
+        )
+        k = int(np.flatnonzero(over)[0])
+        text = "⚠ " + "; ".join(c.describe() for c in broken)
+        s.add_label("/plan/violation_label", text, position=(p[k, 0], p[k, 1], 0.35))
 
     # ---- the robot
 

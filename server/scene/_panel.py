@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 import viser
 
 from ._edits import DEFAULT_LIMITS, LIMIT_NAMES, MODES, OPTION_CHOICES, EditState
+from ._limits import placeholder_series
 from ._playback import slider_max
 from ._plots import Plots
 
@@ -94,7 +95,7 @@ class Panel:
             self.export_plan_button = g.add_button("Export plan", icon=viser.Icon.DOWNLOAD)
 
         with g.add_folder("Plots"):
-            self.plots = Plots(g)
+            self.plots = Plots(g, placeholder_series(controller.robot_limits, DEFAULT_LIMITS))
 
         self._wire()
 

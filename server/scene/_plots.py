@@ -1,5 +1,12 @@
-"""The plots panel: uPlot charts of the plan on screen against its limits, with a playback
-cursor."""
+"""The plots panel: uPlot charts of the plan on screen against the limits, with a time axis
+in seconds, a playback cursor and the over-limit stretch in magenta.
+
+Every series is finite: viser 1.1.1's uPlot blanks a whole chart if any series holds a NaN
+(its range computation propagates it). So the cursor is not a NaN-padded series: it runs
+under the first curve (drawn first, so hidden) and leaves it only for a vertical spike at
+the playback time; the over-limit series run under the ±limit lines (drawn last, wider)
+and leave them only where a curve is over the limit.
+"""
 
 from __future__ import annotations
 
@@ -8,94 +15,101 @@ from typing import Any
 import numpy as np
 import viser
 
-from ._view import PlanView
+from ._limits import PlotSeries
+
+PLOT_NAMES = ("speed", "yaw_rate", "lean", "torque", "wheel_speed")
+"""The charts, in panel order."""
+
+COLOUR_LIMIT = "#d62728"
+COLOUR_OVER = "#ff00ff"
+COLOUR_CURSOR = "#000000"
+
+
+def _series_specs(ps: PlotSeries) -> tuple[dict, ...]:
+    specs: list[dict] = [
+        {"label": "t (s)"},
+        {"label": "now", "stroke": COLOUR_CURSOR, "width": 1.5},
+    ]
+    specs += [{"label": f"{lab} ({ps.unit})", "stroke": c, "width": 2} for lab, c, _ in ps.curves]
+    if ps.limit is not None:
+        specs += [
+            {"label": "over limit", "stroke": COLOUR_OVER, "width": 4},
+            {"label": "over limit (−)", "stroke": COLOUR_OVER, "width": 4},
+            {"label": "+limit", "stroke": COLOUR_LIMIT, "width": 5},
+            {"label": "−limit", "stroke": COLOUR_LIMIT, "width": 5},
+        ]
+    return tuple(specs)
+
+
+def chart_data(ps: PlotSeries, t_now: float) -> tuple[np.ndarray, ...]:
+    """The uPlot data of one chart at playback time ``t_now``: (t, cursor, curves...,
+    [over+, over−, +limit, −limit]), all finite and of equal length."""
+    t = ps.t_s
+    curves = [y for _, _, y in ps.curves]
+    cols = list(curves)
+    if ps.limit is not None:
+        e = ps.extreme
+        cols += [
+            np.where(e > ps.limit, e, ps.limit),
+            np.where(e < -ps.limit, e, -ps.limit),
+            np.full(len(t), ps.limit),
+            np.full(len(t), -ps.limit),
+        ]
+    allv = np.concatenate(cols)
+    lo, hi = float(allv.min()), float(allv.max())
+    t_now = float(min(max(t_now, t[0]), t[-1]))
+    k = int(np.searchsorted(t, t_now))
+    t2 = np.insert(t, [k] * 4, [t_now] * 4)
+    out = [np.insert(c, [k] * 4, [float(np.interp(t_now, t, c))] * 4) for c in cols]
+    y0 = out[0][k]
+    cursor = out[0].copy()
+    cursor[k : k + 4] = (y0, hi, lo, y0)
+    return (t2, cursor, *out)
 
 
 class Plots:
-    """The four uPlot charts (speed, yaw_rate, lean, torque) in the current GUI folder."""
+    """The uPlot charts in the current GUI folder."""
 
-    def __init__(self, gui: viser.GuiApi) -> None:
-        z = np.zeros(2)
-        t = np.array([0.0, 1.0])
-        cursor = {"label": "now", "stroke": "#000000", "width": 1.5, "dash": [4, 4]}
+    def __init__(self, gui: viser.GuiApi, empty: dict[str, PlotSeries]) -> None:
+        self._gui = gui
+        self.handles: dict[str, Any] = {}
+        self._series: dict[str, PlotSeries] = {}
+        self._specs: dict[str, tuple[dict, ...]] = {}
+        for name in PLOT_NAMES:
+            self._add(name, empty[name], 0.0)
 
-        def lim(label: str) -> dict:
-            return {"label": label, "stroke": "#d62728", "width": 1, "dash": [6, 4]}
-
-        self.handles: dict[str, Any] = {
-            "speed": gui.add_uplot(
-                (t, z, z, z, z, z),
-                (
-                    {"label": "t (s)"},
-                    {"label": "Ṡ1 (m/s)", "stroke": "#1f77b4", "width": 2},
-                    {"label": "Ṡ2 (m/s)", "stroke": "#2ca02c", "width": 2},
-                    lim("+speed"),
-                    lim("−speed"),
-                    cursor,
-                ),
-                title="Flat speed per axis vs ±limit",
-                aspect=1.6,
-            ),
-            "yaw_rate": gui.add_uplot(
-                (t, z, z, z, z),
-                (
-                    {"label": "t (s)"},
-                    {"label": "Ṡ3 (rad/s)", "stroke": "#9467bd", "width": 2},
-                    lim("+yaw rate"),
-                    lim("−yaw rate"),
-                    cursor,
-                ),
-                title="Yaw rate vs ±limit",
-                aspect=1.6,
-            ),
-            "lean": gui.add_uplot(
-                (t, z, z),
-                (
-                    {"label": "t (s)"},
-                    {"label": "lean (deg)", "stroke": "#ff7f0e", "width": 2},
-                    cursor,
-                ),
-                title="Lean θp",
-                aspect=1.6,
-            ),
-            "torque": gui.add_uplot(
-                (t, z, z, z, z, z, z, z),
-                (
-                    {"label": "t (s)"},
-                    *(
-                        {"label": f"τ{i} (N·m)", "stroke": c, "width": 1.5}
-                        for i, c in enumerate(("#1f77b4", "#2ca02c", "#9467bd", "#8c564b"))
-                    ),
-                    lim("+motor limit"),
-                    lim("−motor limit"),
-                    cursor,
-                ),
-                title="Wheel torques vs motor limits",
-                aspect=1.6,
-            ),
-        }
-        self._base: dict[str, tuple[np.ndarray, ...]] | None = None
+    def _add(self, name: str, ps: PlotSeries, t_now: float) -> None:
+        specs = _series_specs(ps)
+        self.handles[name] = self._gui.add_uplot(
+            chart_data(ps, t_now),
+            specs,
+            title=ps.title,
+            scales={"x": {"time": False}},
+            aspect=1.8,
+        )
+        self._specs[name] = specs
+        self._series[name] = ps
 
     def data(self, name: str) -> tuple[np.ndarray, ...]:
         """The data currently in plot ``name``."""
         return tuple(np.asarray(a) for a in self.handles[name].data)
 
-    def set_plan(self, view: PlanView, limits: dict, torque_limits_Nm: tuple[float, ...], t_now: float) -> None:
-        self._base = view.plot_series(limits, torque_limits_Nm)
-        self.set_cursor(t_now)
+    def labels(self, name: str) -> tuple[str, ...]:
+        """The series labels of plot ``name`` (the x axis first)."""
+        return tuple(s["label"] for s in self._specs[name])
+
+    def title(self, name: str) -> str:
+        return str(self.handles[name].title)
+
+    def set_plan(self, series: dict[str, PlotSeries], t_now: float) -> None:
+        for name in PLOT_NAMES:
+            ps = series[name]
+            h = self.handles[name]
+            self._series[name] = ps
+            h.data = chart_data(ps, t_now)
+            if h.title != ps.title:
+                h.title = ps.title
 
     def set_cursor(self, t_now: float) -> None:
-        base = self._base
-        if base is None:
-            return
-        for name, series in base.items():
-            t = series[0]
-            k = int(np.searchsorted(t, t_now))
-            ys = [np.interp(t_now, t, s) for s in series[1:]]
-            finite = np.concatenate([s[np.isfinite(s)] for s in series[1:]] + [np.zeros(1)])
-            lo, hi = float(finite.min()), float(finite.max())
-            t2 = np.insert(t, [k, k], [t_now, t_now])
-            cols = [np.insert(s, [k, k], [y, y]) for s, y in zip(series[1:], ys, strict=True)]
-            cursor = np.full(len(t2), np.nan)
-            cursor[k], cursor[k + 1] = lo, hi
-            self.handles[name].data = (t2, *cols, cursor)
+        for name, ps in self._series.items():
+            self.handles[name].data = chart_data(ps, t_now)

@@ -17,7 +17,8 @@ import numpy as np
 import viser
 
 from ._controller import NARROW_GAP, Notice, SceneController
-from ._edits import DEFAULT_LIMITS, EditState
+from ._edits import EditState
+from ._limits import plot_series
 from ._nodes import SceneNodes
 from ._panel import Panel
 from ._playback import PlaybackLoop
@@ -111,10 +112,9 @@ class PlannerScene(SceneController):
         self.nodes.sync_waypoints(wps, sel, failed)
 
     def _render_plan(self, view: PlanView) -> None:
-        self.nodes.draw_plan(view)
+        self.nodes.draw_plan(view, self.limit_checks)
         self.panel.show_time(self.clock.t_s, view.duration_s)
-        limits = view.request.get("limits", {}) or DEFAULT_LIMITS
-        self.plots.set_plan(view, limits, self.geometry.torque_limits_Nm, self.clock.t_s)
+        self.plots.set_plan(plot_series(view, self.robot_limits), self.clock.t_s)
 
     def _render_status(self) -> None:
         if not self._ready:
@@ -124,9 +124,10 @@ class PlannerScene(SceneController):
                 n_waypoints=len(self._history.current.waypoints),
                 mode=self._history.current.mode,
                 view=self.view,
+                checks=self.limit_checks,
                 error=self.last_error,
                 planning=self.planning,
-                plans_drawn=self.plans_drawn,
+                extra=self.status_extra(),
             )
         self.panel.status_md.content = text
 

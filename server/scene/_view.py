@@ -177,41 +177,6 @@ class PlanView:
             segs.append([tip, tip - 0.35 * length_m * d - 0.2 * length_m * side])
         return np.asarray(segs, dtype=float)
 
-    def plot_series(
-        self, limits: dict, torque_limits_Nm: tuple[float, ...], max_points: int = 400
-    ) -> dict[str, tuple[np.ndarray, ...]]:
-        """Data for the four plots, each a tuple (t, series...) of equal-length arrays,
-        decimated to at most ``max_points`` samples (the last sample always kept).
-
-        - ``speed``: Ṡ1, Ṡ2, +speed, −speed (m/s)
-        - ``yaw_rate``: Ṡ3, +yaw_rate, −yaw_rate (rad/s)
-        - ``lean``: θp in degrees
-        - ``torque``: τ1..τ4, +limit, −limit (N·m); zeros if the plan has no torques
-        """
-        n = len(self.t_s)
-        step = max(1, math.ceil(n / max_points))
-        idx = np.arange(0, n, step)
-        if idx[-1] != n - 1:
-            idx = np.append(idx, n - 1)
-        t = self.t_s[idx]
-        ones = np.ones_like(t)
-        sp, yr = float(limits["speed"]), float(limits["yaw_rate"])
-        out = {
-            "speed": (
-                t,
-                self.flat_velocity[idx, 0],
-                self.flat_velocity[idx, 1],
-                sp * ones,
-                -sp * ones,
-            ),
-            "yaw_rate": (t, self.flat_velocity[idx, 2], yr * ones, -yr * ones),
-            "lean": (t, np.degrees(self.lean_rad[idx])),
-        }
-        tq = self.torque_Nm[idx] if self.torque_Nm is not None else np.zeros((len(t), 4))
-        lim = max(torque_limits_Nm) if torque_limits_Nm else float("nan")
-        out["torque"] = (t, *(tq[:, i] for i in range(4)), lim * ones, -lim * ones)
-        return out
-
 
 @dataclasses.dataclass(frozen=True)
 class RobotPose:
