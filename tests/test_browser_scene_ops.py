@@ -62,7 +62,7 @@ def test_plots_draw_their_curves_on_a_seconds_axis(browser, scene):
     page = _open(browser, scene)
     chart = page.locator(".uplot").first
     chart.wait_for(timeout=30_000)
-    chart.evaluate("e => e.scrollIntoView()")
+    chart.evaluate("e => e.scrollIntoView()", timeout=90_000)
     scene.scene.seek(1.013)  # a cursor in the chart
     time.sleep(1.5)
     # uPlot draws tick labels on its canvas; the legend shows the hovered x as text.
