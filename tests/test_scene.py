@@ -24,7 +24,7 @@ from server.scene import (
     load_geometry,
     start_scene,
 )
-from server.scene._scene import _ground_hit
+from server.scene import ground_hit as _ground_hit
 
 ROBOT_PARAMS = json.loads(
     (
@@ -193,28 +193,115 @@ def test_plots_show_the_plan_against_limits_with_a_cursor(scene_factory):
     h = scene_factory()
     s = h.scene
     result = planner_core.plan(s.view.request)
-    s.seek(1.0)
-    t, v1, v2, up, lo, cursor = s.plot_data("speed")
-    keep = np.isnan(cursor)
+    T = 1.013  # between samples (50 Hz)
+    s.seek(T)
+    # D1: every series finite (a NaN blanks a uPlot chart), the x axis is not a date.
+    for name in ("speed", "yaw_rate", "lean", "torque", "wheel_speed"):
+        data = s.plot_data(name)
+        assert all(np.all(np.isfinite(a)) for a in data), name
+        assert len({len(a) for a in data}) == 1
+        assert s.plots.handles[name].scales["x"]["time"] is False
+    t, cursor, v1, v2, over_hi, over_lo, up, lo = s.plot_data("speed")
+    assert s.plots.labels("speed")[1] == "now"
+    spike = np.flatnonzero(np.abs(t - T) < 1e-12)
+    assert len(spike) == 4
+    # The cursor spans the chart at t = T and lies on the first curve elsewhere.
+    assert cursor[spike].max() >= max(up.max(), v1.max()) and cursor[spike].min() <= lo.min()
+    rest = np.setdiff1d(np.arange(len(t)), spike)
+    np.testing.assert_array_equal(cursor[rest], v1[rest])
     np.testing.assert_allclose(
-        np.column_stack([v1[keep], v2[keep]]),
-        result.trajectory.at_time(t[keep], 1)[:, :2],
-        atol=1e-6,
+        np.column_stack([v1[rest], v2[rest]]), result.trajectory.at_time(t[rest], 1)[:, :2], atol=1e-6
     )
     assert np.all(up == 1.0) and np.all(lo == -1.0)
-    assert np.count_nonzero(~keep) == 2 and np.all(t[~keep] == pytest.approx(1.0))
-    ty, yr, yup, ylo, ycur = s.plot_data("yaw_rate")
-    ykeep = np.isnan(ycur)
-    np.testing.assert_allclose(yr[ykeep], result.trajectory.at_time(ty[ykeep], 1)[:, 2], atol=1e-6)
+    # Certified: the over-limit series stay on the limit lines.
+    np.testing.assert_allclose(over_hi, 1.0, atol=1e-6)
+    np.testing.assert_allclose(over_lo, -1.0, atol=1e-6)
+    ty, _, yr, _, _, yup, ylo = s.plot_data("yaw_rate")
+    keep = np.abs(ty - T) > 1e-12
+    np.testing.assert_allclose(yr[keep], result.trajectory.at_time(ty[keep], 1)[:, 2], atol=1e-6)
     assert np.all(yup == 6.0) and np.all(ylo == -6.0)
-    _, lean_deg, _ = s.plot_data("lean")
+    _, _, lean_deg, _, _, lup, _ = s.plot_data("lean")
     assert np.max(np.abs(lean_deg)) == pytest.approx(
         math.degrees(np.max(np.abs(s.view.lean_rad))), rel=0.05
     )
-    _, *tq = s.plot_data("torque")
-    torques, tup, tlo = np.column_stack(tq[:4]), tq[4], tq[5]
+    assert np.all(lup == pytest.approx(math.degrees(ROBOT_PARAMS["lean_limit_fell_rad"])))
+    _, _, *tq = s.plot_data("torque")
+    torques, tup, tlo = np.column_stack(tq[:4]), tq[6], tq[7]
     assert np.all(tup == 12.0) and np.all(tlo == -12.0)
     assert np.max(np.abs(torques)) > 0.1
+    # Wheel speed: the rolling constraint's rates (no limit in the parameter file).
+    tw, _, *w = s.plot_data("wheel_speed")
+    keep = np.abs(tw - T) > 1e-12
+    np.testing.assert_allclose(
+        np.column_stack(w)[keep], [s.view.wheel_rate_rad_s[np.searchsorted(s.view.t_s, x)] for x in tw[keep]],
+        atol=1e-9,
+    )
+
+
+def _fig4(scene_factory):
+    h = scene_factory()
+    s = h.scene
+    fig4 = (Path(__file__).parent / "scenarios" / "fig4_three_waypoints.json").read_text()
+    assert s.import_json(fig4)
+    assert s.wait_idle(120)
+    assert s.last_error is None
+    return h, s
+
+
+def test_over_torque_plan_is_not_shown_as_certified(scene_factory):
+    """D4: the paper's fig. 4 request at accel 2.0 needs more than the 12 N·m motors."""
+    h, s = _fig4(scene_factory)
+    resp = s.view.response
+    samples = np.abs(np.asarray(resp["samples"]["torque"]))
+    limit = ROBOT_PARAMS["motor_torque_limit_Nm"]
+    assert samples.max() > limit  # the reference: the plan's own torque samples
+    status = s.panel.status_md.content
+    assert "certified**" not in status
+    assert "LIMIT EXCEEDED" in status
+    assert f"torque {samples.max():.2f} N·m > {limit:.2f} N·m" in status
+    t = np.asarray(resp["samples"]["t"])
+    over_t = t[np.any(samples > limit * (1 + 1e-6), axis=1)]
+    assert f"at t {over_t[0]:.2f}–{over_t[-1]:.2f} s" in status
+    # Marked on the torque plot: the over-limit series leaves the limit where a torque does.
+    _, _, *tq = s.plot_data("torque")
+    over_hi, over_lo = tq[4], tq[5]
+    marked = (over_hi > limit) | (over_lo < -limit)
+    assert marked.any() and np.all(np.max(np.abs(np.column_stack(tq[:4])), axis=1)[marked] > limit)
+    assert "OVER" in s.plots.title("torque")
+    # ... and on the 3D path: a magenta band over exactly those stretches, with a label.
+    band = np.asarray(h.server.scene.get_handle_by_name("/plan/violations").points)
+    base = np.column_stack([resp["samples"]["state"]["x"], resp["samples"]["state"]["y"]])
+    for p in band[:, 0, :2]:
+        assert np.min(np.linalg.norm(base - p, axis=1)) < 1e-6
+    label = h.server.scene.get_handle_by_name("/plan/violation_label")
+    assert "torque" in label.text
+    # Back to a plan within every limit: the marks go.
+    s.undo()
+    assert s.wait_idle(120)
+    assert "certified**" in s.panel.status_md.content
+    assert h.server.scene.get_handle_by_name("/plan/violations") is None
+
+
+def test_replanning_indicator_shows_only_while_planning(scene_factory):
+    """D9: a visible indicator while a plan is computed, gone once it is drawn."""
+    import threading
+
+    gate = threading.Event()
+
+    def slow_plan(req):
+        gate.wait(30)
+        return planner_core.plan(req)
+
+    h = scene_factory()
+    s = h.scene
+    assert "replanning" not in s.panel.status_md.content
+    s._replanner._plan_fn = slow_plan
+    s.move_waypoint(3, 2.1, 0.1)
+    time.sleep(0.3)
+    assert s.planning and "replanning" in s.panel.status_md.content
+    gate.set()
+    assert s.wait_idle(120)
+    assert not s.planning and "replanning" not in s.panel.status_md.content
 
 
 # ---------------------------------------------------------------------------------------
@@ -267,14 +354,14 @@ def test_infeasible_edit_notifies_and_keeps_the_last_good_plan(scene_factory):
     h = scene_factory()
     s = h.scene
     good = s.view
-    s._limit_sliders["yaw_rate"].value = 9.5  # above the robot's safe yaw rate
+    s.panel.limit_sliders["yaw_rate"].value = 9.5  # above the robot's safe yaw rate
     assert s.state.limits_dict["yaw_rate"] == 9.5
     assert s.wait_idle(60)
     assert s.view is good, "the last good plan stays on screen"
     assert s.last_error is not None and "yaw_rate" in s.last_error
     notice = s.notices[-1]
     assert notice.kind == "error" and "yaw" in notice.body and "last good plan" in notice.body
-    assert "rejected" in s._status_md.content
+    assert "rejected" in s.panel.status_md.content
     # Undo brings the limit back and a fresh plan clears the error.
     assert s.undo()
     assert s.wait_idle(60)
@@ -294,7 +381,7 @@ def test_click_on_ground_adds_and_inserts(scene_factory):
     # A ray pointing at the sky adds nothing.
     assert s.click_ground(origin, (0.0, 0.1, 1.0)) is None
     # With the insert toggle, a click near the segment W1-W2 inserts between them.
-    s._insert_box.value = True
+    s.panel.insert_box.value = True
     j = s.click_ground((1.0, -0.4, 3.0), (0.0, 0.45, -3.0))
     assert j == 2 and (s.waypoints[2].x_m, s.waypoints[2].y_m) == pytest.approx((1.0, 0.05))
     assert s.wait_idle(60)
@@ -304,21 +391,21 @@ def test_click_on_ground_adds_and_inserts(scene_factory):
 def test_yaw_field_free_yaw_checkbox_delete_and_mode(scene_factory):
     h = scene_factory()
     s = h.scene
-    s._sel_dropdown.value = "W1"
-    assert s.selected == 1 and s._yaw_number.value == pytest.approx(90.0)
-    s._yaw_number.value = 45.0
+    s.panel.sel_dropdown.value = "W1"
+    assert s.selected == 1 and s.panel.yaw_number.value == pytest.approx(90.0)
+    s.panel.yaw_number.value = 45.0
     assert s.waypoints[1].yaw_rad == pytest.approx(math.pi / 4)
-    s._free_yaw_box.value = True
+    s.panel.free_yaw_box.value = True
     assert s.waypoints[1].yaw_rad is None
     assert h.server.scene.get_handle_by_name("/waypoints/wp_1/label").text.endswith("free yaw")
     # The first waypoint's yaw cannot be freed.
-    s._sel_dropdown.value = "W0"
-    assert s._free_yaw_box.disabled
+    s.panel.sel_dropdown.value = "W0"
+    assert s.panel.free_yaw_box.disabled
     assert not s.set_yaw(0, None) and s.waypoints[0].yaw_rad == 0.0
-    s._mode_dropdown.value = "box"
+    s.panel.mode_dropdown.value = "box"
     assert s.state.mode == "box"
-    s._sel_dropdown.value = "W2"
-    s._delete_button.value = True  # clicks it
+    s.panel.sel_dropdown.value = "W2"
+    s.panel.delete_button.value = True  # clicks it
     assert len(s.waypoints) == 3
     assert s.wait_idle(60)
     assert s.last_error is None
@@ -341,7 +428,7 @@ def test_undo_redo_restores_states_and_plans(scene_factory):
     )
     s.redo()
     assert s.state == moved
-    s._undo_redo.value = "Undo"  # the button group
+    s.panel.undo_redo.value = "Undo"  # the button group
     assert s.state == original
     assert s.wait_idle(60)
     assert s.view.request["waypoints"] == original.to_request()["waypoints"]
@@ -351,18 +438,18 @@ def test_limit_sliders_and_replan_button(scene_factory):
     h = scene_factory()
     s = h.scene
     d0 = s.view.duration_s
-    s._limit_sliders["speed"].value = 0.5
+    s.panel.limit_sliders["speed"].value = 0.5
     assert s.wait_idle(60)
     assert s.view.request["limits"]["speed"] == 0.5
     assert s.view.duration_s > d0
     assert s.view.response["diagnostics"]["max_speed_ratio"] <= 1 + 1e-6
     drawn = s.plans_drawn
-    s._replan_button.value = True
+    s.panel.replan_button.value = True
     assert s.wait_idle(60)
     assert s.last_error is None, s.last_error
     assert s.plans_drawn == drawn + 1
-    assert "Duration" in s._status_md.content and "certified" in s._status_md.content
-    assert "Solve (ms)" in s._status_md.content
+    assert "Duration" in s.panel.status_md.content and "certified" in s.panel.status_md.content
+    assert "Solve " in s.panel.status_md.content
 
 
 # ---------------------------------------------------------------------------------------
@@ -372,20 +459,20 @@ def test_limit_sliders_and_replan_button(scene_factory):
 def test_play_pause_scrub_speed(scene_factory):
     h = scene_factory()
     s = h.scene
-    s._loop_box.value = False
-    s._speed_slider.value = 2.0
-    s._play_button.value = True  # Play
-    assert s.playing and s._play_button.label == "Pause"
+    s.panel.loop_box.value = False
+    s.panel.speed_slider.value = 2.0
+    s.panel.play_button.value = True  # Play
+    assert s.playing and s.panel.play_button.label == "Pause"
     time.sleep(0.5)
-    s._play_button.value = True  # Pause
-    assert not s.playing and s._play_button.label == "Play"
+    s.panel.play_button.value = True  # Pause
+    assert not s.playing and s.panel.play_button.label == "Play"
     t_paused = s.t_s
     assert 0.4 < t_paused < 2.0, t_paused  # about 2 × 0.5 s, generous for a busy machine
     time.sleep(0.3)
     assert s.t_s == t_paused, "pausing stops the clock"
     assert s.last_pose.t_s == pytest.approx(t_paused)
     # Scrubbing moves the robot while paused, and leaves it there.
-    s._time_slider.value = 0.75
+    s.panel.time_slider.value = 0.75
     assert s.t_s == pytest.approx(0.75) and s.last_pose.t_s == pytest.approx(0.75)
     time.sleep(0.2)
     assert s.last_pose.t_s == pytest.approx(0.75)
@@ -459,7 +546,7 @@ def test_autosave_survives_a_restart(scene_factory, tmp_path):
     assert h2.scene.restored_from_autosave
     assert h2.scene.state == saved
     assert h2.scene.view.request["waypoints"] == saved.to_request()["waypoints"]
-    assert len(h2.scene._wp_handles) == 5
+    assert len(h2.scene.nodes.wp_handles) == 5
 
 
 def test_binds_loopback_by_default(scene_factory):
@@ -522,7 +609,7 @@ def test_ghost_shows_the_simulated_tvlqr_robot_beside_the_planned_one(scene_fact
     s = h.scene
     ghost_root = h.server.scene.get_handle_by_name("/ghost")
     assert not ghost_root.visible
-    s._ghost_box.value = True
+    s.panel.ghost_box.value = True
     s.set_show_ghost(True, wait=True)
     assert s.ghost is not None and s.ghost.plan is s.view
     assert ghost_root.visible
@@ -541,8 +628,8 @@ def test_ghost_shows_the_simulated_tvlqr_robot_beside_the_planned_one(scene_fact
         np.hypot(ghost_root.position[0] - s.last_pose.x_m, ghost_root.position[1] - s.last_pose.y_m)
         < 0.05
     )
-    assert "RMS position error" in s._ghost_md.content
-    s._ghost_box.value = False
+    assert "RMS position error" in s.panel.ghost_md.content
+    s.panel.ghost_box.value = False
     assert not ghost_root.visible
 
 
