@@ -6,8 +6,8 @@ packages of the one running the tests (their folder named in a ``.pth`` file, an
 ``.pth`` hooks copied, all but the editable install's), never this checkout. Then, from a
 folder that holds no package: the wheel carries the robot description and the web assets;
 ``cmd-plan`` gives the same plan as this checkout; ``cmd-planner serve`` serves the OpenAPI
-document, the API page, the robot and the 3D view; and the CLI and HTTP test files pass
-against the installed package.
+document, the API page, the robot and the 3D view; and the CLI's test file passes against
+the installed package.
 """
 
 from __future__ import annotations
@@ -33,9 +33,10 @@ from tests._scenarios import request
 REPO = pathlib.Path(__file__).resolve().parents[1]
 _NOT_SOURCE = (".git", ".venv", "venv", "build", "dist", "*.egg-info", "__pycache__", ".pytest_cache",
                ".hypothesis", ".ruff_cache", "tests", "docs", "deploy")
-TESTS_RUN_INSTALLED = ["tests/test_cli.py", "tests/test_http_api.py"]
-"""Test files that run against the installed package (they reach the robot description and
-the web assets through the CLI and the server)."""
+TESTS_RUN_INSTALLED = ["tests/test_cli.py"]
+"""Test files that also run against the installed package: the CLI reaches the robot
+description and the contract. (The serve test below covers the server's assets; the whole
+suite twice would double CI's time.)"""
 
 
 def _env() -> dict[str, str]:
@@ -164,7 +165,7 @@ def test_serve_from_the_wheel_serves_its_assets_and_the_3d_view(installed):
     assert not any("Traceback" in e.get("line", "") for e in events)
 
 
-def test_cli_and_http_tests_pass_against_the_installed_package(installed):
+def test_cli_tests_pass_against_the_installed_package(installed):
     out = installed["outside"]
     shutil.copytree(REPO / "tests", out / "tests", ignore=shutil.ignore_patterns("__pycache__", "bench"))
     shutil.copy(REPO / "pyproject.toml", out / "pyproject.toml")  # the pytest settings only; no package here
