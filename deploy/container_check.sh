@@ -111,7 +111,7 @@ podman "${RUNTIME[@]}" build --format docker --network=host \
   -v "$CA:/run/host-ca.crt:ro" --env PIP_CERT=/run/host-ca.crt \
   --build-arg BASE="$BASE_PY" -t "$IMAGE" -f "$CTX/Dockerfile" "$CTX" >"$CACHE_DIR/build.log" 2>&1 \
   || { tail -40 "$CACHE_DIR/build.log"; fail "image build failed (log: $CACHE_DIR/build.log)"; }
-grep -E '^STEP [0-9]+/' "$CACHE_DIR/build.log" | sed 's/^/    /' || true
+grep -E '^(\[[0-9]+/[0-9]+\] )?STEP [0-9]+/|^slim_venv:' "$CACHE_DIR/build.log" | cut -c1-200 | sed 's/^/    /' || true
 size=$(podman image inspect "$IMAGE" --format '{{.Size}}')
 log "image built in $(( $(date +%s) - t0 )) s; size $size bytes ($(( size / 1000000 )) MB; limit $MAX_IMAGE_MB MB)"
 log "base $BASE_PY: $(podman image inspect "$BASE_PY" --format '{{.Size}}') bytes"
@@ -142,6 +142,8 @@ BASEURL="http://127.0.0.1:$PORT"
 ready=0
 for _ in $(seq 1 120); do
   if curl -fsS "$BASEURL/readyz" >/dev/null 2>&1; then ready=1; break; fi
+  [ "$(podman inspect "$NAME" --format '{{.State.Running}}')" = true ] \
+    || { podman logs "$NAME" 2>&1 | grep -v systemd | tail -20; fail "the container exited before it was ready"; }
   sleep 1
 done
 [ "$ready" = 1 ] || { podman logs "$NAME" | tail -20; fail "not ready after 120 s"; }
