@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from server.scene import start_scene
-from tests.test_browser_scene import CHROMIUM, FLAGS, _until
+from tests.test_browser_scene import CHROMIUM, FLAGS
 
 VIEW = {"width": 1280, "height": 720}
 
