@@ -61,6 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--drain-timeout", type=_positive_float, default=20.0,
                    help="on SIGTERM, time allowed for in-flight requests, s")
     s.add_argument("--no-warm", action="store_true", help="skip the warm-up plan in each worker")
+    s.add_argument("--autosave", default=None, metavar="PATH",
+                   help="3D view autosave file (default $XDG_STATE_HOME/cmd-planner/scene_autosave.json)")
+    s.add_argument("--no-autosave", action="store_true", help="3D view: neither autosave nor restore")
     r = sub.add_parser("robot", help="robot descriptions").add_subparsers(dest="robot_command", required=True)
     c = r.add_parser("check", help="lint a robot description; print what the planner derives (docs/robots.md)")
     c.add_argument("params", nargs="+", metavar="PARAMS.json", help="robot params file(s)")
@@ -68,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _start_scene(host: str, port: int):
+def _start_scene(host: str, port: int, autosave: str | None = None, no_autosave: bool = False):
     """Start ``server.scene`` if it exists; a missing or failing scene never stops the API."""
     if port == 0:
         return None
@@ -79,7 +82,8 @@ def _start_scene(host: str, port: int):
         start = getattr(scene, "start_scene", None)
         if start is None:
             return None
-        return start(host, port)
+        path = None if no_autosave else (autosave or scene.default_autosave_path())
+        return start(host, port, autosave_path=path)
     except Exception as exc:
         print(json.dumps({"ts": round(time.time(), 3), "event": "scene_failed", "error": repr(exc)[:300]}),
               file=sys.stderr, flush=True)
@@ -125,7 +129,7 @@ def serve(args: argparse.Namespace) -> int:
               file=sys.stderr, flush=True)
         return 2
     api.start()
-    scene = _start_scene(args.host, args.viser_port)
+    scene = _start_scene(args.host, args.viser_port, args.autosave, args.no_autosave)
     if scene is not None:
         api.log({"event": "scene_started", "port": args.viser_port})
     while not stop.wait(0.5):

@@ -83,3 +83,66 @@ def test_plots_draw_their_curves_on_a_seconds_axis(browser, scene):
     assert blue > 150, f"the speed curve is not drawn ({blue} px)"
     assert red > 300, f"the limit lines are not drawn ({red} px)"
     page.close()
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _serve(env, viser_port):
+    import subprocess
+    import sys
+    import urllib.request
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "server", "serve", "--port", "0", "--viser-port", str(viser_port),
+         "--workers", "1", "--no-warm"],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )
+
+    def up():
+        try:
+            urllib.request.urlopen(f"http://127.0.0.1:{viser_port}/", timeout=1).close()
+            return True
+        except OSError:
+            return proc.poll() is not None and pytest.fail("serve exited")
+
+    _until(up, 90, "the served 3D view")
+    return proc
+
+
+def test_serve_autosaves_by_default_and_a_reconnecting_tab_is_told(browser, tmp_path):
+    """D2: `cmd-planner serve` autosaves to the per-user default; after a SIGKILL and a
+    restart the work is restored and the open tab, reconnecting, says so."""
+    import json
+    import signal
+
+    env = {**os.environ, "XDG_STATE_HOME": str(tmp_path / "state")}
+    saved = tmp_path / "state" / "cmd-planner" / "scene_autosave.json"
+    port = _free_port()
+    proc = _serve(env, port)
+    try:
+        page = browser.new_page(viewport=VIEW)
+        page.goto(f"http://127.0.0.1:{port}/")
+        page.get_by_text("Duration").first.wait_for(timeout=90_000)
+        page.get_by_text("No autosave yet").first.wait_for(timeout=10_000)
+        page.mouse.click(300, 600)  # the ground in front of the camera: adds a waypoint
+        page.get_by_text("5 waypoints").first.wait_for(timeout=30_000)
+        _until(lambda: saved.exists() and len(json.loads(saved.read_text())["waypoints"]) == 5,
+               20, "the autosave")
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+        proc = _serve(env, port)
+        # The same tab reconnects by itself and is told what the restart restored.
+        page.get_by_text("Restored 5 waypoints").first.wait_for(timeout=90_000)
+        page.get_by_text("This server started at").first.wait_for(timeout=30_000)
+        assert page.get_by_text("5 waypoints").count() >= 1
+        page.close()
+    finally:
+        with __import__("contextlib").suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(10)

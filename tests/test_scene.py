@@ -294,14 +294,14 @@ def test_replanning_indicator_shows_only_while_planning(scene_factory):
 
     h = scene_factory()
     s = h.scene
-    assert "replanning" not in s.panel.status_md.content
+    assert "⏳" not in s.panel.status_md.content
     s._replanner._plan_fn = slow_plan
     s.move_waypoint(3, 2.1, 0.1)
     time.sleep(0.3)
-    assert s.planning and "replanning" in s.panel.status_md.content
+    assert s.planning and "⏳" in s.panel.status_md.content
     gate.set()
     assert s.wait_idle(120)
-    assert not s.planning and "replanning" not in s.panel.status_md.content
+    assert not s.planning and "⏳" not in s.panel.status_md.content
 
 
 # ---------------------------------------------------------------------------------------
@@ -479,7 +479,9 @@ def test_play_pause_scrub_speed(scene_factory):
     # Without loop, playback stops at the end.
     s.seek(s.view.duration_s - 0.05)
     s.play()
-    time.sleep(0.4)
+    deadline = time.monotonic() + 10.0  # 25 ms of playback; generous for a loaded machine
+    while s.playing and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert not s.playing and s.t_s == pytest.approx(s.view.duration_s)
 
 
@@ -642,3 +644,31 @@ def test_scene_does_not_import_the_http_api():
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
     )
     assert out.stdout.split() == ["False", "True"]
+
+
+def test_autosave_unreadable_is_kept_aside_and_the_start_says_so(tmp_path):
+    """D2: a corrupt autosave is never overwritten silently; the start says what happened."""
+    path = tmp_path / "autosave.json"
+    path.write_text("{ not json")
+    h = start_scene("127.0.0.1", 0, autosave_path=path)
+    try:
+        assert h.scene.wait_idle(120)
+        kept = list(tmp_path.glob("autosave.json.unreadable-*"))
+        assert len(kept) == 1 and kept[0].read_text() == "{ not json"
+        status = h.scene.panel.status_md.content
+        assert "could not be read" in status and kept[0].name in status
+    finally:
+        h.stop()
+
+
+def test_serve_cli_autosave_flags(tmp_path, monkeypatch):
+    """D2: `cmd-planner serve` autosaves by default to the documented per-user place."""
+    from server.__main__ import build_parser
+    from server.scene import default_autosave_path
+
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path))
+    assert default_autosave_path() == tmp_path / "cmd-planner" / "scene_autosave.json"
+    args = build_parser().parse_args(["serve"])
+    assert args.autosave is None and not args.no_autosave  # None: the default path
+    args = build_parser().parse_args(["serve", "--autosave", "x.json", "--no-autosave"])
+    assert args.autosave == "x.json" and args.no_autosave

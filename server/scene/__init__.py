@@ -12,7 +12,16 @@ viser), ``_replanner`` (the scene's replan thread), ``_playback``, ``_ghost``, `
 """
 
 from ._controller import NARROW_GAP, Notice, SceneController, WarmPlanner, ground_hit
-from ._edits import EditHistory, EditState, EditWaypoint, atomic_write_json, load_autosave
+from ._edits import (
+    AutosaveRead,
+    EditHistory,
+    EditState,
+    EditWaypoint,
+    atomic_write_json,
+    default_autosave_path,
+    load_autosave,
+    read_autosave,
+)
 from ._ghost import GhostView
 from ._playback import PlaybackClock
 from ._replanner import PlanOutcome, Replanner
@@ -24,6 +33,7 @@ from ._view import PlanView, RobotPose, speed_colours
 __all__ = [
     "DEFAULT_URDF",
     "NARROW_GAP",
+    "AutosaveRead",
     "EditHistory",
     "EditState",
     "EditWaypoint",
@@ -41,9 +51,11 @@ __all__ = [
     "WarmPlanner",
     "WheelGeometry",
     "atomic_write_json",
+    "default_autosave_path",
     "ground_hit",
     "load_autosave",
     "load_geometry",
+    "read_autosave",
     "speed_colours",
     "start_scene",
 ]

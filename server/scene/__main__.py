@@ -4,20 +4,12 @@ the HTTP API)."""
 from __future__ import annotations
 
 import argparse
-import os
 import signal
 import sys
 import threading
 from pathlib import Path
 
-from . import start_scene
-
-
-def default_autosave_path() -> Path:
-    base = os.environ.get("XDG_STATE_HOME") or os.path.join(
-        os.path.expanduser("~"), ".local", "state"
-    )
-    return Path(base) / "cmd-planner" / "scene_autosave.json"
+from . import default_autosave_path, start_scene
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -32,11 +32,12 @@ from ._edits import (
     LIMIT_NAMES,
     MODES,
     OPTION_CHOICES,
+    AutosaveRead,
     EditHistory,
     EditState,
     EditWaypoint,
     atomic_write_json,
-    load_autosave,
+    read_autosave,
 )
 from ._ghost import GhostSimulator, GhostView
 from ._limits import LimitCheck, RobotLimits, check_limits
@@ -103,6 +104,23 @@ def ground_hit(
     return float(origin[0] + s * direction[0]), float(origin[1] + s * direction[1])
 
 
+def _start_note(path: Path | None, read: AutosaveRead | None) -> str | None:
+    if path is None or read is None:
+        return None if path is not None else "Autosave is off: edits are lost when the server stops."
+    if read.state is not None:
+        when = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(read.saved_at or 0))
+        return (
+            f"Restored {len(read.state.waypoints)} waypoints from the autosave {path} "
+            f"(saved {when})."
+        )
+    if read.problem is not None:
+        return (
+            f"The autosave {path} could not be read ({read.problem}); it was kept as "
+            f"{read.moved_to}. Started from the narrow gap."
+        )
+    return f"No autosave yet at {path}: started from the narrow gap. Edits are saved there."
+
+
 class SceneController:
     """The scene's state and behaviour. Plain methods (``move_waypoint``, ``add_waypoint``,
     ``click_ground``, ``undo``, ``seek``, ...) are what the GUI callbacks call; tests call
@@ -125,8 +143,13 @@ class SceneController:
         self.autosave_path = Path(autosave_path) if autosave_path is not None else None
         self._lock = threading.RLock()
         self._autosave_lock = threading.Lock()
-        restored = load_autosave(self.autosave_path)
-        self.restored_from_autosave = restored is not None and initial_state is None
+        read = read_autosave(self.autosave_path) if initial_state is None else None
+        restored = read.state if read is not None else None
+        self.restored_from_autosave = restored is not None
+        self.started_at = time.time()
+        """When this scene started (a tab that reconnects after a restart is told)."""
+        self.start_note: str | None = _start_note(self.autosave_path, read)
+        """What the start restored (or could not), shown to every tab until the first edit."""
         self._history = EditHistory(initial_state or restored or NARROW_GAP)
         self._generation = 0
         self.view: PlanView | None = None
@@ -234,6 +257,7 @@ class SceneController:
         return True
 
     def _after_state_change(self, *, replan: bool = True) -> None:
+        self.start_note = None
         self._autosave()
         self._render_edit()
         if replan:
@@ -608,7 +632,7 @@ class SceneController:
 
     def status_extra(self) -> tuple[str, ...]:
         """More status lines (restores, drag locks, undo authors); under the lock."""
-        return ()
+        return (f"_{self.start_note}_",) if self.start_note else ()
 
     # ------------------------------------------------------------------ notices, autosave
 

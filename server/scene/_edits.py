@@ -12,6 +12,7 @@ import json
 import math
 import os
 import tempfile
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -221,6 +222,48 @@ def atomic_write_json(path: Path, data: Any) -> None:
             os.fsync(dfd)
         finally:
             os.close(dfd)
+
+
+def default_autosave_path() -> Path:
+    """Where ``cmd-planner serve`` and ``python -m server.scene`` autosave by default:
+    ``$XDG_STATE_HOME/cmd-planner/scene_autosave.json`` (``~/.local/state`` without it)."""
+    base = os.environ.get("XDG_STATE_HOME") or os.path.join(
+        os.path.expanduser("~"), ".local", "state"
+    )
+    return Path(base) / "cmd-planner" / "scene_autosave.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class AutosaveRead:
+    """What reading the autosave file found."""
+
+    state: EditState | None
+    """The saved work (None: no file, or it could not be read)."""
+    saved_at: float | None
+    """The file's modification time, ``time.time()`` seconds (None without a file)."""
+    problem: str | None
+    """Why an existing file could not be used (it is then moved aside, never overwritten)."""
+    moved_to: Path | None
+    """Where an unreadable file was moved."""
+
+
+def read_autosave(path: Path | None) -> AutosaveRead:
+    """Read the autosave. An existing but unreadable file is renamed to
+    ``<name>.unreadable-<time>`` so that the next autosave cannot destroy it."""
+    if path is None or not Path(path).exists():
+        return AutosaveRead(None, None, None, None)
+    path = Path(path)
+    try:
+        saved_at = path.stat().st_mtime
+        state = EditState.from_json(json.loads(path.read_text(encoding="utf-8")))
+        return AutosaveRead(state, saved_at, None, None)
+    except (OSError, ValueError) as exc:
+        moved = path.with_name(f"{path.name}.unreadable-{int(time.time())}")
+        try:
+            os.replace(path, moved)
+        except OSError:
+            moved = None
+        return AutosaveRead(None, None, str(exc), moved)
 
 
 def load_autosave(path: Path | None) -> EditState | None:

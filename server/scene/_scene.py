@@ -9,6 +9,7 @@ by every browser tab (late joiners get them replayed), so all tabs show the same
 from __future__ import annotations
 
 import contextlib
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -61,10 +62,23 @@ class PlannerScene(SceneController):
         self._apply_pose_now()
         self.anim_frames = 0
         """Robot poses sent by the playback thread."""
+        server.on_client_connect(self._on_connect)
         self._loop = PlaybackLoop(anim_rate_hz, self._tick)
         self.anim_rate_hz = self._loop.rate_hz
         self._loop.start()
         self._schedule_replan(debounce=False)
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        """Tell a tab (a reconnecting one too) what this server started from."""
+        started = time.strftime("%H:%M:%S", time.localtime(self.started_at))
+        with self._lock:
+            note = self.start_note
+            edited = self._history.can_undo
+        body = f"This server started at {started}. " + (
+            note or ("The work has been edited since." if edited else "")
+        )
+        with contextlib.suppress(Exception):  # a client that just left
+            client.add_notification("CMD planner", body, color="blue", auto_close_seconds=None)
 
     # ---- the playback thread
 
