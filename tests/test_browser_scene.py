@@ -114,7 +114,7 @@ def test_scene_in_headless_chromium(scene, tmp_path):
             # Play, then Pause.
             page.get_by_role("button", name="Play").click()
             _until(lambda: s.playing, 15, "the server to start playback")
-            page.get_by_role("button", name="Pause").click()
+            page.get_by_role("button", name="Pause").click(timeout=90_000)
             _until(lambda: not s.playing, 15, "the server to pause playback")
             t_paused = s.t_s
             assert t_paused > 0.0

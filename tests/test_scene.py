@@ -354,18 +354,89 @@ def test_infeasible_edit_notifies_and_keeps_the_last_good_plan(scene_factory):
     h = scene_factory()
     s = h.scene
     good = s.view
-    s.panel.limit_sliders["yaw_rate"].value = 9.5  # above the robot's safe yaw rate
-    assert s.state.limits_dict["yaw_rate"] == 9.5
+    s.move_waypoint(2, 0.8, 0.0)  # onto W1 (same yaw): the planner refuses, naming W2
     assert s.wait_idle(60)
     assert s.view is good, "the last good plan stays on screen"
-    assert s.last_error is not None and "yaw_rate" in s.last_error
+    assert s.last_error is not None and "/waypoints/2" in s.last_error
+    assert 2 in s.failed_waypoints
     notice = s.notices[-1]
-    assert notice.kind == "error" and "yaw" in notice.body and "last good plan" in notice.body
+    assert notice.kind == "error" and "last good plan" in notice.body
     assert "rejected" in s.panel.status_md.content
-    # Undo brings the limit back and a fresh plan clears the error.
+    # The error stays in the status (not only in a notification) until a plan replaces it.
+    time.sleep(0.5)
+    assert "rejected" in s.panel.status_md.content
+    # Undo brings the waypoint back and a fresh plan clears the error.
     assert s.undo()
     assert s.wait_idle(60)
     assert s.last_error is None and s.view is not good
+    assert "rejected" not in s.panel.status_md.content
+
+
+def test_limit_out_of_the_planners_range_is_refused_reverted_and_explained(scene_factory):
+    """D5: the yaw-rate box's range is the robot's cap (from its singularity); 0, −1 and a
+    value above the cap are refused, the box reverts, the tab is told why."""
+    h = scene_factory()
+    s = h.scene
+    cap = planner_core.robot_singularity_rad_s()[1]
+    assert s.limit_bounds("yaw_rate")[1] == pytest.approx(cap)
+    box = s.panel.limit_numbers["yaw_rate"]
+    drawn = s.plans_drawn
+    for bad in (cap + 0.1, 0.0, -1.0):
+        box.value = bad
+        assert s.state.limits_dict["yaw_rate"] == 6.0
+        assert box.value == 6.0, "the box reverts"
+        assert s.notices[-1].title == "yaw rate refused"
+    assert "yaw-rate cap" in s.notices[-3].body and f"{cap:.2f}" in s.notices[-3].body
+    assert s.wait_idle(60) and s.plans_drawn == drawn, "a refused value is not planned"
+    # A value the planner itself refuses (no trajectory that slow) is reverted after its reply.
+    s.panel.limit_numbers["speed"].value = 1e-4
+    assert s.wait_idle(60)
+    assert s.state.limits_dict["speed"] == pytest.approx(1.0)
+    assert s.panel.limit_numbers["speed"].value == pytest.approx(1.0)
+    assert "/limits" in s.last_error and "reverted" in s.last_error
+    assert "limits went back" in s.notices[-1].body
+
+
+def test_one_control_change_run_is_one_undo_step_and_one_replan(scene_factory):
+    """D8: a stepper held down (or a slider dragged) sends many values: one undo step,
+    one replan."""
+    h = scene_factory()
+    s = h.scene
+    drawn = s.plans_drawn
+    box = s.panel.limit_numbers["speed"]
+    for v in np.linspace(1.0, 0.6, 19)[1:]:
+        box.value = float(v)
+        time.sleep(0.02)
+    assert s.wait_idle(60)
+    assert s.plans_drawn == drawn + 1
+    assert s.view.request["limits"]["speed"] == pytest.approx(0.6)
+    assert s.undo()
+    assert s.state.limits_dict["speed"] == 1.0, "one undo reverts the whole run"
+
+
+def test_import_is_validated_before_it_touches_the_scene(scene_factory):
+    """D7: 200 waypoints are refused with the field named; the scene keeps its set."""
+    h = scene_factory()
+    s = h.scene
+    before, n_handles = s.state, len(h.scene.nodes.wp_handles)
+    big = {"waypoints": [{"x": 0.1 * i, "y": 0.0, "yaw": 0.0} for i in range(200)]}
+    assert not s.import_json(json.dumps(big))
+    assert s.state == before and len(h.scene.nodes.wp_handles) == n_handles
+    assert s.notices[-1].title == "Import refused" and "/waypoints" in s.notices[-1].body
+    assert "64" in s.notices[-1].body and not [n for n in s.notices if n.title == "Imported"]
+
+
+def test_a_click_next_to_a_waypoint_selects_it(scene_factory):
+    """D15: within the pick radius a click selects the waypoint instead of adding one."""
+    h = scene_factory()
+    s = h.scene
+    n = len(s.waypoints)
+    w = s.waypoints[2]
+    origin = (w.x_m + 0.03, w.y_m, 2.0)
+    assert s.click_ground(origin, (0.0, 0.0, -1.0), pick_radius_m=0.05) is None
+    assert s.selected == 2 and len(s.waypoints) == n
+    assert s.click_ground(origin, (0.0, 0.0, -1.0), pick_radius_m=0.01) is not None
+    assert len(s.waypoints) == n + 1
 
 
 def test_click_on_ground_adds_and_inserts(scene_factory):
@@ -397,7 +468,7 @@ def test_yaw_field_free_yaw_checkbox_delete_and_mode(scene_factory):
     assert s.waypoints[1].yaw_rad == pytest.approx(math.pi / 4)
     s.panel.free_yaw_box.value = True
     assert s.waypoints[1].yaw_rad is None
-    assert h.server.scene.get_handle_by_name("/waypoints/wp_1/label").text.endswith("free yaw")
+    assert h.server.scene.get_handle_by_name("/waypoints/wp_1/label").text.startswith("W1 · free yaw")
     # The first waypoint's yaw cannot be freed.
     s.panel.sel_dropdown.value = "W0"
     assert s.panel.free_yaw_box.disabled
@@ -438,7 +509,7 @@ def test_limit_sliders_and_replan_button(scene_factory):
     h = scene_factory()
     s = h.scene
     d0 = s.view.duration_s
-    s.panel.limit_sliders["speed"].value = 0.5
+    s.panel.limit_numbers["speed"].value = 0.5
     assert s.wait_idle(60)
     assert s.view.request["limits"]["speed"] == 0.5
     assert s.view.duration_s > d0
@@ -461,13 +532,16 @@ def test_play_pause_scrub_speed(scene_factory):
     s = h.scene
     s.panel.loop_box.value = False
     s.panel.speed_slider.value = 2.0
+    t0 = time.perf_counter()
     s.panel.play_button.value = True  # Play
     assert s.playing and s.panel.play_button.label == "Pause"
     time.sleep(0.5)
     s.panel.play_button.value = True  # Pause
+    elapsed = time.perf_counter() - t0
     assert not s.playing and s.panel.play_button.label == "Play"
     t_paused = s.t_s
-    assert 0.4 < t_paused < 2.0, t_paused  # about 2 × 0.5 s, generous for a busy machine
+    # About 2 × the wall time played (the playback thread ticks at 30 Hz: one tick slack).
+    assert 2 * (elapsed - 0.1) < t_paused <= 2 * elapsed + 1e-9, (t_paused, elapsed)
     time.sleep(0.3)
     assert s.t_s == t_paused, "pausing stops the clock"
     assert s.last_pose.t_s == pytest.approx(t_paused)

@@ -156,38 +156,73 @@ DEFAULT_LIMITS = {"speed": 1.0, "yaw_rate": 6.0, "accel": 1.1, "yaw_accel": 5.4}
 """The paper's limits (NOTES.md §7)."""
 
 
+@dataclasses.dataclass(frozen=True)
+class EditLabel:
+    """Who made an edit and what it was, for the shared undo history."""
+
+    what: str
+    """E.g. "move W2", "speed limit 0.8"."""
+    author: str
+    """The tab that made it, e.g. "tab 3" (or "server")."""
+
+    def __str__(self) -> str:
+        return f"{self.what} ({self.author})"
+
+
+UNLABELLED = EditLabel("edit", "server")
+
+
 class EditHistory:
-    """The current :class:`EditState` with undo and redo stacks. Not thread-safe by
-    itself: the scene calls it under its lock."""
+    """The current :class:`EditState` with undo and redo stacks, each step labelled with
+    its author (the history is shared by every tab). Not thread-safe by itself: the scene
+    calls it under its lock."""
 
     def __init__(self, initial: EditState, max_depth: int = 200) -> None:
         self.current = initial
-        self._undo: list[EditState] = []
-        self._redo: list[EditState] = []
+        self._undo: list[tuple[EditState, EditLabel]] = []
+        self._redo: list[tuple[EditState, EditLabel]] = []
         self._max = max_depth
 
-    def push(self, new: EditState) -> bool:
+    def push(self, new: EditState, label: EditLabel = UNLABELLED) -> bool:
         """Make ``new`` current (undoable). Returns False if nothing changed."""
         if new == self.current:
             return False
-        self._undo.append(self.current)
+        self._undo.append((self.current, label))
         del self._undo[: -self._max]
         self._redo.clear()
         self.current = new
         return True
 
+    def amend(self, new: EditState) -> bool:
+        """Replace the current state without a new undo step (the same control moved
+        again: one slider drag is one step)."""
+        if new == self.current:
+            return False
+        if not self._undo:
+            return self.push(new)
+        self._redo.clear()
+        self.current = new
+        return True
+
+    def relabel(self, label: EditLabel) -> None:
+        """Rename the newest undo step (an amended control change)."""
+        if self._undo:
+            self._undo[-1] = (self._undo[-1][0], label)
+
     def undo(self) -> bool:
         if not self._undo:
             return False
-        self._redo.append(self.current)
-        self.current = self._undo.pop()
+        prev, label = self._undo.pop()
+        self._redo.append((self.current, label))
+        self.current = prev
         return True
 
     def redo(self) -> bool:
         if not self._redo:
             return False
-        self._undo.append(self.current)
-        self.current = self._redo.pop()
+        nxt, label = self._redo.pop()
+        self._undo.append((self.current, label))
+        self.current = nxt
         return True
 
     @property
@@ -197,6 +232,16 @@ class EditHistory:
     @property
     def can_redo(self) -> bool:
         return bool(self._redo)
+
+    @property
+    def undo_label(self) -> EditLabel | None:
+        """The edit an undo would revert."""
+        return self._undo[-1][1] if self._undo else None
+
+    @property
+    def redo_label(self) -> EditLabel | None:
+        """The edit a redo would reapply."""
+        return self._redo[-1][1] if self._redo else None
 
 
 def atomic_write_json(path: Path, data: Any) -> None:

@@ -4,6 +4,7 @@ spheres/labels/gizmos, and the plan's path, flat path and heading arrows."""
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import math
 import threading
 import time
@@ -22,10 +23,16 @@ from ._view import PlanView, RobotPose
 if TYPE_CHECKING:
     from ._controller import SceneController
 
+from ._controller import ground_hit
+
 COLOUR_FIXED_YAW = (40, 90, 220)
 COLOUR_FREE_YAW = (240, 150, 30)
 COLOUR_SELECTED = (250, 215, 0)
 COLOUR_FAILED = (220, 30, 30)
+COLOUR_HELD = (150, 60, 200)
+COLOUR_PREVIEW = (0, 170, 220)
+GIZMO_PX = 110.0
+"""The waypoint gizmos' size in screen pixels (``fixed``: the same at any zoom)."""
 COLOUR_FLAT_PATH = (170, 170, 205)
 COLOUR_YAW_ARROW = (60, 60, 60)
 COLOUR_VIOLATION = (255, 0, 255)
@@ -64,6 +71,9 @@ class SceneNodes:
         self.controller = controller
         self._draw_lock = threading.Lock()
         self._node_click_at: dict[int, float] = {}
+        self.pick_radius_m = lambda client, hit: 0.0
+        """(client, ground point) → the pick radius in metres (set by the scene)."""
+        self._drag_executor = concurrent.futures.ThreadPoolExecutor(1, "scene-drag")
         self.wp_handles: list[dict[str, Any]] = []
         s = server.scene
         s.set_up_direction("+z")
@@ -108,14 +118,27 @@ class SceneNodes:
             return
         loop = asyncio.get_running_loop()
         ctl = self.controller
-        await loop.run_in_executor(
-            None, lambda: ctl.click_ground(event.ray_origin, event.ray_direction, insert=insert)
-        )
+        hit = ground_hit(event.ray_origin, event.ray_direction)
+        radius = 0.0 if hit is None else self.pick_radius_m(event.client, hit)
+
+        def click() -> None:
+            with ctl.acting_as(event.client_id):
+                ctl.click_ground(
+                    event.ray_origin, event.ray_direction, insert=insert, pick_radius_m=radius
+                )
+
+        await loop.run_in_executor(None, click)
 
     # ---- waypoints
 
     def sync_waypoints(
-        self, wps: tuple[EditWaypoint, ...], selected: int | None, failed: frozenset[int]
+        self,
+        wps: tuple[EditWaypoint, ...],
+        selected: int | None,
+        failed: frozenset[int],
+        held: dict[int, int] | None = None,
+        show_labels: bool = True,
+        passing: dict[int, tuple[float, float]] | None = None,
     ) -> None:
         """Create, update or remove the waypoint spheres, labels, yaw marks and gizmos."""
         with self._draw_lock:
@@ -128,13 +151,22 @@ class SceneNodes:
                     self.wp_handles.append(self._make_waypoint_nodes(i))
                 h = self.wp_handles[i]
                 free = w.yaw_rad is None
-                key = (w, i == selected, i in failed)
+                holder = (held or {}).get(i)
+                info = (passing or {}).get(i)
+                key = (w, i == selected, i in failed, holder, show_labels, info)
                 if h.get("key") == key:
                     continue
                 h["key"] = key
-                h["gizmo"].position = (w.x_m, w.y_m, 0.0)
+                g = h["gizmo"]
+                g.position = (w.x_m, w.y_m, 0.0)
+                g.wxyz = wxyz_z(w.yaw_rad or 0.0)
+                # The yaw ring (rotation about z only: x and y are the active axes) on the
+                # selected waypoint.
+                g.disable_rotations = i != selected
                 colour = (
-                    COLOUR_FAILED
+                    COLOUR_HELD
+                    if holder is not None
+                    else COLOUR_FAILED
                     if i in failed
                     else COLOUR_SELECTED
                     if i == selected
@@ -142,7 +174,12 @@ class SceneNodes:
                 )
                 h["sphere"].color = colour
                 yaw_txt = "free yaw" if free else f"{math.degrees(w.yaw_rad):.0f}°"
-                h["label"].text = f"W{i} · {yaw_txt}"
+                # Hover is not reported by viser: the label carries the hover info.
+                when = f" · t {info[0]:.2f} s · {info[1]:.2f} m/s" if info is not None else ""
+                h["label"].text = f"W{i} · {yaw_txt}{when}" + (
+                    f" · held by tab {holder}" if holder is not None else ""
+                )
+                h["label"].visible = show_labels
                 h["yaw"] = s.add_line_segments(
                     f"/waypoints/wp_{i}/yaw", *yaw_mark(w), thickness=0.012
                 )
@@ -151,7 +188,9 @@ class SceneNodes:
         s = self.server.scene
         gizmo = s.add_transform_controls(
             f"/waypoints/wp_{i}",
-            scale=0.35,
+            scale=GIZMO_PX,
+            fixed=True,  # screen-space: the same size at any zoom
+            line_width=4.0,
             active_axes=(True, True, False),
             disable_rotations=True,
             depth_test=False,
@@ -163,14 +202,22 @@ class SceneNodes:
             subdivisions=2,
             position=(0.0, 0.0, 0.05),
         )
-        label = s.add_label(f"/waypoints/wp_{i}/label", f"W{i}", position=(0.0, 0.0, 0.16))
+        # Above the gizmo and sphere, never on them.
+        label = s.add_label(
+            f"/waypoints/wp_{i}/label", f"W{i}", position=(0.0, 0.0, 0.32), font_screen_scale=0.8
+        )
         ctl = self.controller
 
         @gizmo.on_update
-        def _(event: viser.TransformControlsEvent) -> None:
-            if event.phase == "end":
-                pos = event.target.position
-                ctl.move_waypoint(i, float(pos[0]), float(pos[1]))
+        async def _(event: viser.TransformControlsEvent) -> None:
+            # Async: the handle holds this tab's position only now (another tab's update
+            # may overwrite it before a pool thread would read it). One ordered thread
+            # handles the drag, so an "end" never overtakes its last "update".
+            pos, q = event.target.position, event.target.wxyz
+            xy = (float(pos[0]), float(pos[1]))
+            yaw = 2.0 * math.atan2(float(q[3]), float(q[0]))
+            cid = event.client_id if event.client_id is not None else -1
+            self._drag_executor.submit(ctl.drag_event, i, cid, event.phase, xy, yaw)
 
         @sphere.on_click
         async def _(event: Any) -> None:
@@ -179,6 +226,33 @@ class SceneNodes:
             await loop.run_in_executor(None, lambda: ctl.select(i))
 
         return {"gizmo": gizmo, "sphere": sphere, "label": label}
+
+    def set_gizmo(self, index: int, xy: tuple[float, float]) -> None:
+        """Put a gizmo back (a refused drag): the shared handle, so every tab sees it."""
+        if index < len(self.wp_handles):
+            g = self.wp_handles[index]["gizmo"]
+            # Nudge first: the setter skips a value equal to the stored one, and the stored
+            # one may be the refused tab's.
+            g.position = (xy[0], xy[1], 0.0)
+
+    def draw_preview(self, xy: np.ndarray | None) -> None:
+        """The provisional path during a drag (the closed-form plan), or remove it."""
+        s = self.server.scene
+        if xy is None:
+            h = s.get_handle_by_name("/plan/preview")
+            if h is not None:
+                h.remove()
+            return
+        p = np.column_stack([xy, np.full(len(xy), 0.012)])
+        s.add_line_segments(
+            "/plan/preview",
+            np.stack([p[:-1], p[1:]], axis=1),
+            np.array(COLOUR_PREVIEW, dtype=np.uint8),
+            thickness=0.015,
+        )
+
+    def stop(self) -> None:
+        self._drag_executor.shutdown(wait=False, cancel_futures=True)
 
     # ---- the plan
 

@@ -20,13 +20,14 @@ from ._plots import Plots
 if TYPE_CHECKING:
     from ._controller import SceneController
 
-LIMIT_RANGES = {
-    "speed": (0.05, 3.0, 0.05, "Speed (m/s)"),
-    "yaw_rate": (0.1, 10.0, 0.1, "Yaw rate (rad/s)"),
-    "accel": (0.05, 5.0, 0.05, "Accel (m/s²)"),
-    "yaw_accel": (0.1, 20.0, 0.1, "Yaw accel (rad/s²)"),
+LIMIT_LABELS = {
+    "speed": "Speed (m/s)",
+    "yaw_rate": "Yaw rate (rad/s)",
+    "accel": "Accel (m/s²)",
+    "yaw_accel": "Yaw accel (rad/s²)",
 }
-"""GUI slider ranges per limit: (min, max, step, label)."""
+LIMIT_STEPS = {"speed": 0.05, "yaw_rate": 0.1, "accel": 0.05, "yaw_accel": 0.1}
+"""The limit boxes' labels and stepper increments (their ranges come from the planner)."""
 
 
 class Panel:
@@ -41,35 +42,25 @@ class Panel:
         g = server.gui
         g.configure_theme(control_width="large")
         self.status_md = g.add_markdown("**CMD planner** — starting…")
+        # Status and playback above the tabs: visible whatever tab is open, no scrolling
+        # at 1280×720.
+        self.play_button = g.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
+        self.time_slider = g.add_slider("Time (s)", min=0.0, max=1.0, step=0.01, initial_value=0.0)
+        tabs = g.add_tab_group()
 
-        with g.add_folder("Playback"):
-            self.play_button = g.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
-            self.time_slider = g.add_slider("Time (s)", min=0.0, max=1.0, step=0.01, initial_value=0.0)
-            self.speed_slider = g.add_slider("Speed ×", min=0.1, max=3.0, step=0.1, initial_value=1.0)
-            self.loop_box = g.add_checkbox("Loop", initial_value=True)
-
-        with g.add_folder("Waypoints"):
-            self.sel_dropdown = g.add_dropdown("Selected", ["none"], initial_value="none")
-            self.yaw_number = g.add_number("Yaw (deg)", 0.0, step=1.0)
-            self.free_yaw_box = g.add_checkbox("Free yaw", initial_value=False)
-            self.delete_button = g.add_button("Delete selected", icon=viser.Icon.TRASH)
-            self.click_adds_box = g.add_checkbox("Click ground adds waypoint", initial_value=True)
-            self.insert_box = g.add_checkbox(
-                "Insert on nearest segment",
-                initial_value=False,
-                hint="Or hold Shift while clicking the ground",
-            )
-            self.undo_redo = g.add_button_group("Edit", ("Undo", "Redo"))
-
-        with g.add_folder("Tracking", expand_by_default=False):
-            self.ghost_box = g.add_checkbox(
-                "Show simulated robot",
-                initial_value=False,
-                hint="The plan tracked by TVLQR on the full nonlinear model, as a translucent ghost",
-            )
-            self.ghost_md = g.add_markdown("")
-
-        with g.add_folder("Plan"):
+        with tabs.add_tab("Limits", viser.Icon.GAUGE):
+            self.limit_numbers: dict[str, Any] = {}
+            for name in LIMIT_NAMES:
+                # A number box without min/max: viser's slider and a bounded box clamp a
+                # typed value in the browser without a word; here the server checks it,
+                # reverts it and says why.
+                lo, hi, why = controller.limit_bounds(name)
+                self.limit_numbers[name] = g.add_number(
+                    LIMIT_LABELS[name],
+                    DEFAULT_LIMITS[name],
+                    step=LIMIT_STEPS[name],
+                    hint=f"> {lo:g} and ≤ {hi:.3g} ({why})",
+                )
             self.mode_dropdown = g.add_dropdown("Constraint", MODES, initial_value="box")
             self.option_dropdowns = {
                 name: g.add_dropdown(label, OPTION_CHOICES[name], initial_value=OPTION_CHOICES[name][0], hint=hint)
@@ -79,23 +70,52 @@ class Panel:
                 )
             }
             self.replan_button = g.add_button("Replan", icon=viser.Icon.REFRESH)
-            self.limit_sliders: dict[str, Any] = {}
-            for name in LIMIT_NAMES:
-                # A viser slider carries its own number box: drag or type.
-                lo, hi, step, label = LIMIT_RANGES[name]
-                self.limit_sliders[name] = g.add_slider(
-                    label, min=lo, max=hi, step=step, initial_value=DEFAULT_LIMITS[name]
-                )
 
-        with g.add_folder("Import / export", expand_by_default=False):
+        with tabs.add_tab("Waypoints", viser.Icon.MAP_PIN):
+            self.sel_dropdown = g.add_dropdown("Selected", ["none"], initial_value="none")
+            self.yaw_number = g.add_number("Yaw (deg)", 0.0, step=1.0)
+            self.free_yaw_box = g.add_checkbox("Free yaw", initial_value=False)
+            self.delete_button = g.add_button("Delete selected", icon=viser.Icon.TRASH)
+            self.undo_redo = g.add_button_group("Edit", ("Undo", "Redo"))
+            self.click_adds_box = g.add_checkbox("Click ground adds waypoint", initial_value=True)
+            self.insert_box = g.add_checkbox(
+                "Insert on nearest segment",
+                initial_value=False,
+                hint="Or hold Shift while clicking the ground",
+            )
+            self.labels_box = g.add_checkbox("Show labels", initial_value=True)
+
+        with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
+            self.plots = Plots(g, placeholder_series(controller.robot_limits, DEFAULT_LIMITS))
+
+        with tabs.add_tab("Playback", viser.Icon.PLAYER_PLAY):
+            self.speed_slider = g.add_slider("Speed ×", min=0.1, max=3.0, step=0.1, initial_value=1.0)
+            self.loop_box = g.add_checkbox("Loop", initial_value=True)
+            self.ghost_box = g.add_checkbox(
+                "Show simulated robot",
+                initial_value=False,
+                hint="The plan tracked by TVLQR on the full nonlinear model, as a translucent ghost",
+            )
+            self.ghost_md = g.add_markdown("")
+
+        with tabs.add_tab("File", viser.Icon.FILE):
             self.upload = g.add_upload_button(
                 "Import JSON", icon=viser.Icon.UPLOAD, mime_type="application/json"
             )
             self.export_wp_button = g.add_button("Export waypoints", icon=viser.Icon.DOWNLOAD)
             self.export_plan_button = g.add_button("Export plan", icon=viser.Icon.DOWNLOAD)
 
-        with g.add_folder("Plots"):
-            self.plots = Plots(g, placeholder_series(controller.robot_limits, DEFAULT_LIMITS))
+        # Keyboard shortcuts: viser's command palette (Ctrl/Cmd+K) with hotkeys; the
+        # palette is also the context menu (delete, insert after, free yaw).
+        self.commands = {
+            "undo": g.add_command("Undo", hotkey="Z", modifier="cmd/ctrl", icon=viser.Icon.ARROW_BACK_UP),
+            "redo": g.add_command("Redo", hotkey="Z", modifier="cmd/ctrl+shift", icon=viser.Icon.ARROW_FORWARD_UP),
+            "delete": g.add_command("Delete selected waypoint", hotkey="delete", icon=viser.Icon.TRASH),
+            "deselect": g.add_command("Deselect", hotkey="escape"),
+            "insert_after": g.add_command("Insert a waypoint after the selected one", hotkey="I"),
+            "free_yaw": g.add_command("Toggle free yaw of the selected waypoint", hotkey="F"),
+            "labels": g.add_command("Toggle waypoint labels", hotkey="L"),
+        }
 
         self._wire()
 
@@ -115,70 +135,84 @@ class Panel:
 
     # ---- wiring
 
+    def _on(self, handle: Any, kind: str) -> Any:
+        """Register a callback whose edits are attributed to the tab that caused them."""
+        ctl = self.controller
+
+        def deco(fn: Any) -> Any:
+            def cb(event: Any) -> None:
+                with ctl.acting_as(getattr(event, "client_id", None)):
+                    fn(event)
+
+            getattr(handle, kind)(cb)
+            return fn
+
+        return deco
+
     def _wire(self) -> None:
         ctl = self.controller
 
-        @self.play_button.on_click
+        @self._on(self.play_button, "on_click")
         def _(_: Any) -> None:
             ctl.toggle_play()
 
-        @self.time_slider.on_update
+        @self._on(self.time_slider, "on_update")
         def _(_: Any) -> None:
             if not self.is_programmatic():
                 ctl.seek(float(self.time_slider.value))
 
-        @self.speed_slider.on_update
+        @self._on(self.speed_slider, "on_update")
         def _(_: Any) -> None:
             ctl.set_speed_factor(float(self.speed_slider.value))
 
-        @self.loop_box.on_update
+        @self._on(self.loop_box, "on_update")
         def _(_: Any) -> None:
             ctl.set_loop(bool(self.loop_box.value))
 
-        @self.sel_dropdown.on_update
+        @self._on(self.sel_dropdown, "on_update")
         def _(_: Any) -> None:
             if self.is_programmatic():
                 return
             v = self.sel_dropdown.value
             ctl.select(None if v == "none" else int(v.split()[0][1:]))
 
-        @self.yaw_number.on_update
+        @self._on(self.yaw_number, "on_update")
         def _(_: Any) -> None:
             if self.is_programmatic() or ctl.selected is None:
                 return
             ctl.set_yaw(ctl.selected, math.radians(float(self.yaw_number.value)))
 
-        @self.free_yaw_box.on_update
+        @self._on(self.free_yaw_box, "on_update")
         def _(_: Any) -> None:
             if self.is_programmatic() or ctl.selected is None:
                 return
             sel = ctl.selected
             ctl.set_yaw(sel, None if self.free_yaw_box.value else ctl.yaw_for_unfreeing(sel))
 
-        @self.delete_button.on_click
+        @self._on(self.delete_button, "on_click")
         def _(_: Any) -> None:
             ctl.delete_selected()
 
-        @self.ghost_box.on_update
+        @self._on(self.ghost_box, "on_update")
         def _(_: Any) -> None:
             ctl.set_show_ghost(bool(self.ghost_box.value))
 
-        @self.click_adds_box.on_update
+        @self._on(self.click_adds_box, "on_update")
         def _(_: Any) -> None:
             ctl.click_adds = bool(self.click_adds_box.value)
 
-        @self.insert_box.on_update
+        @self._on(self.insert_box, "on_update")
         def _(_: Any) -> None:
             ctl.insert_on_segment = bool(self.insert_box.value)
 
-        @self.undo_redo.on_click
+        @self._on(self.undo_redo, "on_click")
         def _(_: Any) -> None:
             if self.undo_redo.value == "Undo":
                 ctl.undo()
             else:
                 ctl.redo()
 
-        @self.mode_dropdown.on_update
+        @self._on(self.mode_dropdown, "on_update")
         def _(_: Any) -> None:
             if not self.is_programmatic():
                 ctl.set_mode(str(self.mode_dropdown.value))
@@ -186,24 +220,31 @@ class Panel:
         for name, handle in self.option_dropdowns.items():
             self._wire_option(name, handle)
 
-        @self.replan_button.on_click
+        @self._on(self.labels_box, "on_update")
+        def _(_: Any) -> None:
+            ctl.set_show_labels(bool(self.labels_box.value))
+
+        for key, cmd in self.commands.items():
+            self._wire_command(key, cmd)
+
+        @self._on(self.replan_button, "on_click")
         def _(_: Any) -> None:
             ctl.replan()
 
         for name in LIMIT_NAMES:
             self._wire_limit(name)
 
-        @self.upload.on_upload
+        @self._on(self.upload, "on_upload")
         def _(_: Any) -> None:
             ctl.import_json(self.upload.value.content)
 
-        @self.export_wp_button.on_click
+        @self._on(self.export_wp_button, "on_click")
         def _(event: Any) -> None:
             body = json.dumps(ctl.export_waypoints(), indent=1).encode()
             if event.client is not None:
                 event.client.send_file_download("cmd_waypoints.json", body, save_immediately=True)
 
-        @self.export_plan_button.on_click
+        @self._on(self.export_plan_button, "on_click")
         def _(event: Any) -> None:
             try:
                 body = json.dumps(ctl.export_plan()).encode()
@@ -213,19 +254,35 @@ class Panel:
             if event.client is not None:
                 event.client.send_file_download("cmd_plan.json", body, save_immediately=True)
 
+    def _wire_command(self, key: str, cmd: Any) -> None:
+        ctl = self.controller
+        actions = {
+            "undo": ctl.undo,
+            "redo": ctl.redo,
+            "delete": ctl.delete_selected,
+            "deselect": lambda: ctl.select(None),
+            "insert_after": ctl.insert_after_selected,
+            "free_yaw": ctl.toggle_free_yaw_selected,
+            "labels": lambda: ctl.set_show_labels(not ctl.show_labels),
+        }
+
+        @self._on(cmd, "on_trigger")
+        def _(_: Any) -> None:
+            actions[key]()
+
     def _wire_option(self, name: str, handle: Any) -> None:
-        @handle.on_update
+        @self._on(handle, "on_update")
         def _(_: Any) -> None:
             if not self.is_programmatic():
                 self.controller.set_option(name, str(handle.value))
 
     def _wire_limit(self, name: str) -> None:
-        slider = self.limit_sliders[name]
+        box = self.limit_numbers[name]
 
-        @slider.on_update
+        @self._on(box, "on_update")
         def _(_: Any) -> None:
             if not self.is_programmatic():
-                self.controller.set_limit(name, float(slider.value))
+                self.controller.set_limit(name, float(box.value))
 
     # ---- showing state
 
@@ -263,6 +320,8 @@ class Panel:
                     deg = round(math.degrees(w.yaw_rad), 6)
                     if self.yaw_number.value != deg:
                         self.yaw_number.value = deg
+            if self.labels_box.value != self.controller.show_labels:
+                self.labels_box.value = self.controller.show_labels
             if self.mode_dropdown.value != st.mode and st.mode in MODES:
                 self.mode_dropdown.value = st.mode
             for name, handle in self.option_dropdowns.items():
@@ -270,6 +329,6 @@ class Panel:
                 if handle.value != want and want in OPTION_CHOICES[name]:
                     handle.value = want
             for name, v in st.limits:
-                h = self.limit_sliders[name]
+                h = self.limit_numbers[name]
                 if abs(float(h.value) - v) > 1e-12:
                     h.value = v

@@ -62,15 +62,18 @@ class Replanner:
         self._thread = threading.Thread(target=self._run, name="scene-replan", daemon=True)
         self._thread.start()
 
-    def submit(self, generation: int, request: dict, *, debounce: bool = True) -> None:
-        """Queue ``request``; it replaces any queued, not yet started one."""
+    def submit(
+        self, generation: int, request: dict, *, debounce: bool = True, debounce_s: float | None = None
+    ) -> None:
+        """Queue ``request``; it replaces any queued, not yet started one. ``debounce_s``
+        overrides the default quiet time."""
         with self._cv:
             self._latest_gen = max(self._latest_gen, generation)
             self._pending = (
                 generation,
                 request,
                 time.perf_counter(),
-                self._debounce_s if debounce else 0.0,
+                (self._debounce_s if debounce_s is None else debounce_s) if debounce else 0.0,
             )
             self._cv.notify_all()
 

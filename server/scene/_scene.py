@@ -9,6 +9,7 @@ by every browser tab (late joiners get them replayed), so all tabs show the same
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -17,7 +18,7 @@ from typing import Any
 import numpy as np
 import viser
 
-from ._controller import NARROW_GAP, Notice, SceneController
+from ._controller import NARROW_GAP, PICK_RADIUS_PX, Notice, SceneController
 from ._edits import EditState
 from ._limits import plot_series
 from ._nodes import SceneNodes
@@ -54,6 +55,7 @@ class PlannerScene(SceneController):
             debounce_s=debounce_s,
         )
         self.nodes = SceneNodes(server, self.geometry, self)
+        self.nodes.pick_radius_m = self._pick_radius_m
         self._joint_names = self.nodes.joint_names
         self.panel = Panel(server, self)
         self.plots = self.panel.plots
@@ -63,10 +65,20 @@ class PlannerScene(SceneController):
         self.anim_frames = 0
         """Robot poses sent by the playback thread."""
         server.on_client_connect(self._on_connect)
+        server.on_client_disconnect(lambda client: self.release_client(client.client_id))
         self._loop = PlaybackLoop(anim_rate_hz, self._tick)
         self.anim_rate_hz = self._loop.rate_hz
         self._loop.start()
         self._schedule_replan(debounce=False)
+
+    def _pick_radius_m(self, client: viser.ClientHandle | None, hit: tuple[float, float]) -> float:
+        """:data:`PICK_RADIUS_PX` on this tab's screen, in metres on the ground at ``hit``."""
+        if client is None:
+            return 0.0
+        cam = client.camera
+        depth = float(np.linalg.norm(np.asarray(cam.position) - np.array([hit[0], hit[1], 0.0])))
+        height_px = max(float(getattr(cam, "image_height", 0) or 720), 1.0)
+        return PICK_RADIUS_PX * depth * 2.0 * math.tan(float(cam.fov) / 2.0) / height_px
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         """Tell a tab (a reconnecting one too) what this server started from."""
@@ -88,7 +100,7 @@ class PlannerScene(SceneController):
             dirty, playing = self._pose_dirty, self.clock.playing
         if dirty:
             slider_every = max(1, round(self.anim_rate_hz / 10))  # the slider at ~10 Hz
-            cursor_every = max(1, round(self.anim_rate_hz / 4))  # plot cursors at ~4 Hz
+            cursor_every = max(1, round(self.anim_rate_hz / 2))  # five charts: cursors at ~2 Hz
             self._apply_pose_now(
                 update_slider=(k % slider_every == 0) or not playing,
                 update_cursor=(k % cursor_every == 0) or not playing,
@@ -123,7 +135,15 @@ class PlannerScene(SceneController):
             return
         with self._lock:
             wps, sel, failed = self._history.current.waypoints, self.selected, self.failed_waypoints
-        self.nodes.sync_waypoints(wps, sel, failed)
+            held = dict(self.drags.holders)
+            view = self.view
+        passing = None
+        if view is not None and len(view.waypoint_times_s) == len(wps):
+            passing = {}
+            for i, t in enumerate(view.waypoint_times_s):
+                k = min(int(np.searchsorted(view.t_s, t)), len(view.t_s) - 1)
+                passing[i] = (float(t), float(np.hypot(*view.v_world_m_s[k])))
+        self.nodes.sync_waypoints(wps, sel, failed, held, self.show_labels, passing)
 
     def _render_plan(self, view: PlanView) -> None:
         self.nodes.draw_plan(view, self.limit_checks)
@@ -167,9 +187,19 @@ class PlannerScene(SceneController):
     def _render_ghost_message(self, text: str) -> None:
         self.panel.ghost_md.content = text
 
+    def _render_gizmo(self, index: int, xy: tuple[float, float]) -> None:
+        self.nodes.set_gizmo(index, xy)
+
+    def _render_preview(self, xy: np.ndarray | None) -> None:
+        if self._ready:
+            self.nodes.draw_preview(xy)
+
     def _broadcast(self, notice: Notice) -> None:
         color = {"error": "red", "warning": "yellow", "info": "blue"}.get(notice.kind, "blue")
-        for client in list(self.server.get_clients().values()):
+        clients = self.server.get_clients()
+        if notice.client_id is not None:
+            clients = {k: v for k, v in clients.items() if k == notice.client_id}
+        for client in list(clients.values()):
             with contextlib.suppress(Exception):  # a client that just left
                 client.add_notification(
                     notice.title,
@@ -180,4 +210,5 @@ class PlannerScene(SceneController):
 
     def stop(self) -> None:
         self._loop.stop()
+        self.nodes.stop()
         super().stop()
