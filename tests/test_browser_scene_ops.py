@@ -146,3 +146,80 @@ def test_serve_autosaves_by_default_and_a_reconnecting_tab_is_told(browser, tmp_
         with __import__("contextlib").suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(10)
+
+
+def _project(camera, point, view=VIEW) -> np.ndarray:
+    from viser import transforms as vtf
+
+    R = vtf.SO3(np.asarray(camera.wxyz)).as_matrix()
+    pc = R.T @ (np.asarray(point, dtype=float) - np.asarray(camera.position))
+    f = (view["height"] / 2) / np.tan(camera.fov / 2)
+    return np.array([view["width"] / 2 + f * pc[0] / pc[2], view["height"] / 2 + f * pc[1] / pc[2]])
+
+
+def _arrow_grip(camera, w, fraction=0.55):
+    """Screen point on waypoint ``w``'s gizmo arrow along its body x axis, and that
+    direction. The gizmo is turned to the waypoint's yaw; ``fixed``: GIZMO_PX pixels long
+    as if facing the camera at its depth, so the world length is that many pixels' worth."""
+    from server.scene._nodes import GIZMO_PX
+
+    p = np.array([w.x_m, w.y_m, 0.0])
+    yaw = w.yaw_rad or 0.0
+    depth = np.linalg.norm(p - np.asarray(camera.position))
+    length_m = GIZMO_PX * 2 * depth * np.tan(camera.fov / 2) / VIEW["height"]
+    axis = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    a = _project(camera, p)
+    b = _project(camera, p + fraction * length_m * axis)
+    d = (b - a) / np.linalg.norm(b - a)
+    return b, d
+
+
+def test_drag_add_undo_and_a_two_tab_conflict(browser, scene):
+    """D3 in the browser: tab A drags W2, tab B grabs the same gizmo meanwhile; A's
+    release keeps A's position, B is refused and told; then add by click and undo."""
+    s = scene.scene
+    pa = _open(browser, scene)
+    pb = _open(browser, scene)
+    _until(lambda: len(scene.server.get_clients()) >= 2, 30, "two tabs")
+    ids = sorted(scene.server.get_clients())
+    cam = scene.server.get_clients()[ids[0]].camera
+    w2 = s.waypoints[2]
+    grip, d = _arrow_grip(cam, w2)
+    # A grabs W2's arrow and drags it.
+    pa.mouse.move(*(grip - 3 * d))
+    time.sleep(0.3)
+    pa.mouse.move(*grip)  # hover first: the gizmo highlights the arrow it will drag
+    time.sleep(0.5)
+    pa.mouse.down()
+    for k in range(1, 9):
+        pa.mouse.move(*(grip + 8 * k * d))
+        time.sleep(0.1)
+    _until(lambda: 2 in s.drags.holders, 30, "A to hold W2")
+    holder = s.drags.holders[2]
+    pb.get_by_text(f"held by tab {holder}").first.wait_for(timeout=30_000)
+    # B grabs the same gizmo and pulls the other way.
+    pb.mouse.move(*grip)
+    pb.mouse.down()
+    for k in range(1, 6):
+        pb.mouse.move(*(grip - 10 * k * d))
+        time.sleep(0.1)
+    pa.mouse.up()  # A releases first
+    _until(lambda: 2 not in s.drags.holders, 30, "A's release")
+    pb.mouse.up()
+    assert s.wait_idle(120)
+    moved = s.waypoints[2]
+    # A's move: along W2's heading (+y for yaw 90°), away from B's direction.
+    assert moved.y_m - w2.y_m > 0.05, (w2, moved)
+    assert abs(moved.x_m - w2.x_m) < 0.05
+    pb.get_by_text("Drag refused").first.wait_for(timeout=30_000)
+    assert [n for n in s.notices if n.title == "Drag refused" and n.client_id != holder]
+    assert s.view.request["waypoints"][2]["y"] == pytest.approx(moved.y_m)
+    # Add by a click on the ground far from the waypoints, then undo it with Ctrl+Z.
+    n = len(s.waypoints)
+    pa.mouse.click(300, 620)
+    _until(lambda: len(s.waypoints) == n + 1, 30, "the click to add a waypoint")
+    pa.keyboard.press("Control+z")
+    _until(lambda: len(s.waypoints) == n, 30, "Ctrl+Z to undo the add")
+    assert s.waypoints[2] == moved
+    pa.close()
+    pb.close()

@@ -689,9 +689,10 @@ def test_ghost_shows_the_simulated_tvlqr_robot_beside_the_planned_one(scene_fact
     s.set_show_ghost(True, wait=True)
     assert s.ghost is not None and s.ghost.plan is s.view
     assert ghost_root.visible
-    from planner_core._simulate import simulate
+    from server.scene._ghost import GHOST_DISTURBED
 
-    sim = simulate(planner_core.plan(s.view.request))
+    # D16: by default the ghost runs with model mismatch, noise and a start offset.
+    sim = planner_core.simulate(planner_core.plan(s.view.request), GHOST_DISTURBED)
     tk = float(sim.t_s[len(sim.t_s) // 3])
     s.seek(tk)
     k = len(sim.t_s) // 3
@@ -705,8 +706,14 @@ def test_ghost_shows_the_simulated_tvlqr_robot_beside_the_planned_one(scene_fact
         < 0.05
     )
     assert "RMS position error" in s.panel.ghost_md.content
+    # Visibly apart: a centimetre-scale error, not the nominal sub-millimetre one.
+    assert s.ghost.rms_position_error_m > 0.005
+    assert f"{1e3 * sim.rms_position_error_m:.1f} mm" in s.panel.ghost_md.content
+    trail = np.asarray(h.server.scene.get_handle_by_name("/ghost_trail").points)
+    assert np.min(np.linalg.norm(trail[:, 0, :2] - sim.state[0, :2], axis=1)) < 1e-6
     s.panel.ghost_box.value = False
     assert not ghost_root.visible
+    assert h.server.scene.get_handle_by_name("/ghost_trail") is None
 
 
 def test_scene_does_not_import_the_http_api():

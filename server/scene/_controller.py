@@ -42,7 +42,7 @@ from ._edits import (
     atomic_write_json,
     read_autosave,
 )
-from ._ghost import GhostSimulator, GhostView
+from ._ghost import GHOST_DISTURBED, GhostSimulator, GhostView
 from ._limits import LimitCheck, RobotLimits, check_limits
 from ._playback import PlaybackClock
 from ._preview import Previewer, preview_request
@@ -192,6 +192,8 @@ class SceneController:
         """Seconds spent drawing the last plan (scene nodes, plots, status)."""
         self.show_ghost = False
         """Whether the simulated (TVLQR) robot is shown beside the planned one."""
+        self.ghost_disturbed = True
+        """Simulate the ghost with model mismatch, sensor noise and a start offset."""
         self.ghost: GhostView | None = None
         """The simulation of the plan on screen (None until asked for and computed)."""
         self._result_for_view: dict[int, Any] = {}
@@ -237,7 +239,7 @@ class SceneController:
         """The play button shows whether playback runs."""
 
     def _render_ghost_visible(self, visible: bool) -> None:
-        """Show or hide the ghost robot."""
+        """Show or hide the ghost robot (and its trail)."""
 
     def _render_ghost_message(self, text: str) -> None:
         """The tracking folder's text."""
@@ -683,7 +685,16 @@ class SceneController:
         result = self._result_for_view.get(id(view))
         if result is None:
             return None
-        return self._ghost_sim.start(view, result)
+        return self._ghost_sim.start(view, result, GHOST_DISTURBED if self.ghost_disturbed else None)
+
+    def set_ghost_disturbed(self, on: bool) -> None:
+        """Model mismatch + noise for the ghost on or off; resimulates if it is shown."""
+        with self._lock:
+            self.ghost_disturbed = bool(on)
+            self.ghost = None
+            show = self.show_ghost
+        if show:
+            self.set_show_ghost(True)
 
     def _on_ghost_done(self, ghost: GhostView) -> None:
         with self._lock:

@@ -47,8 +47,20 @@ class GhostView:
     def summary(self) -> str:
         return (
             f"TVLQR tracking: {self.status}, RMS position error "
-            f"{1e3 * self.rms_position_error_m:.1f} mm"
+            f"{1e3 * self.rms_position_error_m:.1f} mm (the green trail is the simulated path)"
         )
+
+
+GHOST_DISTURBED = pc.SimulationOptions(
+    body_mass_scale=1.15,
+    com_height_scale=1.10,
+    sensor_noise_std=(0.003, 0.003, 0.005, 0.005, 0.01, 0.01, 0.02, 0.02),
+    initial_offset=(0.03, -0.02, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0),
+    seed=1,
+)
+"""The ghost's default: a heavier body with a higher centre of mass than the model, noisy
+sensors and a start 3.6 cm off, so the tracking error is visible (the nominal case tracks
+to fractions of a millimetre and the ghost would hide inside the robot)."""
 
 
 class GhostSimulator:
@@ -67,14 +79,14 @@ class GhostSimulator:
         self._simulate = simulate_fn
         self._busy = threading.Lock()
 
-    def start(self, view: PlanView, result: Any) -> threading.Thread:
+    def start(self, view: PlanView, result: Any, options: Any = None) -> threading.Thread:
         def run() -> None:
             with self._busy:
                 if not self._is_current(view):
                     return  # superseded by a newer plan
                 self._on_message("simulating…")
                 try:
-                    sim = self._simulate(result)
+                    sim = self._simulate(result) if options is None else self._simulate(result, options)
                 except Exception as exc:
                     self._on_message(f"simulation failed: {exc}")
                     return

@@ -31,6 +31,7 @@ COLOUR_SELECTED = (250, 215, 0)
 COLOUR_FAILED = (220, 30, 30)
 COLOUR_HELD = (150, 60, 200)
 COLOUR_PREVIEW = (0, 170, 220)
+COLOUR_GHOST_TRAIL = (40, 170, 60)
 GIZMO_PX = 110.0
 """The waypoint gizmos' size in screen pixels (``fixed``: the same at any zoom)."""
 COLOUR_FLAT_PATH = (170, 170, 205)
@@ -249,6 +250,22 @@ class SceneNodes:
             np.stack([p[:-1], p[1:]], axis=1),
             np.array(COLOUR_PREVIEW, dtype=np.uint8),
             thickness=0.015,
+        )
+
+    def draw_ghost_trail(self, xy: np.ndarray | None) -> None:
+        """The simulated base path, or remove it."""
+        s = self.server.scene
+        if xy is None or len(xy) < 2:
+            h = s.get_handle_by_name("/ghost_trail")
+            if h is not None:
+                h.remove()
+            return
+        step = max(1, len(xy) // 400)
+        xy = xy[::step]
+        p = np.column_stack([xy, np.full(len(xy), 0.02)])
+        s.add_line_segments(
+            "/ghost_trail", np.stack([p[:-1], p[1:]], axis=1),
+            np.array(COLOUR_GHOST_TRAIL, dtype=np.uint8), thickness=0.012,
         )
 
     def stop(self) -> None:

@@ -96,6 +96,11 @@ class Panel:
                 initial_value=False,
                 hint="The plan tracked by TVLQR on the full nonlinear model, as a translucent ghost",
             )
+            self.ghost_disturbed_box = g.add_checkbox(
+                "Mismatch + noise",
+                initial_value=True,
+                hint="Simulate a 15 % heavier body, a 10 % higher centre of mass, noisy sensors and a 3.6 cm start offset",
+            )
             self.ghost_md = g.add_markdown("")
 
         with tabs.add_tab("File", viser.Icon.FILE):
@@ -219,6 +224,10 @@ class Panel:
 
         for name, handle in self.option_dropdowns.items():
             self._wire_option(name, handle)
+
+        @self._on(self.ghost_disturbed_box, "on_update")
+        def _(_: Any) -> None:
+            ctl.set_ghost_disturbed(bool(self.ghost_disturbed_box.value))
 
         @self._on(self.labels_box, "on_update")
         def _(_: Any) -> None:

@@ -183,6 +183,8 @@ class PlannerScene(SceneController):
 
     def _render_ghost_visible(self, visible: bool) -> None:
         self.nodes.ghost_root.visible = visible
+        ghost = self.ghost
+        self.nodes.draw_ghost_trail(ghost.pose[:, :2] if visible and ghost is not None else None)
 
     def _render_ghost_message(self, text: str) -> None:
         self.panel.ghost_md.content = text
@@ -205,7 +207,7 @@ class PlannerScene(SceneController):
                     notice.title,
                     notice.body,
                     color=color,
-                    auto_close_seconds=10.0 if notice.kind != "error" else 15.0,
+                    auto_close_seconds=None if notice.kind == "error" else 10.0,  # errors stay until dismissed
                 )
 
     def stop(self) -> None:
