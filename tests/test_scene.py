@@ -685,6 +685,8 @@ def test_ghost_shows_the_simulated_tvlqr_robot_beside_the_planned_one(scene_fact
     s = h.scene
     ghost_root = h.server.scene.get_handle_by_name("/ghost")
     assert not ghost_root.visible
+    # D17: the ghost's meshes are not in the first render; they come when it is shown.
+    assert h.server.scene.get_handle_by_name("/ghost/visual/body_link") is None
     s.panel.ghost_box.value = True
     s.set_show_ghost(True, wait=True)
     assert s.ghost is not None and s.ghost.plan is s.view

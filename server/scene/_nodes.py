@@ -83,14 +83,10 @@ class SceneNodes:
         self._urdf = ViserUrdf(server, Path(geometry.urdf_path), root_node_name="/robot")
         # The simulated (TVLQR) robot: a translucent copy, hidden until asked for.
         self.ghost_root = s.add_frame("/ghost", show_axes=False, visible=False)
-        self._ghost_urdf = ViserUrdf(
-            server,
-            Path(geometry.urdf_path),
-            root_node_name="/ghost",
-            mesh_color_override=(0.55, 0.85, 0.55, 0.35),
-        )
+        # Its meshes are sent when first shown: half the first render's payload otherwise.
+        self._ghost_urdf: ViserUrdf | None = None
+        self._ghost_lean: Any = None
         self._lean_mj = next(mj for mj in geometry.moving_joints if mj.name == geometry.lean_joint)
-        self._ghost_lean = s.get_handle_by_name(f"/ghost/visual/{self._lean_mj.child_path}")
         self.joint_names = tuple(self._urdf.get_actuated_joint_names())
         # Pose the lean and wheel frames directly (5 rotations) instead of running the
         # URDF's forward kinematics every frame; fixed joints never move.
@@ -251,6 +247,20 @@ class SceneNodes:
             np.array(COLOUR_PREVIEW, dtype=np.uint8),
             thickness=0.015,
         )
+
+    def show_ghost(self, visible: bool) -> None:
+        """Show or hide the ghost robot, loading its meshes the first time."""
+        if visible and self._ghost_urdf is None:
+            self._ghost_urdf = ViserUrdf(
+                self.server,
+                Path(self.geometry.urdf_path),
+                root_node_name="/ghost",
+                mesh_color_override=(0.55, 0.85, 0.55, 0.35),
+            )
+            self._ghost_lean = self.server.scene.get_handle_by_name(
+                f"/ghost/visual/{self._lean_mj.child_path}"
+            )
+        self.ghost_root.visible = visible
 
     def draw_ghost_trail(self, xy: np.ndarray | None) -> None:
         """The simulated base path, or remove it."""

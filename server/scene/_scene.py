@@ -182,7 +182,7 @@ class PlannerScene(SceneController):
         self.panel.show_playing(self.clock.playing)
 
     def _render_ghost_visible(self, visible: bool) -> None:
-        self.nodes.ghost_root.visible = visible
+        self.nodes.show_ghost(visible)
         ghost = self.ghost
         self.nodes.draw_ghost_trail(ghost.pose[:, :2] if visible and ghost is not None else None)
 
