@@ -7,10 +7,13 @@ Skips only if ``/usr/bin/chromium`` does not exist (``apt-get install -y chromiu
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import io
 import os
 import re
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -50,6 +53,19 @@ def scene(tmp_path):
     h.stop()
 
 
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+
+
+def _docs_shot(page, name):
+    """Refresh a screenshot in docs/ on request only (CMD_PLANNER_WRITE_DOCS=1)."""
+    if os.environ.get("CMD_PLANNER_WRITE_DOCS") == "1":
+        for note in page.get_by_text("Software WebGL rendering detected").all():
+            with contextlib.suppress(Exception):
+                note.locator("xpath=../..").locator("button").first.click(timeout=5_000)
+        time.sleep(3.0)
+        page.screenshot(path=str(DOCS / name), timeout=120_000)
+
+
 def _open(browser, scene):
     page = browser.new_page(viewport=VIEW)
     page.goto(scene.url)
@@ -60,6 +76,7 @@ def _open(browser, scene):
 def test_plots_draw_their_curves_on_a_seconds_axis(browser, scene):
     """D1: the charts draw (a NaN in any series blanked them) on an axis in seconds."""
     page = _open(browser, scene)
+    page.get_by_role("tab", name="Plots").click()
     chart = page.locator(".uplot").first
     chart.wait_for(timeout=30_000)
     chart.evaluate("e => e.scrollIntoView()", timeout=90_000)
@@ -197,12 +214,19 @@ def test_drag_add_undo_and_a_two_tab_conflict(browser, scene):
     _until(lambda: 2 in s.drags.holders, 30, "A to hold W2")
     holder = s.drags.holders[2]
     pb.get_by_text(f"held by tab {holder}").first.wait_for(timeout=30_000)
-    # B grabs the same gizmo and pulls the other way.
-    pb.mouse.move(*grip)
+    # B grabs the same gizmo, where A has moved it by now, and pulls the other way.
+    time.sleep(1.0)
+    gx, gy = s.drags.holder_xy(2)
+    grip_b, _ = _arrow_grip(cam, dataclasses.replace(w2, x_m=gx, y_m=gy))
+    pb.mouse.move(*(grip_b - 3 * d))
+    time.sleep(0.3)
+    pb.mouse.move(*grip_b)
+    time.sleep(0.5)
     pb.mouse.down()
     for k in range(1, 6):
-        pb.mouse.move(*(grip - 10 * k * d))
+        pb.mouse.move(*(grip_b - 10 * k * d))
         time.sleep(0.1)
+    _until(lambda: s.drags.refused, 30, "B's grab to be refused")
     pa.mouse.up()  # A releases first
     _until(lambda: 2 not in s.drags.holders, 30, "A's release")
     pb.mouse.up()
@@ -212,6 +236,7 @@ def test_drag_add_undo_and_a_two_tab_conflict(browser, scene):
     assert moved.y_m - w2.y_m > 0.05, (w2, moved)
     assert abs(moved.x_m - w2.x_m) < 0.05
     pb.get_by_text("Drag refused").first.wait_for(timeout=30_000)
+    _docs_shot(pb, "scene_conflict.png")
     assert [n for n in s.notices if n.title == "Drag refused" and n.client_id != holder]
     assert s.view.request["waypoints"][2]["y"] == pytest.approx(moved.y_m)
     # Add by a click on the ground far from the waypoints, then undo it with Ctrl+Z.
@@ -223,3 +248,30 @@ def test_drag_add_undo_and_a_two_tab_conflict(browser, scene):
     assert s.waypoints[2] == moved
     pa.close()
     pb.close()
+
+
+def test_a_limit_violation_is_marked_in_the_status_on_the_path_and_on_the_plot(browser, scene):
+    """D4 in the browser: the paper's fig. 4 request at accel 2.0 needs more torque than
+    the motors have; the view says so and marks where, in the 3D view and on the chart."""
+    s = scene.scene
+    fig4 = (Path(__file__).parent / "scenarios" / "fig4_three_waypoints.json").read_text()
+    assert s.import_json(fig4) and s.wait_idle(120)
+    s.seek(3.85)  # the robot at the over-torque stretch
+    page = _open(browser, scene)
+    page.get_by_text("LIMIT EXCEEDED").first.wait_for(timeout=60_000)
+    assert "limits certified" not in page.locator("body").inner_text()
+    time.sleep(4.0)
+    shot = _rgb(page.screenshot(timeout=120_000))[:, :870]
+    magenta = (shot[..., 0] > 200) & (shot[..., 2] > 200) & (shot[..., 1] < 80)
+    assert magenta.sum() > 200, f"no violation band on the path ({magenta.sum()} px)"
+    _docs_shot(page, "scene_violation.png")
+    page.get_by_role("tab", name="Plots").click()
+    chart = page.locator(".uplot").nth(3)  # speed, yaw rate, lean, torque
+    chart.evaluate("e => e.scrollIntoView()", timeout=90_000)
+    time.sleep(1.5)
+    assert "OVER" in chart.inner_text()
+    img = _rgb(chart.screenshot(animations="disabled", timeout=60_000))
+    over = (np.abs(img - (255, 0, 255)).sum(axis=2) < 60).sum()
+    assert over > 30, f"the over-limit torque is not marked on the chart ({over} px)"
+    _docs_shot(page, "scene_plots.png")
+    page.close()

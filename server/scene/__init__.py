@@ -11,7 +11,8 @@ viser), ``_replanner`` (the scene's replan thread), ``_playback``, ``_ghost``, `
 (GUI), ``_plots`` (uPlot charts), ``_scene`` (the controller drawn by them), ``_server``.
 """
 
-from ._controller import NARROW_GAP, Notice, SceneController, WarmPlanner, ground_hit
+from ._controller import NARROW_GAP, Notice, SceneController, WarmPlanner
+from ._editing import ground_hit
 from ._edits import (
     AutosaveRead,
     EditHistory,

@@ -95,3 +95,44 @@ class GhostSimulator:
         th = threading.Thread(target=run, name="scene-ghost", daemon=True)
         th.start()
         return th
+
+
+class GhostMixin:
+    """Showing the tracking ghost (a mixin of ``SceneController``)."""
+
+    def set_show_ghost(self, show: bool, *, wait: bool = False) -> None:
+        """Show or hide the simulated (TVLQR) robot. Simulates the plan on screen in the
+        background when needed (``wait``: block until done, for tests)."""
+        with self._lock:
+            self.show_ghost = bool(show)
+            view = self.view
+        self._render_ghost_visible(
+            bool(show) and self.ghost is not None and self.ghost.plan is view
+        )
+        if show and view is not None and (self.ghost is None or self.ghost.plan is not view):
+            th = self._start_ghost_simulation(view)
+            if wait and th is not None:
+                th.join()
+        self._pose_dirty = True
+
+    def _start_ghost_simulation(self, view: PlanView) -> threading.Thread | None:
+        result = self._result_for_view.get(id(view))
+        if result is None:
+            return None
+        return self._ghost_sim.start(view, result, GHOST_DISTURBED if self.ghost_disturbed else None)
+
+    def set_ghost_disturbed(self, on: bool) -> None:
+        """Model mismatch + noise for the ghost on or off; resimulates if it is shown."""
+        with self._lock:
+            self.ghost_disturbed = bool(on)
+            self.ghost = None
+            show = self.show_ghost
+        if show:
+            self.set_show_ghost(True)
+
+    def _on_ghost_done(self, ghost: GhostView) -> None:
+        with self._lock:
+            self.ghost = ghost
+            self._pose_dirty = True
+        self._render_ghost_visible(self.show_ghost and self.view is ghost.plan)
+        self._render_ghost_message(ghost.summary())

@@ -23,7 +23,7 @@ from ._view import PlanView, RobotPose
 if TYPE_CHECKING:
     from ._controller import SceneController
 
-from ._controller import ground_hit
+from ._editing import ground_hit
 
 COLOUR_FIXED_YAW = (40, 90, 220)
 COLOUR_FREE_YAW = (240, 150, 30)

@@ -14,6 +14,10 @@ import time
 import traceback
 from collections.abc import Callable
 
+import numpy as np
+
+from ._view import RobotPose
+
 MAX_ANIM_RATE_HZ = 50.0
 """Never animate faster than this (viser's delivery tops out near 60 batches/s)."""
 
@@ -108,3 +112,69 @@ class PlaybackLoop:
                 next_tick = time.perf_counter()
                 sleep = 0.0
             self._stop.wait(sleep)
+
+
+class PlaybackMixin:
+    """Play, pause, seek and the pose at the current time (a mixin of ``SceneController``)."""
+
+    def play(self) -> None:
+        with self._lock:
+            self.clock.play(self.view.duration_s if self.view is not None else None)
+        self._render_playing()
+
+    def pause(self) -> None:
+        with self._lock:
+            self.clock.playing = False
+            self._pose_dirty = True
+        self._render_playing()
+        self._apply_pose_now()
+
+    def toggle_play(self) -> None:
+        if self.playing:
+            self.pause()
+        else:
+            self.play()
+
+    def seek(self, t_s: float) -> None:
+        """Put the robot at plan time ``t_s`` (clamped to the plan)."""
+        with self._lock:
+            self.clock.seek(t_s, self.view.duration_s if self.view is not None else 0.0)
+            self._pose_dirty = True
+        self._apply_pose_now()
+
+    def set_speed_factor(self, factor: float) -> None:
+        with self._lock:
+            self.clock.set_speed_factor(factor)
+
+    def set_loop(self, loop: bool) -> None:
+        with self._lock:
+            self.clock.loop = bool(loop)
+
+    def _advance(self, dt_s: float) -> None:
+        with self._lock:
+            if not self.clock.playing or self.view is None:
+                return
+            stopped = self.clock.advance(dt_s, self.view.duration_s)
+            self._pose_dirty = True
+        if stopped:
+            self._render_playing()
+
+    def _apply_pose_now(self, *, update_slider: bool = True, update_cursor: bool = True) -> None:
+        """Draw the robot at the current playback time."""
+        with self._lock:
+            view, t = self.view, self.clock.t_s
+            self._pose_dirty = False
+            ghost, show_ghost = self.ghost, self.show_ghost
+        if view is None:
+            w0 = self.state.waypoints[0]
+            pose = RobotPose(0.0, w0.x_m, w0.y_m, w0.yaw_rad or 0.0, 0.0, np.zeros(4))
+        else:
+            pose = view.pose_at(t)
+        cfg = self.geometry.joint_config(pose.lean_rad, pose.wheel_angle_rad, self.joint_names)
+        ghost_pose = (
+            ghost.pose_at(t) if ghost is not None and show_ghost and ghost.plan is view else None
+        )
+        self._render_pose(
+            pose, cfg, ghost_pose, update_slider=update_slider, update_cursor=update_cursor
+        )
+        self.last_pose, self.last_cfg = pose, cfg

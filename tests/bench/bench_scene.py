@@ -160,6 +160,33 @@ def bench_cpu(seconds: float, browser: bool) -> dict:
         h.stop()
 
 
+def bench_preview(name: str, state: EditState, moved: int, seconds: float = 4.0) -> dict:
+    """A drag at 30 updates/s for ``seconds``: previews drawn per second and their cost
+    (the closed-form plan at fixed durations, planned and sent)."""
+    h = start_scene("127.0.0.1", 0, initial_state=state)
+    s = h.scene
+    try:
+        assert s.wait_idle(300)
+        w = s.waypoints[moved]
+        s.drag_event(moved, 1, "start", (w.x_m, w.y_m))
+        p0 = s._previewer.previews
+        costs = []
+        t0 = time.perf_counter()
+        k = 0
+        while time.perf_counter() - t0 < seconds:
+            k += 1
+            s.drag_event(moved, 1, "update", (w.x_m, w.y_m + 0.002 * k))
+            time.sleep(1 / 30)
+            if s._previewer.last_preview_s is not None:
+                costs.append(s._previewer.last_preview_s)
+        rate = (s._previewer.previews - p0) / (time.perf_counter() - t0)
+        s.drag_event(moved, 1, "end", (w.x_m, w.y_m + 0.002 * k))
+        s.wait_idle(300)
+        return {"case": name, "previews_per_s": rate, "cost_median_ms": 1e3 * statistics.median(costs)}
+    finally:
+        h.stop()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=15)
@@ -182,6 +209,16 @@ def main() -> int:
             f"  (debounce {r['debounce_ms']:.0f} ms, plan {r['plan_median_ms']:.1f} ms,"
             f" draw {r['draw_median_ms']:.1f} ms; {r['samples']} samples; n={r['n']},"
             f" failed={r['failures']})"
+        )
+    print("\n1b. live preview during a drag (30 gizmo updates/s)")
+    for case, state, moved in (
+        ("narrow gap (4 wp), drag W1", narrow_gap(), 1),
+        ("11 wp planar, drag W5", eleven_planar(), 5),
+    ):
+        r = bench_preview(case, state, moved)
+        print(
+            f"  {r['case']:<40} {r['previews_per_s']:5.1f} previews/s,"
+            f" {r['cost_median_ms']:.1f} ms each (median)"
         )
     browser = not args.no_browser and os.path.exists("/usr/bin/chromium")
     c = bench_cpu(args.cpu_seconds, browser)
