@@ -50,8 +50,11 @@ def scenario_requests() -> dict[str, dict]:
 class ServerProcess:
     """``python -m server serve`` on 127.0.0.1 and a free port, logs collected."""
 
-    def __init__(self, *args: str, env: dict | None = None, workers: int = 1, own_group: bool = False):
+    def __init__(self, *args: str, env: dict | None = None, workers: int = 1, own_group: bool = False,
+                 cpus: str | None = None, repo: pathlib.Path | None = None):
         self.args = ["--workers", str(workers), *args]
+        self.cpus = cpus  # ``taskset -c`` list for the server and its solver processes
+        self.repo = repo or REPO  # another checkout, for A/B benchmarks
         self.own_group = own_group  # its own session and process group, as a shell job has
         # Fault injection is off unless a test asks for it explicitly.
         self.env = {k: v for k, v in os.environ.items() if k != "CMD_PLANNER_FAULT_INJECTION"}
@@ -65,7 +68,12 @@ class ServerProcess:
     def start(self, ready_timeout: float = 240.0) -> ServerProcess:
         cmd = [sys.executable, "-m", "server", "serve", "--host", "127.0.0.1", "--port", "0",
                "--viser-port", "0", *self.args]
-        self.proc = subprocess.Popen(cmd, cwd=REPO, env=self.env, stdout=subprocess.DEVNULL,
+        if self.cpus:
+            cmd = ["taskset", "-c", self.cpus, *cmd]
+        env = dict(self.env)
+        if self.repo != REPO:
+            env["PYTHONPATH"] = str(self.repo)
+        self.proc = subprocess.Popen(cmd, cwd=self.repo, env=env, stdout=subprocess.DEVNULL,
                                      stderr=subprocess.PIPE, text=True, bufsize=1,
                                      start_new_session=self.own_group)
         atexit.register(self.kill)  # never leave a server behind if the caller dies
@@ -310,3 +318,17 @@ def probe(port: int, body: dict, source: str = "127.0.0.2", timeout: float = 1.0
         return resp.status, time.perf_counter() - t0
     except (OSError, http.client.HTTPException):
         return None, time.perf_counter() - t0
+
+
+def hostile_bodies() -> dict[str, tuple[bytes, str]]:
+    """1 MB bodies that cost 19-25 s of CPU each before issue 14, and the pointer each 400 names."""
+    ok2 = b'[{"x":0,"y":0,"yaw":0},{"x":1,"y":0}]'
+    return {
+        "340k array items": (b'{"waypoints":[' + b",".join([b"1"] * 340_000) + b"]}", "/waypoints"),
+        "60k waypoint objects": (b'{"waypoints":[' + b",".join([b'{"x":0,"y":0}'] * 60_000) + b"]}", "/waypoints"),
+        "250k durations": (b'{"waypoints":' + ok2 + b',"options":{"durations":[' + b",".join([b"0.5"] * 250_000) + b"]}}",
+                           "/options/durations"),
+        "90k unknown members": (b"{" + b",".join(b'"k%d":1' % i for i in range(90_000)) + b',"waypoints":' + ok2 + b"}", ""),
+        "210k tiny arrays": (b'{"waypoints":' + ok2 + b',"previous":{"warm_start":{"certified_sides":['
+                             + b",".join([b"[[0,1],[1,1]]"] * 70_000) + b"]}}}", ""),
+    }

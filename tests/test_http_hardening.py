@@ -18,6 +18,7 @@ import pytest
 from test_http_common import (
     SIMPLE,
     ServerProcess,
+    hostile_bodies,
     parse_response,
     post_raw,
     probe,
@@ -196,24 +197,11 @@ def test_dead_idle_process_never_fails_a_request(server, kill):
 
 # -- F2: bounded checking ------------------------------------------------------------------------
 
-def _hostile_bodies() -> dict[str, tuple[bytes, str]]:
-    ok2 = b'[{"x":0,"y":0,"yaw":0},{"x":1,"y":0}]'
-    return {
-        "340k array items": (b'{"waypoints":[' + b",".join([b"1"] * 340_000) + b"]}", "/waypoints"),
-        "60k waypoint objects": (b'{"waypoints":[' + b",".join([b'{"x":0,"y":0}'] * 60_000) + b"]}", "/waypoints"),
-        "250k durations": (b'{"waypoints":' + ok2 + b',"options":{"durations":[' + b",".join([b"0.5"] * 250_000) + b"]}}",
-                           "/options/durations"),
-        "90k unknown members": (b"{" + b",".join(b'"k%d":1' % i for i in range(90_000)) + b',"waypoints":' + ok2 + b"}", ""),
-        "210k tiny arrays": (b'{"waypoints":' + ok2 + b',"previous":{"warm_start":{"certified_sides":['
-                             + b",".join([b"[[0,1],[1,1]]"] * 70_000) + b"]}}}", ""),
-    }
-
-
-@pytest.mark.parametrize("case", sorted(_hostile_bodies()))
+@pytest.mark.parametrize("case", sorted(hostile_bodies()))
 def test_hostile_megabyte_bodies_are_cheap(server, case):
     """Each was 19-25 s of CPU before; now 400 naming the field, and parse + validate in the
     server well inside a quarter second (the benchmark records the figures)."""
-    body, pointer = _hostile_bodies()[case]
+    body, pointer = hostile_bodies()[case]
     assert len(body) <= 1 << 20
     rid = "hostile-" + case.replace(" ", "-")
     st, h, raw = server.request("POST", "/v1/plan", body, headers={"Content-Type": "application/json", "X-Request-Id": rid})

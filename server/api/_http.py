@@ -26,109 +26,26 @@ with the RFC 9457 bodies of :mod:`._problem`.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import email.utils
 import http
 import itertools
 import os
-import re
 import select
 import socket
 import threading
 import time
 from collections.abc import Callable
 
-from ._http_parse import HttpError, check_line_endings, content_length, parse_head
+from ._http_parse import HttpError
+from ._http_read import RequestReader
+from ._http_types import HttpLimits, Request, Response, Route, _ClosedError
 from ._problem import PROBLEM_JSON, problem_bytes
 
-_REQUEST_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
-_DISCARD_MAX = 65536
-"""A refused request's body up to this size is read and dropped to keep the connection."""
+__all__ = ["HttpLimits", "HttpServer", "Request", "Response", "Route"]
 
 
-@dataclasses.dataclass(frozen=True)
-class HttpLimits:
-    """Caps and timeouts of the HTTP layer."""
 
-    max_connections: int = 256
-    """Concurrent connections in all; extras are answered 503 and closed."""
-    max_connections_per_client: int = 16
-    """Concurrent connections from one peer address; extras are answered 503 and closed."""
-    header_timeout_s: float = 3.0
-    """Time for a request line and headers from the request's first byte (and for a new
-    connection's first byte), s."""
-    min_body_rate_bytes_s: float = 8192.0
-    """Slowest accepted body upload after a ``header_timeout_s`` grace, bytes/s."""
-    request_timeout_s: float = 10.0
-    """Total time from a request's first byte to its last body byte, s."""
-    idle_timeout_s: float = 5.0
-    """How long an idle keep-alive connection may wait for its next request, s."""
-    max_request_line: int = 8192
-    """Longest request line, bytes (414 beyond)."""
-    max_header_bytes: int = 16384
-    """Total size of the header block, bytes (431 beyond)."""
-    max_headers: int = 64
-    """Most header fields (431 beyond)."""
-    max_body_bytes: int = 1 << 20
-    """Largest accepted body, bytes (413 beyond)."""
-    max_requests_per_connection: int = 1000
-    """Requests served on one keep-alive connection before it is closed."""
-    write_stall_s: float = 2.0
-    """A response send that makes no progress for this long drops the connection, s."""
-    write_timeout_s: float = 30.0
-    """Total time allowed to send one response, s."""
-
-
-@dataclasses.dataclass
-class Request:
-    """A parsed request, handed to the application."""
-
-    method: str
-    target: str
-    path: str
-    query: str
-    version: tuple[int, int]
-    headers: dict[str, str]
-    """Lower-cased names; repeated fields joined with ``, ``."""
-    body: bytes
-    client: tuple[str, int]
-    request_id: str
-    timings: dict[str, float]
-    """Per-stage times, ms (``read`` is filled by the server)."""
-    t_start: float
-    """``time.perf_counter()`` at the request's first byte."""
-    t_start_monotonic: float = 0.0
-    """``time.monotonic()`` at the request's first byte (deadlines count from it)."""
-
-
-@dataclasses.dataclass
-class Response:
-    status: int
-    body: bytes = b""
-    content_type: str = "application/json"
-    headers: dict[str, str] = dataclasses.field(default_factory=dict)
-    close: bool = False
-    log: dict = dataclasses.field(default_factory=dict)
-    """Extra fields for the access log line."""
-
-
-class _ClosedError(Exception):
-    """The peer closed the connection (or it idled out) between requests."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Route:
-    """What the server needs to know about a path before reading the body."""
-
-    methods: tuple[str, ...]
-    """Allowed methods (405 with ``Allow`` otherwise)."""
-    needs_json_body: bool = False
-    """POST with a JSON body: ``Content-Length`` and ``Content-Type`` are required."""
-    handler: str = ""
-    """Name of the application's method that answers it."""
-
-
-class HttpServer:
+class HttpServer(RequestReader):
     """Thread-per-connection HTTP/1.1 server with the caps of :class:`HttpLimits`."""
 
     def __init__(
@@ -137,12 +54,12 @@ class HttpServer:
         port: int,
         handler: Callable[[Request], Response],
         routes: dict[str, Route],
-        limits: HttpLimits = HttpLimits(),
+        limits: HttpLimits | None = None,
         access_log: Callable[[dict], None] | None = None,
         on_connection: Callable[[str], None] | None = None,
         precheck: Callable[[Request, Route], Response | None] | None = None,
     ):
-        self.limits = limits
+        self.limits = limits or HttpLimits()
         self.handler = handler
         self.routes = routes
         self.precheck = precheck or (lambda req, route: None)
@@ -316,46 +233,6 @@ class HttpServer:
                 conn.close()
             self._release(addr[0])
 
-    def _wait_first_byte(self, conn: socket.socket, buf: bytearray, timeout_s: float) -> None:
-        """Until the next request's first byte. On drain: an idle connection with nothing
-        waiting is closed unread; bytes already waiting are read (the request gets 503)."""
-        if buf:
-            return
-        ready, _, _ = select.select([conn, self._wake_r], [], [], timeout_s)
-        if conn not in ready:
-            if self._wake_r not in ready:
-                raise _ClosedError  # idle limit
-            ready, _, _ = select.select([conn], [], [], 0)
-            if not ready:
-                raise _ClosedError  # draining: close before reading anything
-        try:
-            conn.settimeout(0)
-            data = conn.recv(65536)
-        except (BlockingIOError, InterruptedError):
-            raise _ClosedError from None
-        except OSError:
-            raise _ClosedError from None
-        if not data:
-            raise _ClosedError
-        buf += data
-
-    def _recv_until(self, conn: socket.socket, buf: bytearray, deadline: float, cond: Callable[[], bool],
-                    on_timeout: str) -> None:
-        while not cond():
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise HttpError(408, on_timeout)
-            conn.settimeout(remaining)
-            try:
-                data = conn.recv(65536)
-            except TimeoutError:
-                raise HttpError(408, on_timeout) from None
-            except OSError:
-                raise _ClosedError from None
-            if not data:
-                raise _ClosedError
-            buf += data
-
     def _serve_one(self, conn: socket.socket, addr, buf: bytearray) -> bool:
         t_first = time.perf_counter()
         t_mono = time.monotonic()
@@ -402,114 +279,6 @@ class HttpServer:
         log["timings_ms"] = _round(req.timings | timings)
         self.access_log(log)
         return keep and ok
-
-    def _read_request(self, conn, addr, buf: bytearray, t_mono: float, rid: str, t_first: float,
-                      timings: dict, log: dict):
-        """(request, keep_alive, early_response): the response is set when the precheck or
-        the drain answered from the head alone."""
-        lim = self.limits
-        deadline = t_mono + lim.request_timeout_s
-        head_deadline = min(deadline, t_mono + lim.header_timeout_s)
-
-        def line_done() -> bool:
-            nl = buf.find(b"\n")
-            if nl >= 0:
-                check_line_endings(buf, nl + 1)
-                return True
-            return len(buf) > lim.max_request_line + 2
-
-        self._recv_until(conn, buf, head_deadline, line_done, "the request line did not arrive in time")
-        line_end = buf.find(b"\r\n")
-        if line_end < 0 or line_end > lim.max_request_line:
-            raise HttpError(414, f"request line longer than {lim.max_request_line} bytes")
-        log["path"] = bytes(buf[:min(line_end, 200)]).decode("latin-1").partition(" ")[2][:200]
-        head_cap = line_end + 2 + lim.max_header_bytes
-
-        def head_done() -> bool:
-            end = buf.find(b"\r\n\r\n", 0, head_cap + 4)
-            check_line_endings(buf, end + 4 if end >= 0 else min(len(buf), head_cap + 4))
-            return end >= 0 or len(buf) > head_cap + 4
-
-        self._recv_until(conn, buf, head_deadline, head_done, "the request headers did not arrive in time")
-        head_end = buf.find(b"\r\n\r\n", 0, head_cap + 4)
-        if head_end < 0:
-            raise HttpError(431, f"request headers larger than {lim.max_header_bytes} bytes")
-        line = bytes(buf[:line_end])
-        raw_headers = [] if head_end == line_end else bytes(buf[line_end + 2 : head_end]).split(b"\r\n")
-        del buf[: head_end + 4]
-        head = parse_head(line, raw_headers, lim.max_headers)
-        log.update(method=head.method, path=head.path[:200])
-        client_rid = head.headers.get("x-request-id")
-        if client_rid is not None and _REQUEST_ID.match(client_rid):
-            rid = client_rid
-        log["request_id"] = rid
-        conn_tokens = {t.strip().lower() for t in head.headers.get("connection", "").split(",")}
-        keep = ("close" not in conn_tokens) if head.version == (1, 1) else ("keep-alive" in conn_tokens)
-        length = content_length(head)
-        body_len = length or 0
-        body_deadline = min(deadline, time.monotonic() + lim.header_timeout_s + body_len / lim.min_body_rate_bytes_s)
-        route = self.routes.get(head.path)
-        if route is not None and head.method not in route.methods:
-            allow = ", ".join(route.methods)
-            err = HttpError(405, f"{head.method} is not allowed on {head.path}; allowed: {allow}",
-                            close=body_len > lim.max_body_bytes, headers={"Allow": allow})
-            self._discard(conn, buf, body_len, body_deadline, err)
-            raise err
-        if route is None:
-            err = HttpError(404, f"no resource at {head.path[:200]}", close=body_len > lim.max_body_bytes)
-            self._discard(conn, buf, body_len, body_deadline, err)
-            raise err
-        if route.needs_json_body:
-            if length is None:
-                raise HttpError(411, "a Content-Length header is required")
-            if length > lim.max_body_bytes:
-                raise HttpError(413, f"body of {length} bytes exceeds the {lim.max_body_bytes}-byte limit")
-            ctype = head.headers.get("content-type", "").split(";")[0].strip().lower()
-            if ctype != "application/json":
-                raise HttpError(415, f"Content-Type must be application/json, got {ctype or 'none'!r}")
-        elif body_len > lim.max_body_bytes:
-            raise HttpError(413, f"body of {length} bytes exceeds the {lim.max_body_bytes}-byte limit")
-        req = Request(head.method, head.target, head.path, head.query, head.version, head.headers, b"",
-                      addr, rid, timings, t_first, t_mono)
-        early = None
-        if t_mono >= self.drain_started:
-            body = problem_bytes(503, "draining", "the server is shutting down; retry on a new connection",
-                                 request_id=rid)
-            early = Response(503, body, PROBLEM_JSON, headers={"Retry-After": "1"}, close=True,
-                             log={"outcome": "draining"})
-        else:
-            early = self.precheck(req, route)
-        if early is not None:
-            if body_len and (body_len > _DISCARD_MAX or not self._drop_body(conn, buf, body_len, body_deadline)):
-                early.close = True
-            timings["read"] = (time.perf_counter() - t_first) * 1e3
-            return req, keep, early
-        if body_len and head.headers.get("expect", "").lower() == "100-continue" and len(buf) < body_len:
-            try:
-                conn.sendall(b"HTTP/1.1 100 Continue\r\n\r\n")
-            except OSError:
-                raise _ClosedError from None
-        self._recv_until(conn, buf, body_deadline, lambda: len(buf) >= body_len,
-                         "the request body did not arrive in time (or slower than "
-                         f"{lim.min_body_rate_bytes_s:g} bytes/s)")
-        req.body = bytes(buf[:body_len])
-        del buf[:body_len]
-        timings["read"] = (time.perf_counter() - t_first) * 1e3
-        return req, keep, None
-
-    def _drop_body(self, conn, buf: bytearray, length: int, deadline: float) -> bool:
-        try:
-            self._recv_until(conn, buf, deadline, lambda: len(buf) >= length, "")
-        except (HttpError, _ClosedError):
-            return False
-        del buf[:length]
-        return True
-
-    def _discard(self, conn, buf: bytearray, length: int, deadline: float, err: HttpError) -> None:
-        if err.close or length == 0:
-            return
-        if not self._drop_body(conn, buf, length, deadline):
-            err.close = True
 
     def _send(self, conn, status: int, ctype: str, body: bytes, headers: dict, head_only: bool) -> bool:
         """Send a response; False (drop the connection) on a stall or the total limit."""

@@ -17,9 +17,7 @@ answers 503 with ``Retry-After``).
 from __future__ import annotations
 
 import atexit
-import collections
 import contextlib
-import dataclasses
 import itertools
 import json
 import multiprocessing as mp
@@ -30,6 +28,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from ._fair_queue import FairQueue, Job, QueueFullError
 from ._problem import PROBLEM_JSON, problem_bytes
 from ._solver_process import JobMessage, solver_process_main
 
@@ -41,121 +40,8 @@ HEALTH_CHECK_S = 0.5
 """How often an idle dispatcher checks that its process is still alive, s."""
 
 
-class QueueFullError(Exception):
-    """No room for the job (``str(exc)`` says why: ``draining``, ``queue full``, ...)."""
-
-
-@dataclasses.dataclass
-class Job:
-    """One solve, from the HTTP thread to a solver process and back."""
-
-    kind: str
-    """``plan`` or ``simulate``."""
-    payload: Any
-    """The parsed request body (plain JSON values)."""
-    deadline: float
-    """``time.monotonic()`` by which the answer must be in, s."""
-    timeout_ms: float
-    """The request's whole budget, ms (for messages)."""
-    fault: str | None = None
-    """Test-only fault to inject (None unless enabled at server start)."""
-    client: str = ""
-    """Peer address: the key of the fair queue."""
-    enqueued: float = dataclasses.field(default_factory=time.monotonic)
-    started: float | None = None
-    finished: float | None = None
-    retried: bool = False
-    """Already handed back once after its process was found dead."""
-    result: tuple[int, str, bytes, dict] | None = None
-    done: threading.Event = dataclasses.field(default_factory=threading.Event)
-
-    def finish(self, status: int, ctype: str, body: bytes, info: dict) -> None:
-        self.finished = time.monotonic()
-        self.result = (status, ctype, body, info)
-        self.done.set()
-
-
 def _problem(status: int, kind: str, detail: str, **extra) -> tuple[int, str, bytes, dict]:
     return status, PROBLEM_JSON, problem_bytes(status, kind, detail, **extra), {"outcome": kind}
-
-
-class FairQueue:
-    """Waiting jobs per client, handed out round-robin across clients."""
-
-    def __init__(self, capacity: int, per_client: int):
-        self.capacity = capacity
-        self.per_client = per_client
-        self._cv = threading.Condition()
-        self._jobs: dict[str, collections.deque[Job]] = {}
-        self._turn: collections.deque[str] = collections.deque()
-        self._n = 0
-        self._closed = False
-
-    def __len__(self) -> int:
-        return self._n
-
-    def refusal(self, client: str) -> str | None:
-        """Why a job from ``client`` would be refused now, or None (a cheap, lock-free peek)."""
-        if self._closed:
-            return "draining"
-        if self._n >= self.capacity:
-            return "queue full"
-        q = self._jobs.get(client)
-        if q is not None and len(q) >= self.per_client:
-            return "client share full"
-        return None
-
-    def put(self, job: Job, *, front: bool = False) -> None:
-        with self._cv:
-            if not front:
-                why = self.refusal(job.client)
-                if why is not None:
-                    raise QueueFullError(why)
-            q = self._jobs.get(job.client)
-            if q is None:
-                q = self._jobs[job.client] = collections.deque()
-                if front:
-                    self._turn.appendleft(job.client)
-                else:
-                    self._turn.append(job.client)
-            if front:
-                q.appendleft(job)
-            else:
-                q.append(job)
-            self._n += 1
-            self._cv.notify()
-
-    def get(self, timeout: float) -> Job | None:
-        """The next job, None after ``timeout`` s; raises EOFError once closed and empty."""
-        with self._cv:
-            end = time.monotonic() + timeout
-            while self._n == 0:
-                if self._closed:
-                    raise EOFError
-                left = end - time.monotonic()
-                if left <= 0:
-                    return None
-                self._cv.wait(left)
-            client = self._turn.popleft()
-            q = self._jobs[client]
-            job = q.popleft()
-            if q:
-                self._turn.append(client)
-            else:
-                del self._jobs[client]
-            self._n -= 1
-            return job
-
-    def close(self) -> list[Job]:
-        """Refuse new jobs, wake every dispatcher, and return the jobs still waiting."""
-        with self._cv:
-            self._closed = True
-            left = [j for q in self._jobs.values() for j in q]
-            self._jobs.clear()
-            self._turn.clear()
-            self._n = 0
-            self._cv.notify_all()
-            return left
 
 
 class _Slot:
@@ -268,9 +154,14 @@ class _Slot:
     def _serve(self, job: Job) -> None:
         now = time.monotonic()
         job.started = now
-        if now >= job.deadline:
+        # Under contention, a job with less than a quarter of a mean solve left would most
+        # likely fail at its deadline after using the process: answer it now, keep the time
+        # for the jobs waiting behind it.
+        margin = 0.25 * self.pool.mean_service_s if self.pool.queue_depth > 0 else 0.0
+        if now + margin >= job.deadline:
             job.finish(*_problem(504, "deadline",
-                                 f"the request waited {1e3 * (now - job.enqueued):.0f} ms in the queue, past its {job.timeout_ms:.0f} ms deadline",
+                                 f"the request waited {1e3 * (now - job.enqueued):.0f} ms in the queue and had "
+                                 f"{max(0.0, 1e3 * (job.deadline - now)):.0f} ms of its {job.timeout_ms:.0f} ms deadline left",
                                  title="deadline exceeded"))
             return
         job_id = next(self._job_ids)
@@ -401,6 +292,11 @@ class WorkerPool:
         """Rough wait of a job queued now: jobs waiting ahead × mean service time / processes, s."""
         return len(self._queue) * self._service_s / self.size
 
+    @property
+    def mean_service_s(self) -> float:
+        """Running mean of a job's time in a solver process, s."""
+        return self._service_s
+
     def refusal(self, client: str, budget_s: float | None = None) -> str | None:
         """Why a job from ``client`` would be refused now (None: it would be queued). A
         microsecond check, done before a request body is parsed."""
@@ -409,8 +305,8 @@ class WorkerPool:
         why = self._queue.refusal(client)
         if why is None and budget_s is not None and len(self._queue) > 0:
             wait = self.expected_wait_s()
-            if wait > budget_s:
-                why = f"expected wait {wait * 1e3:.0f} ms exceeds the deadline"
+            if wait + self._service_s > budget_s:  # it must also have time to be solved
+                why = f"the expected wait, {wait * 1e3:.0f} ms, leaves no time before the deadline"
         return why
 
     def submit(self, job: Job) -> Job:

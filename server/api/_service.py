@@ -260,6 +260,13 @@ class ApiServer:
 
     def _solve(self, req: Request, kind: str) -> Response:
         t0 = time.perf_counter()
+        cpu0 = time.thread_time()
+        try:
+            return self._checked_solve(req, kind, t0)
+        finally:  # the CPU this thread spent parsing and checking (and waiting, which is ~0)
+            req.timings["check_cpu"] = (time.thread_time() - cpu0) * 1e3 - req.timings.pop("_wait_cpu", 0.0)
+
+    def _checked_solve(self, req: Request, kind: str, t0: float) -> Response:
         try:
             data = loads_strict(req.body, shape=self._shape)
         except JsonShapeError as exc:  # a schema bound, found while parsing (before any walk)
@@ -268,8 +275,9 @@ class ApiServer:
         except JsonError as exc:
             return _problem(req, 400, "invalid_json", f"the body is not acceptable JSON: {exc.message}",
                             [{"pointer": exc.pointer, "message": exc.message}])
-        t1 = time.perf_counter()
-        req.timings["parse"] = (t1 - t0) * 1e3
+        finally:
+            t1 = time.perf_counter()
+            req.timings["parse"] = (t1 - t0) * 1e3
         schema = "PlanRequest" if kind == "plan" else "SimulateRequest"
         errors = self.openapi.errors(schema, data)
         if errors:
@@ -300,7 +308,10 @@ class ApiServer:
             self.pool.submit(job)
         except QueueFullError as exc:
             return self._overloaded(req, str(exc))
-        if not job.done.wait(max(0.0, deadline - time.monotonic()) + 30.0):
+        cpu_wait = time.thread_time()
+        answered = job.done.wait(max(0.0, deadline - time.monotonic()) + 30.0)
+        req.timings["_wait_cpu"] = (time.thread_time() - cpu_wait) * 1e3
+        if not answered:
             self.metrics.outcome("deadline")
             return _problem(req, 504, "deadline", f"no answer within {timeout_ms:.0f} ms")
         req.timings["handoff"] = max(0.0, (time.monotonic() - job.finished) * 1e3)

@@ -1,7 +1,15 @@
 """End-to-end HTTP latency and throughput of ``cmd-planner serve`` against in-process
 ``planner_core.plan()``, measured in the same run on the same machine.
 
-    /tmp/venv/bin/python tests/bench/bench_http.py [--n 30] [--workers 2]
+    python tests/bench/bench_http.py [--n 30] [--workers 2]          # latency (below)
+    python tests/bench/bench_http.py --suite attack [--duration 60] [--baseline COMMIT]
+    python tests/bench/bench_http.py --suite hostile [--n 60]
+    python tests/bench/bench_http.py --suite overload [--duration 20]
+
+The three hostile-client suites (issue 14; figures in docs/service.md) are in
+``bench_http_attacks.py``: fair sharing under 200 slow-drip + 64 never-reading clients,
+a normal plan's latency during four concurrent 1 MB hostile bodies, and goodput at 8 vs
+128 clients with the load generator and the server pinned to different cores.
 
 Cases: the narrow gap (tests/scenarios/narrow_gap.json) and 11 random waypoints in one
 flat output (the paper's fig. 5/6 setting, seeded).
@@ -34,6 +42,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # the same threading as a server worker, for a fair comparison
 
 HERE = pathlib.Path(__file__).resolve()
+sys.path.insert(0, str(HERE.parent))  # tests/bench/, for bench_http_attacks
 sys.path.insert(0, str(HERE.parents[1]))  # tests/, for test_http_common
 sys.path.insert(0, str(HERE.parents[2]))  # the repository, for tests._scenarios
 
@@ -110,7 +119,15 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=30, help="rounds (1 client) and requests per client (4 clients)")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--suite", choices=["latency", "attack", "hostile", "overload"], default="latency")
+    ap.add_argument("--duration", type=float, default=60.0, help="attack / overload: seconds per phase")
+    ap.add_argument("--baseline", default=None, help="attack: also run it against this commit (A/B)")
     args = ap.parse_args()
+    if args.suite != "latency":
+        import bench_http_attacks
+
+        bench_http_attacks.run(args)
+        return
     narrow = NARROW_GAP
     p = SCENARIOS / "narrow_gap.json"
     if p.exists():

@@ -1,0 +1,221 @@
+"""The hostile-client benchmarks of issue 14, run through ``bench_http.py --suite ...``
+(figures in docs/service.md). Each starts real servers on loopback; the attackers run in
+their own processes so they never share the measuring client's GIL.
+
+- ``attack`` (F1): 200 reconnecting slow-drip clients (1 byte/s) and 64 clients that
+  pipeline narrow-gap plans and never read, all from 127.0.0.1; a normal client on
+  127.0.0.2 sends a plan on a new connection every 0.25 s. Counted: 200 within 1 s.
+  ``--baseline COMMIT`` runs the same against another commit's server (A/B).
+- ``hostile`` (F2): a normal narrow-gap plan's latency, idle and while four senders post
+  the 340 000-item 1 MB body in a loop, interleaved; and the server-side parse + check
+  time (wall and the handler thread's CPU) of each hostile body, medians of 5, from the
+  access log.
+- ``overload`` (F11): the server and its solver processes pinned to one core, this load
+  generator to the other (``taskset``); 8 and then 128 keep-alive clients (on 32 loopback
+  addresses) post narrow-gap plans and retry at once on 503, phases interleaved; 200s/s.
+"""
+
+from __future__ import annotations
+
+import collections
+import concurrent.futures as cf
+import http.client
+import json
+import os
+import pathlib
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+from test_http_common import NARROW_GAP, REPO, ServerProcess, hostile_bodies, probe, start_attack
+
+
+def _pct(xs: list[float], q: float) -> float:
+    s = sorted(xs)
+    return s[min(len(s) - 1, round(q * (len(s) - 1)))]
+
+
+def _baseline_checkout(commit: str) -> pathlib.Path:
+    path = pathlib.Path(tempfile.gettempdir()) / f"cmd-planner-baseline-{commit[:12]}"
+    if not path.exists():
+        subprocess.run(["git", "worktree", "add", "--detach", str(path), commit], cwd=REPO, check=True,
+                       capture_output=True)
+    return path
+
+
+# -- F1 ---------------------------------------------------------------------------------------
+
+def attack(args) -> None:
+    targets = [("this tree", REPO)]
+    if args.baseline:
+        targets.append((f"baseline {args.baseline}", _baseline_checkout(args.baseline)))
+    print(f"attack: 200 slow-drip + 64 never-reading pipeliners from 127.0.0.1 for {args.duration:.0f} s; "
+          f"probe from 127.0.0.2 every 0.25 s; --workers {args.workers}; server defaults otherwise")
+    print("| server | tries | 200 within 1 s | p50 ms | p95 ms | max ms | statuses | attack reconnects |")
+    print("|---|---:|---:|---:|---:|---:|---|---|")
+    for label, repo in targets:
+        srv = ServerProcess(workers=args.workers, repo=repo).start()
+        try:
+            attacker = start_attack(srv.port, 200, 64, args.duration + 3, "narrow_gap")
+            time.sleep(3.0)
+            results = []
+            end = time.monotonic() + args.duration
+            while time.monotonic() < end:
+                results.append(probe(srv.port, NARROW_GAP, timeout=5.0))
+                time.sleep(0.25)
+            out, _ = attacker.communicate(timeout=60)
+        finally:
+            srv.stop()
+        good = sum(1 for st, dt in results if st == 200 and dt < 1.0)
+        lat = [dt * 1e3 for _, dt in results]
+        statuses = dict(collections.Counter(str(st) for st, _ in results))
+        print(f"| {label} | {len(results)} | {good} ({100 * good / len(results):.1f} %) | {statistics.median(lat):.0f} | "
+              f"{_pct(lat, 0.95):.0f} | {max(lat):.0f} | {statuses} | {out.strip()} |")
+
+
+# -- F2 ---------------------------------------------------------------------------------------
+
+_SENDER = """
+import http.client, sys, threading, time
+body = open(sys.argv[2], "rb").read()
+stop = time.monotonic() + float(sys.argv[3])
+def send():
+    while time.monotonic() < stop:
+        try:
+            c = http.client.HTTPConnection("127.0.0.1", int(sys.argv[1]), timeout=120)
+            c.request("POST", "/v1/plan", body=body, headers={"Content-Type": "application/json",
+                                                                "X-Request-Id": "hostile-load"})
+            c.getresponse().read()
+            c.close()
+        except OSError:
+            time.sleep(0.05)
+ts = [threading.Thread(target=send) for _ in range(4)]
+[t.start() for t in ts]
+[t.join() for t in ts]
+"""
+
+
+def hostile(args) -> None:
+    srv = ServerProcess(workers=args.workers).start()
+    bodies = hostile_bodies()
+    try:
+        # Server-side cost of each body (median of 5).
+        print("| hostile body (about 1 MB) | status | parse + checks, wall ms | handler CPU ms |")
+        print("|---|---:|---:|---:|")
+        for name, (body, _) in bodies.items():
+            costs, cpu, st = [], [], None
+            for i in range(5):
+                rid = f"cost-{i}-{name.replace(' ', '-')}"
+                st, _, _ = srv.request("POST", "/v1/plan", body, headers={"Content-Type": "application/json",
+                                                                          "X-Request-Id": rid})
+                t = srv.access_record(rid)["timings_ms"]
+                costs.append(t.get("parse", 0.0) + t.get("validate", 0.0))
+                cpu.append(t.get("check_cpu", float("nan")))
+            print(f"| {name} | {st} | {statistics.median(costs):.1f} | {statistics.median(cpu):.1f} |")
+        with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as f:
+            f.write(bodies["340k array items"][0])
+        conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=120)
+        plan = json.dumps(NARROW_GAP).encode()
+
+        def one() -> float:
+            t0 = time.perf_counter()
+            conn.request("POST", "/v1/plan", body=plan, headers={"Content-Type": "application/json"})
+            r = conn.getresponse()
+            r.read()
+            assert r.status == 200, r.status
+            return (time.perf_counter() - t0) * 1e3
+
+        one()
+        lat: dict[str, list[float]] = {"idle": [], "4 hostile senders": []}
+        per_phase = max(10, args.n // 2)
+        for _ in range(2):
+            lat["idle"] += [one() for _ in range(per_phase)]
+            sender = subprocess.Popen([sys.executable, "-c", _SENDER, str(srv.port), f.name, "600"])
+            time.sleep(1.0)
+            lat["4 hostile senders"] += [one() for _ in range(per_phase)]
+            sender.kill()
+            sender.wait()
+        conn.close()
+        os.unlink(f.name)
+        hostile_n = sum(1 for r in srv.records() if r.get("request_id") == "hostile-load" and r.get("status") == 400)
+        print(f"\nnormal narrow-gap plan, keep-alive, {per_phase} per phase, phases interleaved "
+              f"(idle, hostile, idle, hostile); {hostile_n} hostile bodies answered 400 meanwhile")
+        print("| phase | n | median ms | p99 ms |")
+        print("|---|---:|---:|---:|")
+        for k, xs in lat.items():
+            print(f"| {k} | {len(xs)} | {statistics.median(xs):.1f} | {_pct(xs, 0.99):.1f} |")
+        print(f"p99 ratio hostile / idle: {_pct(lat['4 hostile senders'], 0.99) / _pct(lat['idle'], 0.99):.2f}")
+    finally:
+        srv.stop()
+
+
+# -- F11 --------------------------------------------------------------------------------------
+
+def overload(args) -> None:
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        print("overload needs two cores")
+        return
+    server_cpu, client_cpu = str(cpus[-1]), cpus[0]
+    os.sched_setaffinity(0, {client_cpu})
+    srv = ServerProcess(workers=args.workers, cpus=server_cpu).start()
+    body = json.dumps(NARROW_GAP).encode()
+    rows = []
+    try:
+        for clients in (8, 128, 8, 128):
+            stop = threading.Event()
+            counts: collections.Counter = collections.Counter()
+            lock = threading.Lock()
+
+            def client(i: int) -> None:
+                src = f"127.0.0.{10 + i % 32}"
+                conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=120, source_address=(src, 0))
+                while not stop.is_set():
+                    try:
+                        conn.request("POST", "/v1/plan", body=body, headers={"Content-Type": "application/json"})
+                        r = conn.getresponse()
+                        r.read()
+                        key = str(r.status) if r.status != 503 or r.getheader("Retry-After") else "503 without Retry-After"
+                        if r.getheader("Connection") == "close":
+                            conn.close()
+                            conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=120, source_address=(src, 0))
+                    except (OSError, http.client.HTTPException):
+                        key = "error"
+                        conn.close()
+                        conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=120, source_address=(src, 0))
+                    with lock:
+                        counts[key] += 1
+                conn.close()
+
+            with cf.ThreadPoolExecutor(clients) as ex:
+                futs = [ex.submit(client, i) for i in range(clients)]
+                time.sleep(3.0)  # ramp up, not counted
+                with lock:
+                    counts.clear()
+                t0 = time.monotonic()
+                time.sleep(args.duration)
+                with lock:
+                    snap = dict(counts)
+                wall = time.monotonic() - t0
+                stop.set()
+                for fu in futs:
+                    fu.result()
+            rows.append((clients, snap.get("200", 0) / wall, snap))
+    finally:
+        srv.stop()
+    print(f"overload: server + {args.workers} solver processes on CPU {server_cpu}, load generator on CPU {client_cpu}; "
+          f"narrow-gap plans, retry at once on 503; {args.duration:.0f} s per phase after a 3 s ramp")
+    print("| clients | 200s per second | statuses |")
+    print("|---:|---:|---|")
+    for clients, rate, snap in rows:
+        print(f"| {clients} | {rate:.1f} | {snap} |")
+    r8 = statistics.mean(r for c, r, _ in rows if c == 8)
+    r128 = statistics.mean(r for c, r, _ in rows if c == 128)
+    print(f"128-client goodput / 8-client goodput: {r128 / r8:.2f}")
+
+
+def run(args) -> None:
+    {"attack": attack, "hostile": hostile, "overload": overload}[args.suite](args)
