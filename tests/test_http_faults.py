@@ -99,6 +99,19 @@ def test_queue_full_gives_503_with_retry_after(server):
     assert _plan(server)[0] == 200
 
 
+def test_full_queue_refuses_before_parsing(server):
+    """With every process busy and the queue full, a plan is refused from its head: a body
+    that is not even JSON gets 503 overloaded with Retry-After, not a 400 from a parse."""
+    server.wait_all_workers()
+    with cf.ThreadPoolExecutor(4) as ex:
+        busy = [ex.submit(_plan, server, "sleep:2000") for _ in range(4)]  # 2 solving + 2 queued
+        time.sleep(0.8)
+        st, h, raw = server.request("POST", "/v1/plan", b"{this is not json", headers={"Content-Type": "application/json"})
+        assert st == 503 and h["retry-after"] == "1", raw[:200]
+        assert json.loads(raw)["type"] == "urn:cmd-planner:overloaded"
+        assert sorted(f.result()[0] for f in busy) == [200] * 4
+
+
 def test_metrics_after_faults(server):
     _, _, body = server.request("GET", "/metrics")
     text = body.decode()
