@@ -80,10 +80,10 @@ def _casadi_plugins_only(casadi: pathlib.Path) -> None:
             f.unlink()
 
 
-def slim(venv: pathlib.Path) -> None:
+def slim(venv: pathlib.Path, *, uninstall: tuple[str, ...] = UNINSTALL) -> None:
     (site,) = venv.glob("lib/python3*/site-packages")
     before = _size(venv)
-    for name in UNINSTALL:
+    for name in uninstall:
         subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "uninstall", "-q", "-y", name],
                        check=False, capture_output=True)
     for d in sorted(site.rglob("*"), key=lambda p: len(p.parts)):

@@ -123,3 +123,37 @@ def test_container_build_and_run():
     proc = subprocess.run([str(REPO / "deploy/container_check.sh")], capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "PASS" in proc.stdout
+
+
+def test_slim_venv_removes_build_files_and_links_duplicates(tmp_path):
+    """deploy/slim_venv.py on a made-up site-packages: headers, static libraries and test
+    suites go; a runtime module that happens to be called ``test`` stays; byte-identical
+    files become relative symlinks that read the same bytes."""
+    sys.path.insert(0, str(REPO / "deploy"))
+    try:
+        import slim_venv
+    finally:
+        sys.path.remove(str(REPO / "deploy"))
+    site = tmp_path / "venv" / "lib" / "python3.11" / "site-packages"
+    files = {
+        "pkg/__init__.py": b"",
+        "pkg/include/pkg.h": b"int f(void);\n",
+        "pkg/lib/libpkg.a": b"!<arch>\n",
+        "pkg/tests/test_pkg.py": b"def test(): pass\n",
+        "pkg/test/__init__.py": b"RUNTIME = True\n",
+        "pkg/libbig.so": bytes(range(256)) * 400,
+        "pkg/libbig.so.1": bytes(range(256)) * 400,
+        "pkg/libother.so": bytes(reversed(range(256))) * 400,
+    }
+    for rel, data in files.items():
+        (site / rel).parent.mkdir(parents=True, exist_ok=True)
+        (site / rel).write_bytes(data)
+    slim_venv.slim(tmp_path / "venv", uninstall=())
+    assert not (site / "pkg/include").exists() and not (site / "pkg/lib/libpkg.a").exists()
+    assert not (site / "pkg/tests").exists()
+    assert (site / "pkg/test/__init__.py").read_bytes() == b"RUNTIME = True\n"
+    links = [p for p in (site / "pkg/libbig.so", site / "pkg/libbig.so.1") if p.is_symlink()]
+    assert len(links) == 1 and not links[0].readlink().is_absolute()
+    for rel in ("pkg/libbig.so", "pkg/libbig.so.1", "pkg/libother.so"):
+        assert (site / rel).read_bytes() == files[rel]
+    assert not (site / "pkg/libother.so").is_symlink()
