@@ -16,7 +16,7 @@ import sys
 from ._errors import PlanError, PlanStatus
 from .contract import AccelLimit, SpeedLimit, VelocityConstraint
 from .pipeline import respond
-from .robot import default_model
+from .robot import RobotModel, check_and_load, default_model
 
 _EXIT = {
     PlanStatus.INVALID_REQUEST: 2,
@@ -68,10 +68,24 @@ def _values(enum_cls) -> list[str]:
     return [m.value for m in enum_cls]
 
 
+def _robot(params: str | None) -> RobotModel | None:
+    """The robot of ``--robot PARAMS.json`` after its check (the built-in one without it);
+    None after printing the check's report if it fails."""
+    if not params:
+        return default_model()
+    report, model = check_and_load(params)
+    if not report.ok or model is None:
+        print(report.format(), file=sys.stderr)
+        return None
+    return model
+
+
 def plan_main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="cmd-plan", description="Plan a CMD trajectory; print the response JSON.")
     ap.add_argument("request", nargs="?", help="request or scenario JSON file ('-' for stdin)")
-    ap.add_argument("--robot", action="store_true", help="print the robot's parameters (λ, singularity, limits) instead")
+    ap.add_argument("--robot", nargs="?", const="", metavar="PARAMS.json",
+                    help="plan for this robot (checked first; docs/robots.md); without a request, print "
+                         "its parameters (λ, singularity, limits); alone, the built-in robot's")
     ap.add_argument("--no-samples", action="store_true", help="omit samples (flat pieces and diagnostics only)")
     ap.add_argument("--indent", type=int, default=None, help="pretty-print with this indent")
     ap.add_argument("--mode", choices=_values(VelocityConstraint), help="override options.velocity_constraint")
@@ -81,14 +95,17 @@ def plan_main(argv: list[str] | None = None) -> int:
     ap.add_argument("--previous", metavar="RESPONSE.json",
                     help="warm-start from a previous response (or its warm_start member)")
     args = ap.parse_args(argv)
-    if args.robot:
-        print(json.dumps(default_model().describe(), indent=args.indent))
+    model = _robot(args.robot)
+    if model is None:
+        return 2
+    if args.robot is not None and not args.request:
+        print(json.dumps(model.describe(), indent=args.indent))
         return 0
     if not args.request:
         ap.error("a request file is required (or --robot)")
     data = _with_overrides(_load(args.request), args)
     try:
-        out = respond(data, include_samples=not args.no_samples)
+        out = respond(data, include_samples=not args.no_samples, model=model)
     except PlanError as exc:
         return _fail(exc)
     print(json.dumps(out, indent=args.indent))
@@ -99,9 +116,13 @@ def simulate_main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="cmd-simulate", description="Plan, then simulate closed-loop tracking (TVLQR).")
     ap.add_argument("request", help="request or scenario JSON file ('-' for stdin)")
     ap.add_argument("--indent", type=int, default=None)
+    ap.add_argument("--robot", metavar="PARAMS.json", help="plan and simulate for this robot (checked first)")
     args = ap.parse_args(argv)
+    model = _robot(args.robot)
+    if model is None:
+        return 2
     try:
-        out = respond(_load(args.request), simulate_plan=True)
+        out = respond(_load(args.request), simulate_plan=True, model=model)
     except PlanError as exc:
         return _fail(exc)
     print(json.dumps(out, indent=args.indent))

@@ -79,6 +79,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--autosave", default=None, metavar="PATH",
                    help="3D view autosave file (default $XDG_STATE_HOME/cmd-planner/scene_autosave.json)")
     s.add_argument("--no-autosave", action="store_true", help="3D view: neither autosave nor restore")
+    s.add_argument("--robot", action="append", default=[], metavar="PARAMS.json",
+                   help="serve this robot too (repeatable; $CMD_PLANNER_ROBOTS adds more, ':'-separated); "
+                        "each is checked at start (docs/robots.md)")
+    s.add_argument("--default-robot", metavar="NAME",
+                   help="the robot a request without 'robot' is planned for (default: the built-in one)")
     r = sub.add_parser("robot", help="robot descriptions").add_subparsers(dest="robot_command", required=True)
     c = r.add_parser("check", help="lint a robot description; print what the planner derives (docs/robots.md)")
     c.add_argument("params", nargs="+", metavar="PARAMS.json", help="robot params file(s)")
@@ -106,6 +111,7 @@ def _start_scene(host: str, port: int, autosave: str | None = None, no_autosave:
 
 
 def serve(args: argparse.Namespace) -> int:
+    from planner_core.robot import RobotCatalogError, robot_paths_from_env
     from server.api import FAULT_ENV, TOKEN_ENV, ApiServer, HttpLimits, ServerConfig
 
     viser_url = None
@@ -136,6 +142,8 @@ def serve(args: argparse.Namespace) -> int:
         api_token=os.environ.get(TOKEN_ENV) or None,
         warm=not args.no_warm,
         viser_url=viser_url,
+        robots=(*robot_paths_from_env(), *args.robot),
+        default_robot=args.default_robot,
     )
     stop = threading.Event()
 
@@ -149,6 +157,12 @@ def serve(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(json.dumps({"event": "bind_failed", "host": args.host, "port": args.port, "error": str(exc)}),
               file=sys.stderr, flush=True)
+        return 2
+    except RobotCatalogError as exc:  # never serve a robot that failed its check
+        print(json.dumps({"event": "robot_check_failed", "error": str(exc),
+                          "robots": [r.params_path for r in exc.reports]}), file=sys.stderr, flush=True)
+        for report in exc.reports:
+            print(report.format(), file=sys.stderr, flush=True)
         return 2
     api.start()
     scene = _start_scene(args.host, args.viser_port, args.autosave, args.no_autosave)

@@ -168,6 +168,8 @@ class PlanResult:
             out["samples"] = samples
         if self.warm_start is not None:
             out["warm_start"] = self.warm_start.to_json()
+        if self.model is not None:
+            out["robot"] = self.model.name
         timings["total"] = timings.get("total", 0.0) + before + (time.perf_counter() - t0) * 1e3
         diag["timings_ms"] = {k: round(v, 3) for k, v in timings.items()}
         out["diagnostics"] = diag

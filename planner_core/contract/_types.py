@@ -263,6 +263,9 @@ class PlanRequest:
     previous: WarmStart | None = dataclasses.field(default=None, compare=False, repr=False)
     """A warm start from the last plan (JSON ``previous``): its time allocation seeds IPOPT
     and its certified sides seed the active set."""
+    robot: str | None = None
+    """The robot to plan for, by name (JSON ``robot``); None: the model :func:`plan` is given
+    (the default robot). A name the model does not have is a request error at ``/robot``."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "waypoints", tuple(self.waypoints))
@@ -307,6 +310,7 @@ class PlanRequest:
             "start": bs(self.start),
             "end": bs(self.end),
             "options": {k: v for k, v in opts.items() if v is not None},
+            **({"robot": self.robot} if self.robot is not None else {}),
         }
 
 
@@ -410,7 +414,11 @@ def _parse_request(data: Any) -> PlanRequest:
         data = data["request"]  # a scenario file
     if not isinstance(data, Mapping):
         raise RequestError("the request must be a JSON object", [FieldError("", "must be an object")])
-    c.unknown(data, {"waypoints", "limits", "start", "end", "options", "previous", "timeout_ms"}, "")
+    c.unknown(data, {"waypoints", "limits", "start", "end", "options", "previous", "timeout_ms", "robot"}, "")
+    robot = data.get("robot")
+    if robot is not None and not (isinstance(robot, str) and 0 < len(robot) <= 128):
+        c.add("/robot", "must be a robot's name (a string of 1 to 128 characters)")
+        robot = None
 
     # waypoints
     wps: list[Waypoint] = []
@@ -525,7 +533,7 @@ def _parse_request(data: Any) -> PlanRequest:
         previous = _parse_warm_start(c, data["previous"], "/previous")
     if c.errors:
         raise RequestError(_summary(c.errors), c.errors)
-    return PlanRequest(tuple(wps), limits, start, end, options, start_state, previous)
+    return PlanRequest(tuple(wps), limits, start, end, options, start_state, previous, robot)
 
 
 def _parse_warm_start(c: _Collector, data: Any, ptr: str) -> WarmStart | None:

@@ -45,6 +45,11 @@ def plan(
     t_start = time.perf_counter()
     req = request if isinstance(request, PlanRequest) else PlanRequest.from_dict(request)
     model = default_model() if model is None else model
+    if req.robot is not None and req.robot != model.name:
+        raise RequestError(
+            f"the request names robot {req.robot!r}, but this plan is for {model.name!r}",
+            [FieldError("/robot", f"must be {model.name!r} here (pass that robot's model to plan, "
+                                  "or serve it: cmd-planner serve --robot PARAMS.json)")])
     settings = DEFAULT_SETTINGS if settings is None else settings
     singular, yaw_cap = model.singularity_yaw_rate_rad_s, model.max_yaw_rate_rad_s
     if req.limits.yaw_rate >= yaw_cap:

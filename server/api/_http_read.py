@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable
 
 from ._http_parse import HttpError, check_line_endings, content_length, parse_head
-from ._http_types import Request, Response, _ClosedError
+from ._http_types import Request, Response, _ClosedError, route_key
 from ._problem import PROBLEM_JSON, problem_bytes
 
 _REQUEST_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
@@ -108,7 +108,8 @@ class RequestReader:
         length = content_length(head)
         body_len = length or 0
         body_deadline = min(deadline, time.monotonic() + lim.header_timeout_s + body_len / lim.min_body_rate_bytes_s)
-        route = self.routes.get(head.path)
+        key = route_key(self.routes, head.path)
+        route = self.routes[key] if key is not None else None
         if route is not None and head.method not in route.methods:
             allow = ", ".join(route.methods)
             err = HttpError(405, f"{head.method} is not allowed on {head.path}; allowed: {allow}",

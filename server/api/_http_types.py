@@ -87,3 +87,13 @@ class Route:
     """Name of the application's method that answers it."""
 
 
+def route_key(routes: dict[str, Route], path: str) -> str | None:
+    """The route table's key for ``path``: the path itself, or a template whose last
+    segment is ``{name}`` (e.g. ``/v1/robots/{name}``) matching one non-empty segment."""
+    if path in routes:
+        return path
+    head, _, last = path.rpartition("/")
+    key = head + "/{name}"
+    return key if last and key in routes else None
+
+

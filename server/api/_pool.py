@@ -62,7 +62,8 @@ class _Slot:
     def _start_process(self) -> bool:
         ctx = self.pool.ctx
         parent, child = ctx.Pipe(duplex=True)
-        proc = ctx.Process(target=solver_process_main, args=(child, self.pool.warm), daemon=True,
+        proc = ctx.Process(target=solver_process_main, daemon=True,
+                           args=(child, self.pool.warm, self.pool.robots, self.pool.default_robot),
                            name=f"cmd-planner-solver-{self.index}")
         proc.start()
         child.close()
@@ -220,6 +221,8 @@ class WorkerPool:
         startup_timeout_s: float = 180.0,
         start_method: str = "forkserver",
         log: Callable[[dict], None] | None = None,
+        robots: tuple[str, ...] = (),
+        default_robot: str | None = None,
     ):
         if workers < 1:
             raise ValueError("workers must be >= 1")
@@ -230,6 +233,8 @@ class WorkerPool:
         if self.ctx.get_start_method() == "forkserver":
             self.ctx.set_forkserver_preload(["server.api._solver_process"])
         self.warm = warm
+        self.robots = tuple(str(p) for p in robots)  # params files beyond the built-in robot
+        self.default_robot = default_robot
         self.startup_timeout_s = startup_timeout_s
         self.stopping = threading.Event()
         self.queue_size = queue_size

@@ -13,12 +13,23 @@ import time
 from typing import Any, ClassVar, TextIO
 
 import planner_core
-from planner_core import Limits, RequestError
+from planner_core import RequestError
+from planner_core.robot import load_catalog
 
 from ._http import HttpLimits, HttpServer, Request, Response, Route
+from ._http_types import route_key
 from ._metrics import Metrics
 from ._pool import Job, QueueFullError, WorkerPool
 from ._problem import PROBLEM_JSON, dumps, problem_bytes
+from ._robots import (
+    ROBOT_PATH_TEMPLATE,
+    ROBOTS_PATH,
+    default_robot_body,
+    robot_body,
+    robot_name_from_path,
+    robots_body,
+    unknown_robot,
+)
 from ._schema import WEB_ASSETS, OpenApi
 from ._solver_process import MAX_SAMPLES
 from ._strict_json import JsonError, JsonShapeError, ShapeLimits, loads_strict
@@ -71,6 +82,10 @@ class ServerConfig:
     """multiprocessing start method of the solver processes."""
     viser_url: str | None = None
     """Where the 3D view is served, for the doc page's link."""
+    robots: tuple[str, ...] = ()
+    """Params files of the robots served besides the built-in one (docs/robots.md)."""
+    default_robot: str | None = None
+    """The robot a request without ``robot`` is planned for; None: the built-in one."""
 
     def resolved_workers(self) -> int:
         return self.workers if self.workers > 0 else max(1, len(os.sched_getaffinity(0)))
@@ -95,6 +110,8 @@ class ApiServer:
         "/v1/plan": Route(("POST",), needs_json_body=True, handler="_plan"),
         "/v1/simulate": Route(("POST",), needs_json_body=True, handler="_simulate"),
         "/v1/robot": Route(("GET", "HEAD"), handler="_robot"),
+        ROBOTS_PATH: Route(("GET", "HEAD"), handler="_robots"),
+        ROBOT_PATH_TEMPLATE: Route(("GET", "HEAD"), handler="_robot_named"),
         "/healthz": Route(("GET", "HEAD"), handler="_health"),
         "/readyz": Route(("GET", "HEAD"), handler="_ready"),
         "/metrics": Route(("GET", "HEAD"), handler="_metrics"),
@@ -108,6 +125,8 @@ class ApiServer:
         self.config = config
         self._log_stream = log_stream or sys.stderr
         self._log_lock = threading.Lock()
+        # Checked before anything starts: a robot that fails its check is never served.
+        self.robots = load_catalog(config.robots, default=config.default_robot)
         self.openapi = OpenApi()
         self._shape = ShapeLimits.from_schemas(self.openapi.document["components"]["schemas"])
         self._token = config.api_token.encode() if config.api_token else None
@@ -118,6 +137,8 @@ class ApiServer:
             queue_per_client=config.queue_per_client,
             warm=config.warm,
             start_method=config.start_method,
+            robots=config.robots,
+            default_robot=self.robots.default_name,
             log=self.log,
         )
         self.http = HttpServer(
@@ -175,7 +196,7 @@ class ApiServer:
 
     def _access(self, rec: dict) -> None:
         path = rec.get("path", "")
-        route = path if path in self.ROUTES else "unmatched"
+        route = route_key(self.ROUTES, path) or "unmatched"
         total = rec.get("timings_ms", {}).get("total", 0.0) / 1e3
         if "status" in rec:
             self.metrics.observe_request(route, rec.get("method", "-"), rec["status"], total)
@@ -183,7 +204,7 @@ class ApiServer:
 
     # -- routing ------------------------------------------------------------------------------
     def handle(self, req: Request) -> Response:
-        return getattr(self, self.ROUTES[req.path].handler)(req)
+        return getattr(self, self.ROUTES[route_key(self.ROUTES, req.path)].handler)(req)
 
     def _precheck(self, req: Request, route: Route) -> Response | None:
         """Answers from the head alone, before the body is read: 401 without the token, 503
@@ -239,16 +260,18 @@ class ApiServer:
         return _json(200 if ok else 503, body, {} if ok else {"Retry-After": "1"})
 
     def _robot(self, req: Request) -> Response:
-        if not self.pool.warmed_once.is_set() and self.pool.ready_count == 0:
-            return _problem(req, 503, "unavailable", "no solver process has started yet; retry shortly",
-                            headers={"Retry-After": "1"})
-        robot = self.pool.robot
-        body = {
-            "available": robot is not None,
-            "model": robot,
-            "default_limits": dataclasses.asdict(Limits()),
-            "axes": list(planner_core.AXES),
-        }
+        return _json(200, default_robot_body(self.robots))
+
+    def _robots(self, req: Request) -> Response:
+        return _json(200, robots_body(self.robots))
+
+    def _robot_named(self, req: Request) -> Response:
+        name = robot_name_from_path(req.path)
+        body = robot_body(self.robots, name)
+        if body is None:
+            known = ", ".join(self.robots.names)
+            return _problem(req, 404, "not_found", f"no robot named {name[:100]!r}; this service has: {known}",
+                            known_robots=list(self.robots.names))
         return _json(200, body)
 
     # -- solving ------------------------------------------------------------------------------
@@ -282,6 +305,10 @@ class ApiServer:
         errors = self.openapi.errors(schema, data)
         if errors:
             return _problem(req, 400, "invalid_request", _summary(errors), errors, plan_status="invalid_request")
+        bad_robot = unknown_robot(self.robots, data.get("robot"))
+        if bad_robot is not None:
+            return _problem(req, 400, "invalid_request", bad_robot.detail, bad_robot.errors,
+                            plan_status="invalid_request", known_robots=list(self.robots.names))
         plan_part = data if kind == "plan" else {k: v for k, v in data.items() if k != "simulation"}
         try:
             parsed = planner_core.PlanRequest.from_dict(plan_part)

@@ -27,6 +27,7 @@ import traceback
 from typing import Any, NamedTuple
 
 import planner_core as pc
+from planner_core.robot import RobotCatalog, load_catalog
 
 from ._problem import PROBLEM_JSON, dumps, problem_body
 
@@ -126,8 +127,10 @@ def _inject(fault: str | None, stage: str) -> None:
         time.sleep(min(float(arg), 60_000.0) / 1000.0)
 
 
-def run_job(kind: str, payload: Any, deadline: float, fault: str | None = None):
-    """Plan (or simulate) one request. Returns (status, content_type, body, info)."""
+def run_job(kind: str, payload: Any, deadline: float, fault: str | None = None,
+            robots: RobotCatalog | None = None):
+    """Plan (or simulate) one request for the robot it names in ``robots`` (None: the
+    built-in robot only). Returns (status, content_type, body, info)."""
     t0 = time.perf_counter()
     info: dict[str, Any] = {"pid": os.getpid()}
     try:
@@ -137,11 +140,12 @@ def run_job(kind: str, payload: Any, deadline: float, fault: str | None = None):
             sim_options = payload.get("simulation")
             payload = {k: v for k, v in payload.items() if k != "simulation"}
         request = pc.PlanRequest.from_dict(payload)
+        model = robots.get(request.robot) if robots is not None else None
         remaining_ms = (deadline - time.monotonic()) * 1e3
         if remaining_ms <= 0:
             raise pc.DeadlineError("the deadline passed before the plan started")
         request = dataclasses.replace(request, options=dataclasses.replace(request.options, timeout_ms=remaining_ms))
-        result = pc.plan(request)
+        result = pc.plan(request, model=model)
         t1 = time.perf_counter()
         rate = request.options.sample_rate
         if result.duration * rate + 1 > MAX_SAMPLES:
@@ -155,7 +159,7 @@ def run_job(kind: str, payload: Any, deadline: float, fault: str | None = None):
             return st, ct, b, {**info, "outcome": outcome, "solve_ms": (t1 - t0) * 1e3}
         _inject(fault, "after_plan")
         if kind == "simulate":
-            sim = pc.simulate(result, sim_options)
+            sim = pc.simulate(result, sim_options, model=result.model)
             t1 = time.perf_counter()
             doc = {**result.to_json(), "simulation": sim.to_json()}
         else:
@@ -190,14 +194,17 @@ def run_job(kind: str, payload: Any, deadline: float, fault: str | None = None):
         return st, ct, b, {**info, "outcome": outcome}
 
 
-def solver_process_main(conn, warm: bool = True) -> None:
-    """Entry point of a solver process."""
+def solver_process_main(conn, warm: bool = True, robots: tuple[str, ...] = (),
+                        default_robot: str | None = None) -> None:
+    """Entry point of a solver process. ``robots``: params files of the robots served
+    besides the built-in one (the parent has checked them)."""
     # The parent decides when we stop (a sentinel on the pipe, then SIGKILL): a stop signal
     # sent to the whole process group (Ctrl-C, ``kill -- -PGID``, systemd's default
     # KillMode) must not kill a solve the parent is draining.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     t0 = time.perf_counter()
+    catalog = load_catalog(robots, default=default_robot, check=False)
     robot = _robot_description()
     warm_ok = None
     if warm:
@@ -219,7 +226,7 @@ def solver_process_main(conn, warm: bool = True) -> None:
         if msg is None:
             return
         job = JobMessage(*msg)
-        status, ctype, body, info = run_job(job.kind, job.payload, job.deadline, job.fault)
+        status, ctype, body, info = run_job(job.kind, job.payload, job.deadline, job.fault, catalog)
         try:
             conn.send((job.job_id, status, ctype, info))
             conn.send_bytes(body)
