@@ -104,8 +104,13 @@ def test_full_queue_refuses_before_parsing(server):
     that is not even JSON gets 503 overloaded with Retry-After, not a 400 from a parse."""
     server.wait_all_workers()
     with cf.ThreadPoolExecutor(4) as ex:
-        busy = [ex.submit(_plan, server, "sleep:2000") for _ in range(4)]  # 2 solving + 2 queued
-        time.sleep(0.8)
+        busy = [ex.submit(_plan, server, "sleep:3000") for _ in range(4)]  # 2 solving + 2 queued
+        end = time.monotonic() + 10
+        while time.monotonic() < end:  # until the metrics show both processes busy and the queue full
+            text = server.request("GET", "/metrics")[2].decode()
+            if "cmd_planner_queue_depth 2\n" in text and "cmd_planner_workers_busy 2\n" in text:
+                break
+            time.sleep(0.05)
         st, h, raw = server.request("POST", "/v1/plan", b"{this is not json", headers={"Content-Type": "application/json"})
         assert st == 503 and h["retry-after"] == "1", raw[:200]
         assert json.loads(raw)["type"] == "urn:cmd-planner:overloaded"

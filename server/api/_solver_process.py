@@ -140,7 +140,8 @@ def run_job(kind: str, payload: Any, deadline: float, fault: str | None = None):
         remaining_ms = (deadline - time.monotonic()) * 1e3
         if remaining_ms <= 0:
             raise pc.DeadlineError("the deadline passed before the plan started")
-        request = dataclasses.replace(request, options=dataclasses.replace(request.options, timeout_ms=remaining_ms))
+        budget_ms = max(1.0, remaining_ms)  # the contract's smallest timeout_ms
+        request = dataclasses.replace(request, options=dataclasses.replace(request.options, timeout_ms=budget_ms))
         result = pc.plan(request)
         t1 = time.perf_counter()
         rate = request.options.sample_rate

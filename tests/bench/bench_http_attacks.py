@@ -170,7 +170,7 @@ def overload(args) -> None:
             counts: collections.Counter = collections.Counter()
             lock = threading.Lock()
 
-            def client(i: int) -> None:
+            def client(i: int, stop=stop, lock=lock, counts=counts) -> None:
                 src = f"127.0.0.{10 + i % 32}"
                 conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=120, source_address=(src, 0))
                 while not stop.is_set():
