@@ -173,7 +173,7 @@ def overload(args) -> None:
             def client(i: int, stop=stop, lock=lock, counts=counts) -> None:
                 src = f"127.0.0.{10 + i % 32}"
                 conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=120, source_address=(src, 0))
-                while not stop.is_set():  # noqa: B023  (threads joined within the iteration)
+                while not stop.is_set():
                     try:
                         conn.request("POST", "/v1/plan", body=body, headers={"Content-Type": "application/json"})
                         r = conn.getresponse()
@@ -186,8 +186,8 @@ def overload(args) -> None:
                         key = "error"
                         conn.close()
                         conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=120, source_address=(src, 0))
-                    with lock:  # noqa: B023
-                        counts[key] += 1  # noqa: B023
+                    with lock:
+                        counts[key] += 1
                 conn.close()
 
             with cf.ThreadPoolExecutor(clients) as ex:
