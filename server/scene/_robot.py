@@ -286,7 +286,9 @@ def load_geometry(urdf_path: Path | None = None) -> RobotGeometry:
     # Rest the lowest visual point on the ground.
     scene = urdf.scene
     lowest = (
-        float(scene.bounds[0][2]) if scene is not None and scene.bounds is not None else -radius
+        # without primitive visuals (meshes are not loaded here) the URDF convention holds:
+        # the root link's origin is on the ground (docs/robots.md)
+        float(scene.bounds[0][2]) if scene is not None and scene.bounds is not None else 0.0
     )
     return RobotGeometry(
         urdf_path=path,
