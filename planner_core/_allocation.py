@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 
-from ._errors import FieldError, InfeasibleError, SolverError
+from ._errors import FieldError, InfeasibleError
 
 # variable layout per axis and segment: t1, t2, t3, d1, d3, vc ; per axis and knot: p, v
 _SEG_VARS = 6
@@ -59,6 +59,8 @@ class Allocation:
     """The raw solution vector (warm start for the next plan)."""
     lam_x: np.ndarray
     lam_g: np.ndarray
+    fallback: str = ""
+    """Why IPOPT's answer was not used and the rest-to-rest trapezoids were ('': it was)."""
 
 
 _IPOPT_OK = {"Solve_Succeeded", "Solved_To_Acceptable_Level"}
@@ -212,6 +214,17 @@ def allocate(
         tri = 2.0 * np.sqrt(d / a_max[a])
         trap = d / v_max[a] + v_max[a] / a_max[a]
         t_rest[a] = np.where(d < v_max[a] ** 2 / a_max[a], tri, trap)
+    if fixed_durations is None:
+        # no segment is faster than its distance at the speed limit: past MAX_SEGMENT_S the
+        # request has no plan (and IPOPT would only wander off in search of one)
+        for a, name in ((0, "speed"), (1, "speed"), (2, "yaw_rate")):
+            t_min = float(np.max(np.abs(dp[:, a]), initial=0.0)) / v_max[a]
+            if t_min > MAX_SEGMENT_S:
+                raise InfeasibleError(
+                    "the time allocation found no trajectory within the limits",
+                    [FieldError(f"/limits/{name}", f"too small for these waypoints: a segment would take at least "
+                                                   f"{t_min:.3g} s (at most {MAX_SEGMENT_S:g} s)")],
+                )
     T0 = np.maximum(t_rest.max(axis=0), 0.1)
     if fixed_durations is not None:
         T0 = np.asarray(fixed_durations, float)
@@ -301,18 +314,27 @@ def allocate(
         if outcome == "ok":
             break
     ms = (time.perf_counter() - t0) * 1e3
-    if outcome != "ok" and fixed_durations is not None:
-        # Fixed durations the trapezoid cannot realise (it is accel-limited, the nonics are
-        # not) still define the pieces: a plain nonic–cubic–nonic split, no monotone signs.
-        # Whether a smooth plan exists is then the SDP's question.
-        T = np.asarray(fixed_durations, float)
-        phases = np.tile(np.array([0.25, 0.5, 0.25])[None, None, :], (3, n_seg, 1)) * T[None, :, None]
-        return Allocation(T, phases, np.zeros((3, n_seg, 2)), np.zeros((3, n_wp)), iters, ms,
-                          np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
-    if outcome == "infeasible":
+    if outcome == "infeasible" and fixed_durations is None:
         raise InfeasibleError("the time allocation found no trajectory within the limits", _infeasible_fields(status, t_rest))
     if outcome != "ok":
-        raise SolverError(f"the time allocation did not converge (IPOPT: {status})", solver="ipopt", solver_status=status)
+        # Fixed durations the trapezoid cannot realise (it is accel-limited, the nonics are
+        # not) still define the pieces: a plain nonic–cubic–nonic split, no monotone signs.
+        # Whether a smooth plan exists is then the SDP's question. The same split over the
+        # rest-to-rest trapezoids' durations stands in when IPOPT stalls (not infeasible).
+        fallback = "" if fixed_durations is not None else f"IPOPT: {status}"
+        if fixed_durations is not None:
+            T = np.asarray(fixed_durations, float)
+        else:
+            T = t_rest.max(axis=0)
+            if coupled_xy:  # the planar speed limit binds along the segment's direction
+                d_pl = np.hypot(dp[:, 0], dp[:, 1])
+                v_pl = v_max[0] * planar_speed_factor
+                T = np.maximum(T, d_pl / v_pl + v_pl / a_max[0])
+            T = np.clip(T, MIN_SEGMENT_S, MAX_SEGMENT_S)
+        phases = np.tile(np.array([0.25, 0.5, 0.25])[None, None, :], (3, n_seg, 1)) * T[None, :, None]
+        return Allocation(T, phases, np.zeros((3, n_seg, 2)), np.zeros((3, n_wp)), iters, ms,
+                          np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
+                          fallback=fallback)
     xs = np.asarray(sol["x"]).ravel()
     phases = np.zeros((3, n_seg, 3))
     acc = np.zeros((3, n_seg, 2))

@@ -45,7 +45,8 @@ class ConicSolution:
     solver_status: str
     """The backend's own status string, for diagnostics."""
     x: np.ndarray | None
-    """Primal solution (``None`` unless OPTIMAL or INACCURATE)."""
+    """Primal solution, or the last iterate of a stalled solve (``None`` when infeasible,
+    out of time, or not finite)."""
     iterations: int
     """Interior-point iterations."""
     solve_ms: float
@@ -209,7 +210,9 @@ TOLERANCE = 1e-7
 unknowns O(1)), so 1e-7 is far below anything a plan can show, and the exact certification
 runs afterwards anyway. 1e-8 left one solve in seven of the 11-waypoint benchmark stalled at
 "AlmostSolved" (a retry with longer durations each time); 1e-7 rescues two thirds of them
-at no cost to the others (measured on 105 programs)."""
+at no cost to the others (measured on 105 programs). 1e-6 left fewer stalls (18 against 33
+of 331 programs in the hostile test's ranges) but moved the guaranteed-acceleration optimum
+by 1e-3 relative; stalls are recovered from instead (``_plan.STALLED_STATUSES``)."""
 
 
 class ClarabelBackend(ConicBackend):
@@ -246,7 +249,10 @@ class ClarabelBackend(ConicBackend):
         ms = (time.perf_counter() - t0) * 1e3
         name = str(sol.status).split(".")[-1]
         status = map_clarabel_status(name)
-        x = np.asarray(sol.x) if status in (ConicStatus.OPTIMAL, ConicStatus.INACCURATE) else None
+        # the last iterate of a stalled solve too: the planner may still certify it exactly
+        x = np.asarray(sol.x) if status not in (ConicStatus.INFEASIBLE, ConicStatus.TIME_LIMIT) else None
+        if x is not None and (x.shape != (builder.n,) or not np.all(np.isfinite(x))):
+            x = None
         return ConicSolution(status, name, x, int(sol.iterations), ms)
 
 

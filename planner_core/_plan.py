@@ -57,6 +57,13 @@ TIME_STRETCHES = (1.002, 1.01, 1.03, 1.1)
 the SDP without a strict interior where a segment cruises at the limit throughout; a few
 per mille restore one. Each failure (solver status or certification) retries with the next."""
 
+RESCUE_STRETCHES = (1.3, 1.8, 2.6, 4.0)
+"""Stretches tried after ``TIME_STRETCHES`` (reported in ``diagnostics.warnings``). With an
+acceleration far above speed²/distance the trapezoid cruises at the limit almost from
+rest; the smooth rest-to-rest nonic that replaces it peaks at 2.46× its mean speed, so no
+few-percent stretch makes it feasible. Longer durations always make room for the speed
+limit (the boundary states are checked to lie inside it), so the last rung is generous."""
+
 SIGN_THRESHOLD = 1e-3
 """|a| / a_max below which a trapezoid phase counts as unaccelerated (no monotone sign)."""
 
@@ -204,12 +211,24 @@ def _is_stationary(prob: AxisProblem) -> bool:
     return bool(np.all(k == k[0]) and not np.any(prob.start) and not np.any(prob.end))
 
 
-def _solve_optimal(b: ConicBuilder, backend: str, time_limit_s, pointer: str, what: str):
-    """Solve with ``backend``; anything but OPTIMAL raises the typed error it means."""
+STALLED_STATUSES = frozenset({ConicStatus.INACCURATE, ConicStatus.NUMERICAL_ERROR, ConicStatus.ITERATION_LIMIT})
+"""Conic outcomes whose last iterate is kept as a candidate (AlmostSolved, InsufficientProgress,
+NumericalError, MaxIterations): the exact certification decides whether it is a plan, so a
+stall near the optimum is recovered from instead of failing the stretch."""
+
+
+def _solve_optimal(b: ConicBuilder, backend: str, time_limit_s, pointer: str, what: str,
+                   stalled: list[str] | None = None):
+    """Solve with ``backend``; anything but OPTIMAL raises the typed error it means, except
+    that with ``stalled`` given a stalled solve's finite last iterate is returned and its
+    status appended to ``stalled`` (the caller certifies it exactly)."""
     sol = BACKENDS[backend].solve(b, time_limit_s=time_limit_s)
-    if sol.status != ConicStatus.OPTIMAL:
-        _raise_for(sol, backend, pointer, what)
-    return sol
+    if sol.status == ConicStatus.OPTIMAL:
+        return sol
+    if stalled is not None and sol.status in STALLED_STATUSES and sol.x is not None:
+        stalled.append(sol.solver_status)
+        return sol
+    _raise_for(sol, backend, pointer, what)
 
 
 def _raise_for(sol, backend: str, pointer: str, what: str):
@@ -251,6 +270,7 @@ def _solve_axis(
     time_limit_s: float | None,
     initial_sides: frozenset[tuple[int, int]] | None = None,
     pointer: str = "/limits",
+    stalled: list[str] | None = None,
 ):
     """Solve one axis. Returns (coefficients, status, iterations, build ms, solve ms,
     certified sides: the final active set, or None when every piece was certified).
@@ -308,11 +328,10 @@ def _solve_axis(
         b = ConicBuilder()
         av = build_axis(b, prob, kind, t_ref, prep=prep, sos_pieces=sos, accel_sides=acc, monotone_pieces=mono)
         build_ms += (time.perf_counter() - tb) * 1e3
-        # A stalled solve (numerical error, AlmostSolved) fails this stretch at once: the
-        # caller retries with longer durations. Certifying every side at the same stretch
-        # instead stalled too where we measured it (the 3D view's 11-waypoint planar
-        # benchmark: 306 → 179 ms), and changed no duration on 30 random sets.
-        sol = _solve_optimal(b, backend, time_limit_s, pointer, "the velocity-constrained program")
+        # A stalled solve (numerical error, AlmostSolved) goes on with its last iterate
+        # (``stalled``): the exact checks below and the final certification decide; if it
+        # is no plan, the caller retries with longer durations.
+        sol = _solve_optimal(b, backend, time_limit_s, pointer, "the velocity-constrained program", stalled)
         solve_ms += sol.solve_ms
         iterations += sol.iterations
         coeffs = extract_axis(sol.x, av, prob.pieces)
@@ -502,6 +521,9 @@ def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResul
             ]
         break
     t_alloc = (time.perf_counter() - t0) * 1e3
+    if alloc.fallback:
+        ws_warnings = [*ws_warnings, f"time allocation: {alloc.fallback}; the rest-to-rest trapezoid durations "
+                                     "were used instead of the minimum-time allocation"]
     if not guaranteed or opts.durations is not None:
         return _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kappa, ws, ws_warnings)
     return _plan_guaranteed(req, alloc, t_start, t_alloc, deadline, singular, kappa, ws, ws_warnings)
@@ -584,7 +606,7 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
     elif guaranteed:  # an infeasible round grows the offending segments instead
         stretches = TIME_STRETCHES[:2]
     else:
-        stretches = TIME_STRETCHES
+        stretches = TIME_STRETCHES + RESCUE_STRETCHES
     last_err: PlanError | None = None
     # with fixed durations, an infeasible program is the durations' fault
     pointer = "/options/durations" if opts.durations is not None else "/limits"
@@ -595,6 +617,7 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
             raise DeadlineError(f"no certified plan within options.timeout_ms = {opts.timeout_ms:g} ms")
         axes: list = [None, None, None]
         statuses, pieces_n, fallbacks = [], [0, 0, 0], []
+        stalled: list[str] = []
         sides: list[frozenset] = [frozenset(), frozenset(), frozenset()]
         try:
             probs = []
@@ -619,7 +642,7 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
                 planar_kind = PieceConstraint.BOX if kind == PieceConstraint.MONOTONE else kind
                 (c0, c1), status, it, bms, sms = _solve_planar(
                     probs[0], probs[1], opts.isotropic_directions, planar_kind, opts.solver, limit_s,
-                    pointer if opts.durations is not None else "/limits/speed",
+                    pointer if opts.durations is not None else "/limits/speed", stalled,
                 )
                 axes[0] = PiecewisePolynomial(_breaks(probs[0].pieces), c0, probs[0].pieces.degrees)
                 axes[1] = PiecewisePolynomial(_breaks(probs[1].pieces), c1, probs[1].pieces.degrees)
@@ -634,7 +657,8 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
                 if ws is not None and ws.pieces_per_axis[a] == prob.pieces.n:
                     seed = frozenset(ws.certified_sides[a])
                 try:
-                    coeffs, status, it, bms, sms, sides[a] = _solve_axis(prob, kind, opts.solver, limit_s, seed, pointer)
+                    coeffs, status, it, bms, sms, sides[a] = _solve_axis(prob, kind, opts.solver, limit_s, seed, pointer,
+                                                                         stalled)
                 except (SolverError, InfeasibleError) as exc:
                     if kind == PieceConstraint.BOX:
                         raise
@@ -646,7 +670,7 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
                     if deadline is not None:  # what is left of the budget, not the stretch's
                         limit_s = max(1e-3, deadline - time.perf_counter())
                     coeffs, status, it, bms, sms, sides[a] = _solve_axis(
-                        prob, PieceConstraint.BOX, opts.solver, limit_s, seed, pointer
+                        prob, PieceConstraint.BOX, opts.solver, limit_s, seed, pointer, stalled
                     )
                     fallbacks.append((AXES[a], isinstance(exc, InfeasibleError), getattr(exc, "solver_status", "")))
                 build_ms += bms
@@ -686,6 +710,12 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
         warnings = [f"{ax}: {why(inf, st)}; the box certificate (PSD Gram matrices) was used" for ax, inf, st in fallbacks]
         if isotropic and kind == PieceConstraint.MONOTONE:
             warnings.append("isotropic speed limit: S1 and S2 are certified with the box family (direction certificates)")
+        if stretch > TIME_STRETCHES[-1]:
+            warnings.append(f"durations stretched ×{stretch:g} over the time allocation: no certified plan at "
+                            f"×{TIME_STRETCHES[-1]:g} or less ({last_err})")
+        if stalled:
+            warnings.append(f"the conic solver stalled ({', '.join(sorted(set(stalled)))}); its last iterate "
+                            "certified exactly, so the limits hold, but optimality is not proven")
         warnings.extend(ws_warnings)
         diag = Diagnostics(
             mode=opts.velocity_constraint.value,
@@ -727,7 +757,7 @@ def _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kapp
 
 
 def _solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstraint, backend: str, time_limit_s,
-                  pointer: str = "/limits/speed"):
+                  pointer: str = "/limits/speed", stalled: list[str] | None = None):
     """S1 and S2 in one program with ‖(Ṡ1, Ṡ2)‖ ≤ speed certified in continuous time.
 
     For K directions α_k = kπ/K over a half-turn, |cos α_k Ṡ1 + sin α_k Ṡ2| ≤ speed·cos(π/2K):
@@ -795,7 +825,7 @@ def _solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstrain
             c0[0] = 1.0 - MARGIN  # in units of the piece's limit, limit·T_i
             add_nonneg_poly(b, idx, -sd * Mw / (limit * T[i]), c0, kind_i)
         build_ms += (time.perf_counter() - tb) * 1e3
-        sol = _solve_optimal(b, backend, time_limit_s, pointer, "the isotropic speed limit")
+        sol = _solve_optimal(b, backend, time_limit_s, pointer, "the isotropic speed limit", stalled)
         solve_ms += sol.solve_ms
         iterations += sol.iterations
         c1 = extract_axis(sol.x, av1, p1.pieces)
