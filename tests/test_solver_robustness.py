@@ -1,0 +1,125 @@
+"""Solver robustness: valid requests get a certified plan or a typed error naming a field.
+
+The three requests of issue 14 (verbatim) each ended in 500 ``solver_failed``; the schema's
+extreme limits did too. Every plan here is checked independently of the planner's own
+certification: the velocity on a dense grid (plus the exact peak from the piecewise
+polynomial's derivative at its critical points) and the waypoints. The last test runs a
+seeded slice of the wide sweep (``tests/bench/stress_wide.py``): zero failures.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+
+import numpy as np
+import pytest
+
+import planner_core as pc
+from tests._requests import wide_request
+from tests.bench.stress_wide import classify
+
+REGRESSIONS = [
+    '{"waypoints":[{"x":0.0,"y":0.0,"yaw":0.0},{"x":-0.9664,"y":-1.096,"yaw":-2.2568},{"x":-1.5162,"y":-1.0975,"yaw":-2.1661},{"x":-1.5745,"y":-0.4968},{"x":-0.1488,"y":0.4451,"yaw":1.8702},{"x":-0.0113,"y":-0.4028,"yaw":0.6201}],"limits":{"speed":0.533,"yaw_rate":3.331,"accel":1.782,"yaw_accel":6.619},"options":{"velocity_constraint":"box","sample_rate":50}}',  # noqa: E501
+    '{"waypoints":[{"x":0.0,"y":0.0,"yaw":0.0},{"x":1.7915,"y":-0.4207,"yaw":1.9276},{"x":0.168,"y":-0.0896},{"x":-0.9732,"y":-1.7458,"yaw":0.3716},{"x":-0.769,"y":-3.5093,"yaw":3.0563},{"x":-0.2465,"y":-3.1773,"yaw":3.5696},{"x":-2.0482,"y":-4.293,"yaw":1.3686}],"limits":{"speed":1.286,"yaw_rate":3.606,"accel":11.461,"yaw_accel":16.852},"options":{"sample_rate":20},"start":{"velocity":[0.165,-0.723,-2.613]}}',  # noqa: E501
+    '{"waypoints":[{"x":0.0,"y":0.0,"yaw":0.0},{"x":-1.9097,"y":-0.1532,"yaw":-2.2974},{"x":-3.6739,"y":0.9197,"yaw":-3.8117},{"x":-4.1101,"y":2.4054,"yaw":-4.1166},{"x":-3.9124,"y":3.9389},{"x":-2.4564,"y":3.0526,"yaw":-4.964},{"x":-0.9197,"y":4.8835,"yaw":-6.9067}],"limits":{"speed":0.734,"yaw_rate":1.67,"accel":9.751,"yaw_accel":17.715},"options":{"sample_rate":20,"accel_limit":"guaranteed"},"start":{"velocity":[-0.107,-0.173,0.199]}}',  # noqa: E501
+]
+
+TOL = 1e-6
+"""Relative excess over a limit that counts as a violation (the planner's own acceptance)."""
+
+
+def _independent_peaks(res: pc.PlanResult, n_grid: int = 4001) -> tuple[np.ndarray, np.ndarray]:
+    """(|velocity| peak, |acceleration| peak) per axis on a dense grid plus every piece's
+    ends, computed from the coefficients alone (numpy polynomials, not the planner's root finder)."""
+    v_peak, a_peak = np.zeros(3), np.zeros(3)
+    for a, ax in enumerate(res.trajectory.axes):
+        for i in range(len(ax.breaks) - 1):
+            T = ax.breaks[i + 1] - ax.breaks[i]
+            p = np.polynomial.Polynomial(ax.coeffs[i])
+            t = np.linspace(0.0, T, max(8, n_grid // (len(ax.breaks) - 1)))
+            dp, ddp = p.deriv(1), p.deriv(2)
+            crit = [r.real for r in ddp.roots() if abs(r.imag) < 1e-9 and 0.0 <= r.real <= T]
+            ts = np.concatenate([t, crit])
+            v_peak[a] = max(v_peak[a], float(np.max(np.abs(dp(ts)))))
+            a_peak[a] = max(a_peak[a], float(np.max(np.abs(ddp(t)))))
+    return v_peak, a_peak
+
+
+def _check_plan(req: dict, res: pc.PlanResult) -> None:
+    assert res.diagnostics.certified
+    lim = req.get("limits", {})
+    speed, yaw_rate = lim.get("speed", 1.0), lim.get("yaw_rate", 6.0)
+    v_peak, a_peak = _independent_peaks(res)
+    assert max(v_peak[0], v_peak[1]) <= speed * (1 + TOL)
+    assert v_peak[2] <= yaw_rate * (1 + TOL)
+    if req.get("options", {}).get("accel_limit") == "guaranteed":
+        assert max(a_peak[0], a_peak[1]) <= lim["accel"] * (1 + 1e-4)  # grid, not exact: a little slack
+        assert a_peak[2] <= lim["yaw_accel"] * (1 + 1e-4)
+    want = pc.PlanRequest.from_dict(req).positions()
+    got = res.at_time(res.waypoint_times)
+    given = ~np.isnan(want)
+    np.testing.assert_allclose(got[given], want[given], atol=1e-7)
+    start = np.asarray(req.get("start", {}).get("velocity", [0.0, 0.0, 0.0]))
+    np.testing.assert_allclose(res.at_time(np.array([0.0]), 1)[0], start, atol=1e-6)
+
+
+@pytest.mark.parametrize("case", range(len(REGRESSIONS)))
+def test_issue14_regression_request_gets_a_certified_plan(case):
+    req = json.loads(REGRESSIONS[case])
+    res = pc.plan(req)
+    _check_plan(req, res)
+    # any rescue the planner needed is reported, not silent
+    if res.diagnostics.time_stretch > 1.1:
+        assert any("stretched" in w for w in res.diagnostics.warnings)
+
+
+@pytest.mark.parametrize(
+    "limits",
+    [
+        {"speed": 100, "yaw_rate": 6.0, "accel": 1000, "yaw_accel": 1000},
+        {"speed": 100, "accel": 1000},
+        {"yaw_accel": 1000},
+    ],
+)
+def test_schema_maximum_limits_plan_and_simulate(limits):
+    req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 1.0, "y": 0.5, "yaw": 1.0}, {"x": 2.0, "y": -0.5}],
+           "limits": limits}
+    res = pc.plan(req)
+    _check_plan({**req, "limits": {"speed": 1.0, "yaw_rate": 6.0, **limits}}, res)
+    sim = pc.simulate(res)  # the robot may well fall at these limits; it must not raise
+    assert isinstance(sim.status, pc.SimulationStatus) and sim.detail  # e.g. not simulated: leans 75 rad
+    json.dumps({**res.to_json(), "simulation": sim.to_json()}, allow_nan=False)  # what /v1/simulate sends
+
+
+def test_speed_too_small_for_the_distance_is_422_naming_speed():
+    req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 1, "y": 0.5, "yaw": 1}],
+           "limits": {"speed": 1e-12}, "options": {"sample_rate": 1e-12}}
+    with pytest.raises(pc.InfeasibleError) as exc:
+        pc.plan(req)
+    assert exc.value.errors[0].pointer == "/limits/speed"
+
+
+def test_a_stalled_time_allocation_falls_back_and_says_so():
+    # IPOPT stops at its iteration limit on this one (seconds-long segments, mm/s speeds,
+    # an isotropic limit); the rest-to-rest trapezoids stand in and the plan is certified
+    req = wide_request(np.random.default_rng([14, 27]))
+    res = pc.plan(req)
+    _check_plan(req, res)
+    assert any("time allocation: IPOPT" in w for w in res.diagnostics.warnings), res.diagnostics.warnings
+
+
+CI_SLICE = 300
+"""Requests of the CI slice: indices 0..299 of the sweep's seed-14 sequence with at most 8
+waypoints (the sweep draws up to 64; this keeps the slice near a minute)."""
+
+
+def test_wide_sweep_slice_has_no_solver_failures():
+    counts: collections.Counter = collections.Counter()
+    for i in range(CI_SLICE):
+        req = wide_request(np.random.default_rng([14, i]), max_waypoints=8)
+        label, _ = classify(req, evaluate=False)
+        counts[label] += 1
+    failures = {k: v for k, v in counts.items() if k.startswith("FAIL")}
+    assert not failures, (failures, counts)
+    assert sum(v for k, v in counts.items() if k.startswith("plan")) > CI_SLICE // 3, counts
