@@ -461,6 +461,17 @@ ACCEL_GROWTH_ALL = 1.1
 certified program is infeasible (a thin interior)."""
 
 
+MODE_FALLBACK = {
+    VelocityConstraint.BOX: VelocityConstraint.MONOTONE,
+    VelocityConstraint.SDSOS: VelocityConstraint.MONOTONE,
+    VelocityConstraint.DSOS: VelocityConstraint.MONOTONE,
+    VelocityConstraint.MONOTONE: VelocityConstraint.BOX,
+}
+"""When a mode's program fails (a solver failure, not infeasibility) at every stretch, the
+plan is made once more with this certificate family (reported in the warnings). The
+fallback order as a whole: the next stretch (``TIME_STRETCHES``, then
+``RESCUE_STRETCHES``); per axis, sdsos/dsos → box's PSD cones; last, this mode."""
+
 ALLOCATION_ACCEL_RETRIES = (1.0, 2.0, 4.0)
 """Accel/yaw_accel multipliers the time allocation tries in turn from a moving start or end
 (``accel_limit=allocation`` only)."""
@@ -524,9 +535,20 @@ def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResul
     if alloc.fallback:
         ws_warnings = [*ws_warnings, f"time allocation: {alloc.fallback}; the rest-to-rest trapezoid durations "
                                      "were used instead of the minimum-time allocation"]
-    if not guaranteed or opts.durations is not None:
-        return _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kappa, ws, ws_warnings)
-    return _plan_guaranteed(req, alloc, t_start, t_alloc, deadline, singular, kappa, ws, ws_warnings)
+    try:
+        if not guaranteed or opts.durations is not None:
+            return _plan_from_allocation(req, alloc, t_start, t_alloc, deadline, singular, kappa, ws, ws_warnings)
+        return _plan_guaranteed(req, alloc, t_start, t_alloc, deadline, singular, kappa, ws, ws_warnings)
+    except SolverError as exc:
+        # the last rung of the fallback order: the other certificate family (box ↔ monotone)
+        other = MODE_FALLBACK.get(opts.velocity_constraint)
+        if other is None or guaranteed or (deadline is not None and time.perf_counter() > deadline):
+            raise  # (the guaranteed mode has its own rescue: growing the offending segments)
+        alt = dataclasses.replace(req, options=dataclasses.replace(opts, velocity_constraint=other))
+        note = [*ws_warnings, f"the {opts.velocity_constraint.value} program failed at every stretch ({exc}); "
+                              f"planned with the {other.value} certificate instead"]
+        res = _plan_from_allocation(alt, alloc, t_start, t_alloc, deadline, singular, kappa, None, note)
+        return dataclasses.replace(res, request=req)
 
 
 def _plan_guaranteed(req, alloc, t_start, t_alloc, deadline, singular, kappa, ws, ws_warnings) -> PlanResult:
