@@ -120,15 +120,16 @@ def classify(req: dict, *, evaluate: bool = True) -> tuple[str, float]:
         return f"FAIL crash {type(exc).__name__}: {str(exc)[:80]}", time.perf_counter() - t0
 
 
-def draw(profile: str, seed: int, i: int) -> dict:
-    return GENERATORS[profile](np.random.default_rng([seed, i]))
+def draw(profile: str, seed: int, i: int, max_waypoints: int = 64) -> dict:
+    rng = np.random.default_rng([seed, i])
+    return GENERATORS[profile](rng, max_waypoints=max_waypoints) if profile == "wide" else GENERATORS[profile](rng)
 
 
 def _run_chunk(args) -> list[tuple[int, str, float]]:
-    profile, seed, idx, evaluate = args
+    profile, seed, idx, evaluate, max_wp = args
     out = []
     for i in idx:
-        label, dt = classify(draw(profile, seed, i), evaluate=evaluate)
+        label, dt = classify(draw(profile, seed, i, max_wp), evaluate=evaluate)
         out.append((i, label, dt))
     return out
 
@@ -146,25 +147,48 @@ def main(argv=None) -> int:
     ap.add_argument("--only", type=int, nargs="*", help="replay these request indices")
     ap.add_argument("--profile", choices=sorted(GENERATORS), default="wide")
     ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--max-waypoints", type=int, default=64, help="cap the waypoint count (the CI slice uses 8)")
     ap.add_argument("--no-evaluate", action="store_true", help="skip the response body (to_json)")
     ap.add_argument("--failures", type=pathlib.Path, default=None, help="write failing requests here (JSON lines)")
     ap.add_argument("--progress", type=int, default=0, help="print counts every N requests")
+    ap.add_argument("--log", type=pathlib.Path, default=None, help="append each outcome here as it comes (JSON lines)")
+    ap.add_argument("--count", type=pathlib.Path, nargs="*", help="only count the outcomes in these --log files")
     args = ap.parse_args(argv)
+    if args.count:
+        rows = {}
+        for path in args.count:
+            for line in path.read_text().splitlines():
+                row = json.loads(line)
+                rows[row["index"]] = (row["index"], row["outcome"], row["s"])
+        counts, fails = summarise(list(rows.values()))
+        for key, count in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])):
+            print(f"{count:6d}  {key}")
+        print(f"{len(rows)} requests; {fails} failures")
+        return 1 if fails else 0
     idx = list(args.only) if args.only else list(range(args.start, args.start + args.n))
     t0 = time.time()
-    chunks = [idx[k : k + 20] for k in range(0, len(idx), 20)]
-    work = [(args.profile, args.seed, c, not args.no_evaluate) for c in chunks]
+    chunks = [idx[k : k + 5] for k in range(0, len(idx), 5)]
+    work = [(args.profile, args.seed, c, not args.no_evaluate, args.max_waypoints) for c in chunks]
     results: list[tuple[int, str, float]] = []
+    log = args.log.open("a") if args.log is not None else None
+
+    def record(part):
+        results.extend(part)
+        if log is not None:
+            for i, label, dt in part:
+                log.write(json.dumps({"index": i, "outcome": label, "s": round(dt, 3)}) + "\n")
+            log.flush()
+
     if args.jobs > 1:
         with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
             for part in pool.imap_unordered(_run_chunk, work):
-                results.extend(part)
-                if args.progress and len(results) % args.progress < 20:
+                record(part)
+                if args.progress and len(results) % args.progress < 5:
                     print(f"... {len(results)} done, {summarise(results)[1]} failures, {time.time() - t0:.0f} s", flush=True)
     else:
         for w in work:
-            results.extend(_run_chunk(w))
-            if args.progress and len(results) % args.progress < 20:
+            record(_run_chunk(w))
+            if args.progress and len(results) % args.progress < 5:
                 print(f"... {len(results)} done, {summarise(results)[1]} failures, {time.time() - t0:.0f} s", flush=True)
     results.sort()
     counts, fails = summarise(results)
@@ -177,7 +201,7 @@ def main(argv=None) -> int:
             for i, label, _ in results:
                 if label.startswith("FAIL"):
                     fh.write(json.dumps({"seed": args.seed, "index": i, "outcome": label,
-                                         "request": draw(args.profile, args.seed, i)}) + "\n")
+                                         "request": draw(args.profile, args.seed, i, args.max_waypoints)}) + "\n")
     print(f"{len(results)} requests ({args.profile}, seed {args.seed}) in {time.time() - t0:.0f} s; "
           f"{fails} failures; failing indices: {[i for i, lab, _ in results if lab.startswith('FAIL')][:40]}")
     return 1 if fails else 0
