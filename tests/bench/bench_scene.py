@@ -7,7 +7,7 @@
    method the gizmo's drag-"end" callback calls, and the time until the new plan's path,
    plots, waypoint nodes and status are all sent is measured. Reported: median and p90 of
    the whole latency, with its parts: the debounce, planning (``diagnostics.timings_ms
-   .total``) and drawing. Cases: the narrow gap (../shared/scenarios/narrow_gap.json) and
+   .total``) and drawing. Cases: the narrow gap (tests/scenarios/narrow_gap.json) and
    11 waypoints (random, seeded, in one flat output as in the paper's fig. 5/6; and in the
    plane with free yaws).
 2. The playback loop at 30 Hz with one client connected (headless Chromium if
@@ -38,9 +38,7 @@ sys.path.insert(0, str(HERE.parents[2]))
 from server.scene import EditState, start_scene  # noqa: E402
 from tests.test_browser_scene import CHROMIUM, FLAGS  # noqa: E402  (one browser recipe)
 
-SCENARIOS = HERE.parents[3] / "shared" / "scenarios"
-if not SCENARIOS.exists():
-    SCENARIOS = HERE.parents[1] / "scenarios"
+SCENARIOS = HERE.parents[1] / "scenarios"
 
 
 def narrow_gap() -> EditState:
@@ -103,7 +101,7 @@ def bench_drag(name: str, state: EditState, n: int, moved: int, dx: float, dy: f
             "p90_ms": 1e3 * pct(total, 90) if total else float("nan"),
             "plan_median_ms": statistics.median(plan_ms) if plan_ms else float("nan"),
             "draw_median_ms": 1e3 * statistics.median(draw) if draw else float("nan"),
-            "debounce_ms": 1e3 * s._worker._debounce_s,
+            "debounce_ms": 1e3 * s._replanner._debounce_s,
             "samples": len(s.view.t_s),
         }
     finally:
@@ -162,6 +160,33 @@ def bench_cpu(seconds: float, browser: bool) -> dict:
         h.stop()
 
 
+def bench_preview(name: str, state: EditState, moved: int, seconds: float = 4.0) -> dict:
+    """A drag at 30 updates/s for ``seconds``: previews drawn per second and their cost
+    (the closed-form plan at fixed durations, planned and sent)."""
+    h = start_scene("127.0.0.1", 0, initial_state=state)
+    s = h.scene
+    try:
+        assert s.wait_idle(300)
+        w = s.waypoints[moved]
+        s.drag_event(moved, 1, "start", (w.x_m, w.y_m))
+        p0 = s._previewer.previews
+        costs = []
+        t0 = time.perf_counter()
+        k = 0
+        while time.perf_counter() - t0 < seconds:
+            k += 1
+            s.drag_event(moved, 1, "update", (w.x_m, w.y_m + 0.002 * k))
+            time.sleep(1 / 30)
+            if s._previewer.last_preview_s is not None:
+                costs.append(s._previewer.last_preview_s)
+        rate = (s._previewer.previews - p0) / (time.perf_counter() - t0)
+        s.drag_event(moved, 1, "end", (w.x_m, w.y_m + 0.002 * k))
+        s.wait_idle(300)
+        return {"case": name, "previews_per_s": rate, "cost_median_ms": 1e3 * statistics.median(costs)}
+    finally:
+        h.stop()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=15)
@@ -184,6 +209,16 @@ def main() -> int:
             f"  (debounce {r['debounce_ms']:.0f} ms, plan {r['plan_median_ms']:.1f} ms,"
             f" draw {r['draw_median_ms']:.1f} ms; {r['samples']} samples; n={r['n']},"
             f" failed={r['failures']})"
+        )
+    print("\n1b. live preview during a drag (30 gizmo updates/s)")
+    for case, state, moved in (
+        ("narrow gap (4 wp), drag W1", narrow_gap(), 1),
+        ("11 wp planar, drag W5", eleven_planar(), 5),
+    ):
+        r = bench_preview(case, state, moved)
+        print(
+            f"  {r['case']:<40} {r['previews_per_s']:5.1f} previews/s,"
+            f" {r['cost_median_ms']:.1f} ms each (median)"
         )
     browser = not args.no_browser and os.path.exists("/usr/bin/chromium")
     c = bench_cpu(args.cpu_seconds, browser)

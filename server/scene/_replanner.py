@@ -1,4 +1,4 @@
-"""A background replanner: latest edit wins.
+"""The scene's replan thread (not the HTTP solver processes): latest edit wins.
 
 Edits submit a request with an increasing generation number. One worker thread waits a
 short debounce for the edits to settle, plans the newest request, and hands the outcome to
@@ -37,7 +37,7 @@ class PlanOutcome:
         return self.error is None
 
 
-class ReplanWorker:
+class Replanner:
     """Runs ``plan_fn(request)`` in one background thread, newest request first."""
 
     def __init__(
@@ -62,15 +62,18 @@ class ReplanWorker:
         self._thread = threading.Thread(target=self._run, name="scene-replan", daemon=True)
         self._thread.start()
 
-    def submit(self, generation: int, request: dict, *, debounce: bool = True) -> None:
-        """Queue ``request``; it replaces any queued, not yet started one."""
+    def submit(
+        self, generation: int, request: dict, *, debounce: bool = True, debounce_s: float | None = None
+    ) -> None:
+        """Queue ``request``; it replaces any queued, not yet started one. ``debounce_s``
+        overrides the default quiet time."""
         with self._cv:
             self._latest_gen = max(self._latest_gen, generation)
             self._pending = (
                 generation,
                 request,
                 time.perf_counter(),
-                self._debounce_s if debounce else 0.0,
+                (self._debounce_s if debounce_s is None else debounce_s) if debounce else 0.0,
             )
             self._cv.notify_all()
 

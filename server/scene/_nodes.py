@@ -1,0 +1,350 @@
+"""The 3D scene's nodes: the ground, the robot and its ghost from the URDF, the waypoint
+spheres/labels/gizmos, and the plan's path, flat path and heading arrows."""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import math
+import threading
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import viser
+from viser.extras import ViserUrdf
+
+from ._edits import DEFAULT_LIMITS, EditWaypoint
+from ._limits import LimitCheck
+from ._robot import RobotGeometry
+from ._view import PlanView, RobotPose
+
+if TYPE_CHECKING:
+    from ._controller import SceneController
+
+from ._editing import ground_hit
+
+COLOUR_FIXED_YAW = (40, 90, 220)
+COLOUR_FREE_YAW = (240, 150, 30)
+COLOUR_SELECTED = (250, 215, 0)
+COLOUR_FAILED = (220, 30, 30)
+COLOUR_HELD = (150, 60, 200)
+COLOUR_PREVIEW = (0, 170, 220)
+COLOUR_GHOST_TRAIL = (40, 170, 60)
+GIZMO_PX = 110.0
+"""The waypoint gizmos' size in screen pixels (``fixed``: the same at any zoom)."""
+COLOUR_FLAT_PATH = (170, 170, 205)
+COLOUR_YAW_ARROW = (60, 60, 60)
+COLOUR_VIOLATION = (255, 0, 255)
+
+
+def wxyz_z(yaw: float) -> tuple[float, float, float, float]:
+    """A rotation by ``yaw`` about +z as a quaternion (w, x, y, z)."""
+    return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+
+
+def yaw_mark(w: EditWaypoint) -> tuple[np.ndarray, np.ndarray]:
+    """A fixed yaw: an arrow along x_b. A free yaw: a dashed ring."""
+    if w.yaw_rad is None:
+        angles = np.linspace(0, 2 * math.pi, 25)
+        pts = np.column_stack([0.13 * np.cos(angles), 0.13 * np.sin(angles), np.full(25, 0.01)])
+        segs = np.stack([pts[0:-1:2], pts[1::2]], axis=1)
+        return segs, np.array(COLOUR_FREE_YAW, dtype=np.uint8)
+    d = np.array([math.cos(w.yaw_rad), math.sin(w.yaw_rad), 0.0])
+    side = np.array([-d[1], d[0], 0.0])
+    z = np.array([0.0, 0.0, 0.01])
+    tip = z + 0.25 * d
+    segs = np.array(
+        [[z, tip], [tip, tip - 0.07 * d + 0.05 * side], [tip, tip - 0.07 * d - 0.05 * side]]
+    )
+    return segs, np.array(COLOUR_FIXED_YAW, dtype=np.uint8)
+
+
+class SceneNodes:
+    """Builds and updates every node under ``server.scene`` (shared by all tabs)."""
+
+    def __init__(
+        self, server: viser.ViserServer, geometry: RobotGeometry, controller: SceneController
+    ) -> None:
+        self.server = server
+        self.geometry = geometry
+        self.controller = controller
+        self._draw_lock = threading.Lock()
+        self._node_click_at: dict[int, float] = {}
+        self.pick_radius_m = lambda client, hit: 0.0
+        """(client, ground point) → the pick radius in metres (set by the scene)."""
+        self._drag_executor = concurrent.futures.ThreadPoolExecutor(1, "scene-drag")
+        self.wp_handles: list[dict[str, Any]] = []
+        s = server.scene
+        s.set_up_direction("+z")
+        s.add_grid("/ground", width=12.0, height=12.0, plane="xy", cell_size=0.25, section_size=1.0)
+        self.robot_root = s.add_frame("/robot", show_axes=False)
+        self._urdf = ViserUrdf(server, Path(geometry.urdf_path), root_node_name="/robot")
+        # The simulated (TVLQR) robot: a translucent copy, hidden until asked for.
+        self.ghost_root = s.add_frame("/ghost", show_axes=False, visible=False)
+        # Its meshes are sent when first shown: half the first render's payload otherwise.
+        self._ghost_urdf: ViserUrdf | None = None
+        self._ghost_lean: Any = None
+        self._lean_mj = next(mj for mj in geometry.moving_joints if mj.name == geometry.lean_joint)
+        self.joint_names = tuple(self._urdf.get_actuated_joint_names())
+        # Pose the lean and wheel frames directly (5 rotations) instead of running the
+        # URDF's forward kinematics every frame; fixed joints never move.
+        self._joint_frames: list[tuple[int, Any, Any]] | None = []
+        for mj in geometry.moving_joints:
+            handle = s.get_handle_by_name(f"/robot/visual/{mj.child_path}")
+            if handle is None:
+                self._joint_frames = None
+                break
+            self._joint_frames.append((self.joint_names.index(mj.name), mj, handle))
+        server.initial_camera.position = (0.9, -3.3, 2.5)
+        server.initial_camera.look_at = (1.6, 0.2, 0.4)
+
+        @s.on_click()
+        async def _(event: viser.SceneClickEvent) -> None:
+            await self._on_scene_click(event, insert=None)
+
+        @s.on_click(modifier="shift")
+        async def _(event: viser.SceneClickEvent) -> None:
+            await self._on_scene_click(event, insert=True)
+
+    async def _on_scene_click(self, event: viser.SceneClickEvent, *, insert: bool | None) -> None:
+        # Async so that it runs in order after a waypoint sphere's click (also async):
+        # a click that selected a waypoint must not also add one.
+        if time.monotonic() - self._node_click_at.get(event.client_id, -1.0) < 0.5:
+            return
+        loop = asyncio.get_running_loop()
+        ctl = self.controller
+        hit = ground_hit(event.ray_origin, event.ray_direction)
+        radius = 0.0 if hit is None else self.pick_radius_m(event.client, hit)
+
+        def click() -> None:
+            with ctl.acting_as(event.client_id):
+                ctl.click_ground(
+                    event.ray_origin, event.ray_direction, insert=insert, pick_radius_m=radius
+                )
+
+        await loop.run_in_executor(None, click)
+
+    # ---- waypoints
+
+    def sync_waypoints(
+        self,
+        wps: tuple[EditWaypoint, ...],
+        selected: int | None,
+        failed: frozenset[int],
+        held: dict[int, int] | None = None,
+        show_labels: bool = True,
+        passing: dict[int, tuple[float, float]] | None = None,
+    ) -> None:
+        """Create, update or remove the waypoint spheres, labels, yaw marks and gizmos."""
+        with self._draw_lock:
+            s = self.server.scene
+            while len(self.wp_handles) > len(wps):
+                h = self.wp_handles.pop()
+                h["gizmo"].remove()
+            for i, w in enumerate(wps):
+                if i >= len(self.wp_handles):
+                    self.wp_handles.append(self._make_waypoint_nodes(i))
+                h = self.wp_handles[i]
+                free = w.yaw_rad is None
+                holder = (held or {}).get(i)
+                info = (passing or {}).get(i)
+                key = (w, i == selected, i in failed, holder, show_labels, info)
+                if h.get("key") == key:
+                    continue
+                h["key"] = key
+                g = h["gizmo"]
+                g.position = (w.x_m, w.y_m, 0.0)
+                g.wxyz = wxyz_z(w.yaw_rad or 0.0)
+                # The yaw ring (rotation about z only: x and y are the active axes) on the
+                # selected waypoint.
+                g.disable_rotations = i != selected
+                colour = (
+                    COLOUR_HELD
+                    if holder is not None
+                    else COLOUR_FAILED
+                    if i in failed
+                    else COLOUR_SELECTED
+                    if i == selected
+                    else (COLOUR_FREE_YAW if free else COLOUR_FIXED_YAW)
+                )
+                h["sphere"].color = colour
+                yaw_txt = "free yaw" if free else f"{math.degrees(w.yaw_rad):.0f}°"
+                # Hover is not reported by viser: the label carries the hover info.
+                when = f" · t {info[0]:.2f} s · {info[1]:.2f} m/s" if info is not None else ""
+                h["label"].text = f"W{i} · {yaw_txt}{when}" + (
+                    f" · held by tab {holder}" if holder is not None else ""
+                )
+                h["label"].visible = show_labels
+                h["yaw"] = s.add_line_segments(
+                    f"/waypoints/wp_{i}/yaw", *yaw_mark(w), thickness=0.012
+                )
+
+    def _make_waypoint_nodes(self, i: int) -> dict[str, Any]:
+        s = self.server.scene
+        gizmo = s.add_transform_controls(
+            f"/waypoints/wp_{i}",
+            scale=GIZMO_PX,
+            fixed=True,  # screen-space: the same size at any zoom
+            line_width=4.0,
+            active_axes=(True, True, False),
+            disable_rotations=True,
+            depth_test=False,
+        )
+        sphere = s.add_icosphere(
+            f"/waypoints/wp_{i}/sphere",
+            radius=0.05,
+            color=COLOUR_FIXED_YAW,
+            subdivisions=2,
+            position=(0.0, 0.0, 0.05),
+        )
+        # Above the gizmo and sphere, never on them.
+        label = s.add_label(
+            f"/waypoints/wp_{i}/label", f"W{i}", position=(0.0, 0.0, 0.32), font_screen_scale=0.8
+        )
+        ctl = self.controller
+
+        @gizmo.on_update
+        async def _(event: viser.TransformControlsEvent) -> None:
+            # Async: the handle holds this tab's position only now (another tab's update
+            # may overwrite it before a pool thread would read it). One ordered thread
+            # handles the drag, so an "end" never overtakes its last "update".
+            pos, q = event.target.position, event.target.wxyz
+            xy = (float(pos[0]), float(pos[1]))
+            yaw = 2.0 * math.atan2(float(q[3]), float(q[0]))
+            cid = event.client_id if event.client_id is not None else -1
+            self._drag_executor.submit(ctl.drag_event, i, cid, event.phase, xy, yaw)
+
+        @sphere.on_click
+        async def _(event: Any) -> None:
+            self._node_click_at[event.client_id] = time.monotonic()
+            loop = asyncio.get_running_loop()
+            await loop.run_in_executor(None, lambda: ctl.select(i))
+
+        return {"gizmo": gizmo, "sphere": sphere, "label": label}
+
+    def set_gizmo(self, index: int, xy: tuple[float, float]) -> None:
+        """Put a gizmo back (a refused drag): the shared handle, so every tab sees it."""
+        if index < len(self.wp_handles):
+            g = self.wp_handles[index]["gizmo"]
+            # Nudge first: the setter skips a value equal to the stored one, and the stored
+            # one may be the refused tab's.
+            g.position = (xy[0], xy[1], 0.0)
+
+    def draw_preview(self, xy: np.ndarray | None) -> None:
+        """The provisional path during a drag (the closed-form plan), or remove it."""
+        s = self.server.scene
+        if xy is None:
+            h = s.get_handle_by_name("/plan/preview")
+            if h is not None:
+                h.remove()
+            return
+        p = np.column_stack([xy, np.full(len(xy), 0.012)])
+        s.add_line_segments(
+            "/plan/preview",
+            np.stack([p[:-1], p[1:]], axis=1),
+            np.array(COLOUR_PREVIEW, dtype=np.uint8),
+            thickness=0.015,
+        )
+
+    def show_ghost(self, visible: bool) -> None:
+        """Show or hide the ghost robot, loading its meshes the first time."""
+        if visible and self._ghost_urdf is None:
+            self._ghost_urdf = ViserUrdf(
+                self.server,
+                Path(self.geometry.urdf_path),
+                root_node_name="/ghost",
+                mesh_color_override=(0.55, 0.85, 0.55, 0.35),
+            )
+            self._ghost_lean = self.server.scene.get_handle_by_name(
+                f"/ghost/visual/{self._lean_mj.child_path}"
+            )
+        self.ghost_root.visible = visible
+
+    def draw_ghost_trail(self, xy: np.ndarray | None) -> None:
+        """The simulated base path, or remove it."""
+        s = self.server.scene
+        if xy is None or len(xy) < 2:
+            h = s.get_handle_by_name("/ghost_trail")
+            if h is not None:
+                h.remove()
+            return
+        step = max(1, len(xy) // 400)
+        xy = xy[::step]
+        p = np.column_stack([xy, np.full(len(xy), 0.02)])
+        s.add_line_segments(
+            "/ghost_trail", np.stack([p[:-1], p[1:]], axis=1),
+            np.array(COLOUR_GHOST_TRAIL, dtype=np.uint8), thickness=0.012,
+        )
+
+    def stop(self) -> None:
+        self._drag_executor.shutdown(wait=False, cancel_futures=True)
+
+    # ---- the plan
+
+    def draw_plan(self, view: PlanView, checks: tuple[LimitCheck, ...] = ()) -> None:
+        s = self.server.scene
+        limits = view.request.get("limits", {})
+        speed = float(limits.get("speed", DEFAULT_LIMITS["speed"]))
+        seg, cols = view.path_segments(speed)
+        with self._draw_lock, self.server.atomic():
+            s.add_line_segments("/plan/path", seg, cols, thickness=0.02)
+            s.add_line_segments(
+                "/plan/flat_path",
+                view.flat_segments(),
+                np.array(COLOUR_FLAT_PATH, dtype=np.uint8),
+                thickness=0.008,
+            )
+            s.add_line_segments(
+                "/plan/yaw_arrows",
+                view.yaw_arrows(),
+                np.array(COLOUR_YAW_ARROW, dtype=np.uint8),
+                thickness=0.01,
+            )
+            self._draw_violations(view, checks)
+
+    def _draw_violations(self, view: PlanView, checks: tuple[LimitCheck, ...]) -> None:
+        """The stretch of path where any limit is broken: a thick magenta band raised
+        above the path, and a label at its start naming the limits and by how much."""
+        s = self.server.scene
+        broken = [c for c in checks if not c.ok]
+        over = np.zeros(len(view.t_s), dtype=bool)
+        for c in broken:
+            over |= c.over_mask
+        seg_over = over[:-1] | over[1:]
+        if not broken or not seg_over.any():
+            for name in ("/plan/violations", "/plan/violation_label"):
+                h = s.get_handle_by_name(name)
+                if h is not None:
+                    h.remove()
+            return
+        p = np.column_stack([view.base_xy_m, np.full(len(view.t_s), 0.03)])
+        seg = np.stack([p[:-1], p[1:]], axis=1)[seg_over]
+        s.add_line_segments(
+            "/plan/violations", seg, np.array(COLOUR_VIOLATION, dtype=np.uint8), thickness=0.06
+        )
+        k = int(np.flatnonzero(over)[0])
+        text = "⚠ " + "; ".join(c.describe() for c in broken)
+        s.add_label("/plan/violation_label", text, position=(p[k, 0], p[k, 1], 0.35))
+
+    # ---- the robot
+
+    def set_pose(self, pose: RobotPose, cfg: np.ndarray, ghost_pose: np.ndarray | None) -> None:
+        """The robot (and the ghost, if given) at one instant, in one atomic batch."""
+        with self.server.atomic():
+            self.robot_root.position = (pose.x_m, pose.y_m, self.geometry.ground_offset_m)
+            self.robot_root.wxyz = pose.wxyz()
+            if self._joint_frames is not None:
+                for k, mj, handle in self._joint_frames:
+                    handle.wxyz = mj.child_wxyz(float(cfg[k]))
+            else:
+                self._urdf.update_cfg(cfg)
+            if ghost_pose is not None:
+                g = ghost_pose
+                self.ghost_root.position = (g[0], g[1], self.geometry.ground_offset_m)
+                self.ghost_root.wxyz = wxyz_z(g[2])
+                if self._ghost_lean is not None:
+                    self._ghost_lean.wxyz = self._lean_mj.child_wxyz(
+                        self.geometry.lean_axis_sign * g[3]
+                    )
