@@ -542,7 +542,11 @@ def _plan_constrained(req, warm_start, t_start, deadline, singular) -> PlanResul
     except SolverError as exc:
         # the last rung of the fallback order: the other certificate family (box ↔ monotone)
         other = MODE_FALLBACK.get(opts.velocity_constraint)
-        if other is None or guaranteed or (deadline is not None and time.perf_counter() > deadline):
+        if deadline is not None and time.perf_counter() > deadline:
+            # out of time before the fallback could run: a deadline, not a solver failure
+            raise DeadlineError(f"no certified plan within options.timeout_ms = {opts.timeout_ms:g} ms "
+                                f"(last: {exc})") from exc
+        if other is None or guaranteed:
             raise  # (the guaranteed mode has its own rescue: growing the offending segments)
         alt = dataclasses.replace(req, options=dataclasses.replace(opts, velocity_constraint=other))
         note = [*ws_warnings, f"the {opts.velocity_constraint.value} program failed at every stretch ({exc}); "
