@@ -72,16 +72,13 @@ def test_guaranteed_acceleration_holds_exactly(req):
     assert res.diagnostics.certified
 
 
-def test_guaranteed_acceleration_grows_segments_individually(monkeypatch):
+def test_guaranteed_acceleration_grows_segments_individually():
     """From the paper's allocation (κ = 1, which no smooth plan can keep), the growth rounds
     lengthen segments by their own factors (never shorten one), not by one global factor,
     and the result keeps the acceleration limits exactly."""
-    import planner_core._plan as plan_mod
-
     req = {**request("square_twice"), "options": {"velocity_constraint": "box", "accel_limit": "guaranteed"}}
     paper = pc.plan({**req, "options": {"velocity_constraint": "box"}})
-    monkeypatch.setattr(plan_mod, "ACCEL_START_SCALE", 1.0)
-    res = pc.plan(req)
+    res = pc.plan(req, settings=pc.PlannerSettings(accel_start_scale=1.0))
     d = res.diagnostics
     assert d.certified and d.accel_growth_rounds >= 1
     a = _dense(res, 2)
@@ -319,7 +316,7 @@ def test_start_state_cannot_be_mixed_with_derivatives():
     assert err.value.errors[0].pointer == "/start/velocity"
 
 
-def test_response_states_and_torques_are_the_full_flat_maps(monkeypatch):
+def test_response_states_and_torques_are_the_full_flat_maps():
     """The response's samples come from the full flat map (the lean solves the full model's
     internal equation along the sample times), so the torques drive the modelled robot along
     the plan; if the lean solve fails, they are the first-order map's, and say so."""
@@ -338,15 +335,12 @@ def test_response_states_and_torques_are_the_full_flat_maps(monkeypatch):
     assert d["max_torque"] == np.abs(out["samples"]["torque"]).max()
     assert d["max_lean_correction"] == pytest.approx(np.abs(full.lean_rad - first.lean_rad).max(), rel=1e-12)
     assert 0.01 < d["max_lean_correction"] < 0.05  # 1.4° on the narrow gap
-    assert first.summary()["flatness_residual"] > 0.05  # what the first-order map left
+    assert first.summary().flatness_residual > 0.05  # what the first-order map left
     # Newton gives up: the first-order map, flagged
-    import planner_core._flatmap as flatmap
-
-    monkeypatch.setattr(flatmap, "LEAN_NEWTON_MAX_ITERATIONS", 0)
-    out = res.to_json()
+    out = res.to_json(pc.evaluate(res, lean_newton_max_iterations=0))
     assert out["diagnostics"]["lean_map"] == "first_order" and out["diagnostics"]["max_lean_correction"] is None
     np.testing.assert_array_equal(out["samples"]["state"]["lean"], first.lean_rad)
-    assert out["diagnostics"]["flatness_residual"] == first.summary()["flatness_residual"]
+    assert out["diagnostics"]["flatness_residual"] == first.summary().flatness_residual
 
 
 def test_base_speed_is_reported_from_the_states():

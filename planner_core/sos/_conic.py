@@ -212,7 +212,7 @@ runs afterwards anyway. 1e-8 left one solve in seven of the 11-waypoint benchmar
 "AlmostSolved" (a retry with longer durations each time); 1e-7 rescues two thirds of them
 at no cost to the others (measured on 105 programs). 1e-6 left fewer stalls (18 against 33
 of 331 programs in the hostile test's ranges) but moved the guaranteed-acceleration optimum
-by 1e-3 relative; stalls are recovered from instead (``_plan.STALLED_STATUSES``)."""
+by 1e-3 relative; stalls are recovered from instead (``_active_set.STALLED_STATUSES``)."""
 
 
 class ClarabelBackend(ConicBackend):
