@@ -317,6 +317,39 @@ def test_gizmos_stay_on_the_ground_plane(scene_factory):
         assert g.position[2] == 0.0
 
 
+def test_handles_are_screen_sized_with_a_yaw_ring_on_the_selection(scene_factory):
+    """D10: screen-space gizmos, labels above them (and toggleable), a yaw ring (rotation
+    about z only) on the selected waypoint that sets its yaw in one undo step."""
+    from server.scene._nodes import GIZMO_PX
+
+    h = scene_factory()
+    s = h.scene
+    g1 = h.server.scene.get_handle_by_name("/waypoints/wp_1")
+    assert g1.fixed is True and g1.scale == GIZMO_PX >= 100
+    label = h.server.scene.get_handle_by_name("/waypoints/wp_1/label")
+    assert label.position[2] > 0.3  # above the sphere and the gizmo's plane
+    assert "t 1." in label.text and "m/s" in label.text  # the hover info, in the label
+    s.select(1)
+    assert g1.disable_rotations is False and tuple(g1.active_axes) == (True, True, False)
+    # The gizmo is turned to the waypoint's yaw (90°).
+    assert _wrap(_quat_axis_angle(g1.wxyz, (0, 0, 1)) - math.pi / 2) == pytest.approx(0, abs=1e-9)
+    # Turning the ring by +30° (wrapped angle from the gizmo) sets the yaw, unwrapped.
+    w = s.waypoints[1]
+    s.drag_event(1, 7, "start", (w.x_m, w.y_m), math.pi / 2)
+    s.drag_event(1, 7, "update", (w.x_m, w.y_m), math.radians(120))
+    s.drag_event(1, 7, "end", (w.x_m, w.y_m), math.radians(120))
+    assert s.waypoints[1].yaw_rad == pytest.approx(math.radians(120))
+    assert s.undo() and s.waypoints[1].yaw_rad == pytest.approx(math.pi / 2)
+    # W3's yaw is π: a ring at −170° (wrapped) is +190°, not −170°.
+    s.select(3)
+    w3 = s.waypoints[3]
+    s.drag_event(3, 7, "start", (w3.x_m, w3.y_m), math.pi)
+    s.drag_event(3, 7, "end", (w3.x_m, w3.y_m), math.radians(-170))
+    assert s.waypoints[3].yaw_rad == pytest.approx(math.radians(190))
+    s.panel.labels_box.value = False
+    assert not h.server.scene.get_handle_by_name("/waypoints/wp_0/label").visible
+
+
 def test_drag_end_replans_through_the_moved_waypoint(scene_factory):
     h = scene_factory()
     s = h.scene
