@@ -26,7 +26,7 @@ class DragMixin:
                 "Drag interrupted",
                 f"{self.tab_name(self.actor)} changed the waypoint set while you dragged "
                 f"W{index}: your drag will not be applied.",
-                "warning",
+                "error",
                 client_id=client,
             )
 
@@ -79,7 +79,7 @@ class DragMixin:
                 self._notify(
                     "Drag refused",
                     f"W{index} is held by {self.tab_name(holder)}: your drag was not applied.",
-                    "warning",
+                    "error",  # a refusal stays until dismissed
                     client_id=client_id,
                 )
             self._render_waypoints()

@@ -322,7 +322,7 @@ class SceneNodes:
         p = np.column_stack([view.base_xy_m, np.full(len(view.t_s), 0.03)])
         seg = np.stack([p[:-1], p[1:]], axis=1)[seg_over]
         s.add_line_segments(
-            "/plan/violations", seg, np.array(COLOUR_VIOLATION, dtype=np.uint8), thickness=0.06
+            "/plan/violations", seg, np.array(COLOUR_VIOLATION, dtype=np.uint8), thickness=0.1
         )
         k = int(np.flatnonzero(over)[0])
         text = "⚠ " + "; ".join(c.describe() for c in broken)
