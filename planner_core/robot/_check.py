@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from .._model import RobotModel
 from ._lints import lint_urdf
+from ._model import RobotModel
 from ._report import DerivedFigures, Problem, ProblemCode, RobotReport, Severity
 from ._urdf_lines import UrdfTree, build_tree, line_of, parse_with_lines
 
