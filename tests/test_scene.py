@@ -573,8 +573,9 @@ def test_play_pause_scrub_speed(scene_factory):
     elapsed = time.perf_counter() - t0
     assert not s.playing and s.panel.play_button.label == "Play"
     t_paused = s.t_s
-    # About 2 × the wall time played (the playback thread ticks at 30 Hz: one tick slack).
-    assert 2 * (elapsed - 0.1) < t_paused <= 2 * elapsed + 1e-9, (t_paused, elapsed)
+    # Never ahead of 2 × the wall time played (how far behind depends on the machine's
+    # load; the rate itself is checked on PlaybackClock below, not on wall-clock frames).
+    assert 0.0 < t_paused <= 2 * elapsed + 1e-9, (t_paused, elapsed)
     time.sleep(0.3)
     assert s.t_s == t_paused, "pausing stops the clock"
     assert s.last_pose.t_s == pytest.approx(t_paused)
@@ -590,6 +591,23 @@ def test_play_pause_scrub_speed(scene_factory):
     while s.playing and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not s.playing and s.t_s == pytest.approx(s.view.duration_s)
+
+
+def test_playback_clock_advances_at_the_speed_factor_and_loops_or_stops():
+    from server.scene import PlaybackClock
+
+    c = PlaybackClock(speed_factor=2.0, loop=False)
+    assert not c.advance(0.5, 3.0) and c.t_s == 0.0, "paused: no motion"
+    c.play(3.0)
+    assert not c.advance(0.5, 3.0) and c.t_s == pytest.approx(1.0)
+    assert c.advance(1.5, 3.0) and c.t_s == 3.0 and not c.playing, "stops at the end"
+    c.play(3.0)
+    assert c.t_s == 0.0, "play at the end restarts"
+    c.loop = True
+    c.advance(1.75, 3.0)
+    assert c.t_s == pytest.approx(0.5) and c.playing, "loops"
+    c.set_speed_factor(100.0)
+    assert c.speed_factor == 10.0
 
 
 def test_animation_runs_near_30_hz_not_faster(scene_factory):
