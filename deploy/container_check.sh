@@ -123,7 +123,7 @@ log "image user: $(podman image inspect "$IMAGE" --format '{{.Config.User}}'); e
 # renamed, copied to a folder of its own, meshes included.
 ROBOTS="$CTX/robots"
 mkdir -p "$ROBOTS"
-cp -r "$REPO/robot_description/mini_cmd" "$ROBOTS/mini_cmd"
+cp -r "$CTX/robot_description/mini_cmd" "$ROBOTS/mini_cmd"
 python3 - "$ROBOTS/mini_cmd/mini_cmd.params.json" <<'PY'
 import json, pathlib, sys
 p = pathlib.Path(sys.argv[1])
