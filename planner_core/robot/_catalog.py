@@ -10,8 +10,8 @@ import pathlib
 from collections.abc import Iterable, Mapping
 
 from .._errors import FieldError, RequestError
-from .._model import RobotModel, default_model
 from ._check import check_and_load
+from ._model import RobotModel, default_model
 from ._report import RobotReport
 
 ROBOTS_ENV = "CMD_PLANNER_ROBOTS"

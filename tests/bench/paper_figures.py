@@ -135,8 +135,7 @@ def main() -> None:
     (out / "figures").mkdir(parents=True, exist_ok=True)
 
     import planner_core
-    from planner_core._model import default_model
-    from planner_core._simulate import SimulationOptions, simulate
+    from planner_core import SimulationOptions, default_model, simulate
 
     model = default_model()
     rows = []
@@ -153,7 +152,7 @@ def main() -> None:
         samples = res.sample(100.0)
         summ = model.evaluate(samples.derivatives[:5], t_s=samples.t).summary()
         summ["first_order_residual"] = model.evaluate(
-            samples.derivatives[:5]).summary()["flatness_residual"]
+            samples.derivatives[:5]).summary().flatness_residual
         plot_path(name, res, nominal, real, out / "figures" / f"{name}_path.png")
         plot_signals(name, res, model, nominal, real, out / "figures" / f"{name}_signals.png")
         rows.append((name, res.duration, min(solve), nominal, real, summ))
