@@ -575,7 +575,8 @@ def test_play_pause_scrub_speed(scene_factory):
     t_paused = s.t_s
     # Never ahead of 2 × the wall time played (how far behind depends on the machine's
     # load; the rate itself is checked on PlaybackClock below, not on wall-clock frames).
-    assert 0.0 < t_paused <= 2 * elapsed + 1e-9, (t_paused, elapsed)
+    # (The first tick after Play may count up to one tick period from before it.)
+    assert 0.0 < t_paused <= 2 * (elapsed + 1.5 / s.anim_rate_hz), (t_paused, elapsed)
     time.sleep(0.3)
     assert s.t_s == t_paused, "pausing stops the clock"
     assert s.last_pose.t_s == pytest.approx(t_paused)

@@ -66,7 +66,7 @@ class EditState:
         return dict(self.limits)
 
     def to_request(self, *, sample_rate_hz: float | None = None) -> dict:
-        """This state as a request in the JSON contract (NOTES.md §9)."""
+        """This state as a request in the JSON contract (docs/conventions.md §9)."""
         options: dict[str, Any] = dict(self.extra_options)
         options["velocity_constraint"] = self.mode
         if sample_rate_hz is not None:
@@ -153,7 +153,7 @@ class EditState:
 
 
 DEFAULT_LIMITS = {"speed": 1.0, "yaw_rate": 6.0, "accel": 1.1, "yaw_accel": 5.4}
-"""The paper's limits (NOTES.md §7)."""
+"""The paper's limits (docs/conventions.md §7)."""
 
 
 @dataclasses.dataclass(frozen=True)

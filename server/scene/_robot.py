@@ -2,7 +2,7 @@
 the Mecanum kinematics that turn a sampled base motion into wheel angles.
 
 Everything here reads ``robot_description/`` (the URDF and its parameter file); nothing
-about the robot's geometry is typed in by hand. Frames follow NOTES.md §1: world z up,
+about the robot's geometry is typed in by hand. Frames follow docs/conventions.md §1: world z up,
 body x_b forward (the balancing direction), y_b along the wheel axis, the lean θp a
 rotation about y_b, positive when the body tips toward +x_b.
 """
@@ -28,7 +28,7 @@ DEFAULT_URDF = ROBOT_DIR / "cmd_robot.urdf"
 
 @dataclasses.dataclass(frozen=True)
 class WheelGeometry:
-    """One wheel, as the rolling constraint (NOTES.md §2) needs it."""
+    """One wheel, as the rolling constraint (docs/conventions.md §2) needs it."""
 
     joint_name: str
     """URDF name of the wheel's continuous joint."""
@@ -103,7 +103,7 @@ class RobotGeometry:
         yaw_rate_rad_s: np.ndarray,
         lean_rate_rad_s: np.ndarray,
     ) -> np.ndarray:
-        """ψ̇_i, (N, 4), from the Mecanum rolling constraint of NOTES.md §2.
+        """ψ̇_i, (N, 4), from the Mecanum rolling constraint of docs/conventions.md §2.
 
         ``v_world_m_s`` is (N, 2): the world-frame base velocity (vx, vy).
         """

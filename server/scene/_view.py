@@ -1,5 +1,5 @@
 """A plan as the scene draws it: sampled arrays in SI units, built from the JSON contract's
-response (NOTES.md §9), plus the geometry and plot data derived from them.
+response (docs/conventions.md §9), plus the geometry and plot data derived from them.
 
 Pure numpy: no viser here, so tests can check the numbers directly.
 """
@@ -140,7 +140,7 @@ class PlanView:
 
     def speed_ratio(self, speed_limit_m_s: float) -> np.ndarray:
         """Per-sample speed relative to the limit, (N,): max(|Ṡ1|, |Ṡ2|) / speed, the
-        quantity the planner limits and certifies (per flat axis, NOTES.md §4)."""
+        quantity the planner limits and certifies (per flat axis, docs/conventions.md §4)."""
         return np.max(np.abs(self.flat_velocity[:, :2]), axis=1) / speed_limit_m_s
 
     def path_segments(
