@@ -187,6 +187,18 @@ def unconstrained_durations(req: PlanRequest) -> np.ndarray:
     if rest:  # homogeneous: the optimal shape is K-independent; scale it onto the limits
         return T * peak_ratio(req, T)
     lo, hi = 1e-2, 1e2  # non-homogeneous: bisection on the scale of the eq. (13) shape
+    if peak_ratio(req, T * hi) > 1.0:
+        # A start/end velocity or acceleration makes the peak non-monotone in the scale (long
+        # plans overshoot from the boundary state), so bracket the first feasible scale.
+        grid = np.geomspace(lo, hi, 41)
+        ratios = np.array([peak_ratio(req, T * s) for s in grid])
+        feasible = np.flatnonzero(ratios <= 1.0)
+        if feasible.size == 0:  # the limits are unreachable: the least-violating scale
+            return T * grid[int(np.argmin(ratios))]
+        k = int(feasible[0])
+        if k == 0:
+            return T * grid[0]
+        lo, hi = float(grid[k - 1]), float(grid[k])
     for _ in range(50):
         mid = math.sqrt(lo * hi)
         if peak_ratio(req, T * mid) > 1.0:
