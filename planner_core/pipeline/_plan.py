@@ -9,13 +9,14 @@ acceleration-limit growth rounds) and :mod:`._unconstrained` (``velocity_constra
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
-from .._errors import FieldError, InfeasibleError, RequestError, SolverError
+from .._errors import DeadlineError, FieldError, InfeasibleError, RequestError, SolverError
 from .._settings import DEFAULT_SETTINGS, PlannerSettings
 from ..allocation import allocate
 from ..contract._result import PlanResult
@@ -67,6 +68,19 @@ def plan(
     else:
         result = _plan_constrained(ctx, warm_start)
     return result.with_model(model)
+
+
+MODE_FALLBACK = {
+    VelocityConstraint.BOX: VelocityConstraint.MONOTONE,
+    VelocityConstraint.SDSOS: VelocityConstraint.MONOTONE,
+    VelocityConstraint.DSOS: VelocityConstraint.MONOTONE,
+    VelocityConstraint.MONOTONE: VelocityConstraint.BOX,
+}
+"""When a mode's program fails (a solver failure, not infeasibility) at every stretch, the
+plan is made once more with this certificate family (reported in the warnings). The
+fallback order as a whole: a stalled solve's last iterate, certified exactly
+(``sos._active_set.STALLED_STATUSES``); the next stretch (``time_stretches``, then
+``rescue_stretches``); per axis, sdsos/dsos → box's PSD cones; last, this mode."""
 
 
 def _check_boundaries(req: PlanRequest) -> None:
@@ -148,6 +162,24 @@ def _plan_constrained(ctx: PlanContext, warm_start: Any) -> PlanResult:
             ]
         break
     t_alloc = (time.perf_counter() - t0) * 1e3
-    if not guaranteed or opts.durations is not None:
-        return plan_from_allocation(ctx, alloc, t_alloc, kappa, ws, ws_warnings)
-    return plan_guaranteed(ctx, alloc, t_alloc, kappa, ws, ws_warnings)
+    if alloc.fallback:
+        ws_warnings = [*ws_warnings, f"time allocation: {alloc.fallback}; the rest-to-rest trapezoid durations "
+                                     "were used instead of the minimum-time allocation"]
+    try:
+        if not guaranteed or opts.durations is not None:
+            return plan_from_allocation(ctx, alloc, t_alloc, kappa, ws, ws_warnings)
+        return plan_guaranteed(ctx, alloc, t_alloc, kappa, ws, ws_warnings)
+    except SolverError as exc:
+        # the last rung of the fallback order: the other certificate family (box ↔ monotone)
+        other = MODE_FALLBACK.get(opts.velocity_constraint)
+        if ctx.deadline is not None and time.perf_counter() > ctx.deadline:
+            # out of time before the fallback could run: a deadline, not a solver failure
+            raise DeadlineError(f"no certified plan within options.timeout_ms = {opts.timeout_ms:g} ms "
+                                f"(last: {exc})") from exc
+        if other is None or guaranteed:
+            raise  # (the guaranteed mode has its own rescue: growing the offending segments)
+        alt = dataclasses.replace(req, options=dataclasses.replace(opts, velocity_constraint=other))
+        note = [*ws_warnings, f"the {opts.velocity_constraint.value} program failed at every stretch ({exc}); "
+                              f"planned with the {other.value} certificate instead"]
+        res = plan_from_allocation(dataclasses.replace(ctx, request=alt), alloc, t_alloc, kappa, None, note)
+        return dataclasses.replace(res, request=req)

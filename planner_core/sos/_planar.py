@@ -41,7 +41,8 @@ class PlanarSolution:
 
 
 def solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstraint, backend: str, time_limit_s,
-                 settings: PlannerSettings, pointer: str = "/limits/speed") -> PlanarSolution:
+                 settings: PlannerSettings, pointer: str = "/limits/speed",
+                 stalled: list[str] | None = None) -> PlanarSolution:
     """Solve S1 and S2 under the K-direction polygon (see the module docstring)."""
     pcs = p1.pieces
     T = pcs.durations_s
@@ -96,7 +97,7 @@ def solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstraint
             c0[0] = 1.0 - MARGIN  # in units of the piece's limit, limit·T_i
             add_nonneg_poly(b, idx, -sd * Mw / (limit * T[i]), c0, kind_i)
         build_ms += (time.perf_counter() - tb) * 1e3
-        sol = solve_optimal(b, backend, time_limit_s, pointer, "the isotropic speed limit")
+        sol = solve_optimal(b, backend, time_limit_s, pointer, "the isotropic speed limit", stalled)
         solve_ms += sol.solve_ms
         iterations += sol.iterations
         c1 = extract_axis(sol.x, av1, p1.pieces)
