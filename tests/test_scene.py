@@ -422,7 +422,7 @@ def test_limit_out_of_the_planners_range_is_refused_reverted_and_explained(scene
     assert "yaw-rate cap" in s.notices[-3].body and f"{cap:.2f}" in s.notices[-3].body
     assert s.wait_idle(60) and s.plans_drawn == drawn, "a refused value is not planned"
     # A value the planner itself refuses (no trajectory that slow) is reverted after its reply.
-    s.panel.limit_numbers["speed"].value = 1e-4
+    s.panel.limit_numbers["speed"].value = 1e-6  # segments past the 1e4 s cap: 422 /limits/speed
     assert s.wait_idle(60)
     assert s.state.limits_dict["speed"] == pytest.approx(1.0)
     assert s.panel.limit_numbers["speed"].value == pytest.approx(1.0)
