@@ -30,7 +30,7 @@ import planner_core as pc
 
 from ._problem import PROBLEM_JSON, dumps, problem_body
 
-MAX_SAMPLES = 20_000
+MAX_SAMPLES = pc.MAX_SAMPLES
 """Largest number of samples (duration × sample_rate + 1) a response may carry."""
 
 LATE_SLACK_S = 0.002
