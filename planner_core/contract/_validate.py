@@ -19,12 +19,9 @@ from typing import Any
 
 import jsonschema
 from jsonschema.exceptions import ValidationError
-from referencing import Registry, Resource
-from referencing.jsonschema import DRAFT202012
 
 from .._errors import FieldError
 
-SCHEMA_ID = "urn:cmd-planner:contract"
 MAX_ERRORS = 20
 """Most schema violations one validation reports."""
 
@@ -51,8 +48,24 @@ def _validator(definition: str) -> jsonschema.Draft202012Validator:
     doc = _document()
     if definition not in doc["$defs"]:
         raise KeyError(f"no definition {definition!r} in the contract")
-    registry = Registry().with_resource(SCHEMA_ID, Resource.from_contents(doc, default_specification=DRAFT202012))
-    return _Validator({"$ref": f"{SCHEMA_ID}#/$defs/{definition}"}, registry=registry)
+    return _Validator(_inlined(doc, doc["$defs"][definition]))
+
+
+def _inlined(doc: dict, node: Any) -> Any:
+    """``node`` with every (local, non-recursive) ``$ref`` replaced by its target: validation
+    then skips the reference resolver, about half of its time on a typical request."""
+    if isinstance(node, dict):
+        if "$ref" in node:
+            target: Any = doc
+            for token in node["$ref"].removeprefix("#/").split("/"):
+                target = target[token.replace("~1", "/").replace("~0", "~")]
+            target = _inlined(doc, target)
+            rest = {k: _inlined(doc, v) for k, v in node.items() if k != "$ref"}
+            return {**target, **rest} if set(rest) <= {"description"} else {"allOf": [target], **rest}
+        return {k: _inlined(doc, v) for k, v in node.items()}
+    if isinstance(node, list):
+        return [_inlined(doc, v) for v in node]
+    return node
 
 
 # tuples are arrays too: the dataclasses' own JSON forms and Python callers use them
