@@ -197,6 +197,9 @@ class PlanRequest:
     previous: WarmStart | None = dataclasses.field(default=None, compare=False, repr=False)
     """A warm start from the last plan (JSON ``previous``): its time allocation seeds IPOPT
     and its certified sides seed the active set."""
+    robot: str | None = None
+    """The robot to plan for, by name (JSON ``robot``); None: the model :func:`plan` is given
+    (the default robot). A name the model does not have is a request error at ``/robot``."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "waypoints", tuple(self.waypoints))
@@ -242,6 +245,7 @@ class PlanRequest:
             "start": {"state": dataclasses.asdict(self.start_state)} if self.start_state is not None else bs(self.start),
             "end": bs(self.end),
             "options": {k: v for k, v in opts.items() if v is not None},
+            **({"robot": self.robot} if self.robot is not None else {}),
         }
         if self.previous is not None:
             out["previous"] = self.previous.to_json()
@@ -314,7 +318,7 @@ def _parse_request(data: Any) -> PlanRequest:
     if data.get("previous") is not None:
         previous = _build_warm_start(_unwrap_response(data["previous"])[0])
     return PlanRequest(wps, limits, _boundary(start), _boundary(data.get("end")), _options(data.get("options")),
-                       start_state, previous)
+                       start_state, previous, data.get("robot"))
 
 
 def _check_request(r: PlanRequest) -> None:
