@@ -5,7 +5,7 @@ by the SOS program. What the robot itself can do is a function of the flat outpu
 derivatives through the full flat map (docs/conventions.md §2), not a polynomial, so it is
 checked on a dense grid instead:
 
-- the grid is uniform with a step of at most ``CHECK_STEP_S`` (5 ms) over the whole plan;
+- the grid is uniform with a step of at most ``CHECK_STEP_S`` (10 ms) over the whole plan;
 - between two grid points a smooth f stays within its chord plus h²/8 · max|f̈| (the
   linear-interpolation error bound), so each interval's bound is
   ``max(|f_k|, |f_k+1|) + h²/8 · max(|f̈|)`` with f̈ from the grid's second differences
@@ -21,8 +21,9 @@ import enum
 
 import numpy as np
 
-CHECK_STEP_S = 0.005
-"""Largest step of the robot-limit check grid, s."""
+CHECK_STEP_S = 0.01
+"""Largest step of the robot-limit check grid, s (the default sample rate's, so the
+response's samples can be the check's)."""
 
 CHECK_MARGIN = 0.01
 """Relative tightening of every robot limit on the check grid."""
@@ -95,15 +96,26 @@ class RobotLimitCheck:
         """Per kind broken somewhere: the (n_seg,) ratios."""
         return {k: r for k, r in self.ratio.items() if float(np.max(r, initial=0.0)) > 1.0}
 
-    def growth(self, max_growth: float, min_growth: float) -> np.ndarray:
-        """(n_seg,) duration factors: the offending segments grow by ρ^exponent, clipped to
-        [min_growth, max_growth]; the others keep theirs."""
+    def growth(self, max_growth: float, min_growth: float, boost: np.ndarray | None = None) -> np.ndarray:
+        """(n_seg,) duration factors: the offending segments grow by ρ^(exponent · boost),
+        clipped to [min_growth, max_growth]; the others keep theirs. ``boost`` (n_seg,)
+        sharpens a segment that offended last round too (its limit answered less than the
+        exponent predicts, e.g. a lean held up by the yaw rate)."""
         n = len(next(iter(self.ratio.values())))
+        b = np.ones(n) if boost is None else np.asarray(boost, float)
         g = np.ones(n)
         for kind, r in self.ratio.items():
             over = r > 1.0
-            g[over] = np.maximum(g[over], np.clip(r[over] ** GROWTH_EXPONENT[kind], min_growth, max_growth))
+            g[over] = np.maximum(g[over], np.clip(r[over] ** (GROWTH_EXPONENT[kind] * b[over]), min_growth, max_growth))
         return g
+
+    def worst_ratio(self) -> float:
+        """The largest ratio of any limit anywhere."""
+        return max((float(np.max(r, initial=0.0)) for r in self.ratio.values()), default=0.0)
+
+    def offending_segments(self) -> np.ndarray:
+        """(n_seg,) bool: the segments where some limit is broken."""
+        return np.any(np.stack(list(self.ratio.values())) > 1.0, axis=0) if self.ratio else np.zeros(0, bool)
 
     def binding(self) -> list[tuple[str, float]]:
         """Per segment: (the robot limit with the largest ratio, its ratio)."""

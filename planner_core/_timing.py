@@ -30,18 +30,23 @@ from ._errors import FieldError, InfeasibleError, SolverError
 class TimingSettings:
     """How the certified program's durations are searched."""
 
-    first_scale: float = 1.12
+    first_scale: float = 1.13
     """First uniform scale of the time allocation's durations (dimensionless)."""
     scale_step: float = 1.08
     """Factor the scale grows by after an infeasible or stalled solve."""
     scale_rounds: int = 8
     """Most certified solves in the scale search (1.12 · 1.08⁷ ≈ 1.92)."""
-    limit_rounds: int = 6
+    limit_rounds: int = 8
     """Most re-solves for broken robot limits."""
     limit_growth_max: float = 1.5
     """Largest growth of one segment in one robot-limit round."""
-    limit_growth_min: float = 1.02
+    limit_growth_min: float = 1.03
     """Smallest growth of an offending segment in one robot-limit round."""
+    limit_progress: float = 0.9
+    """A round whose worst robot-limit ratio is not below this fraction of the last round's
+    grows every segment instead (by √ratio, at least ``limit_growth_all_min``)."""
+    limit_growth_all_min: float = 1.1
+    """Smallest uniform growth in such a round."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,13 +95,24 @@ def fit_durations(
     T = scale * T0
     chk = None if check is None else check(res)
     rounds = 0
+    boost = np.ones(len(T0))
+    worst_prev = np.inf
     while chk is not None and not chk.ok:
         if rounds >= settings.limit_rounds:
             errs = limit_pointer(chk) if limit_pointer else [FieldError("/limits", "a robot limit is broken")]
             raise InfeasibleError(
                 f"no plan keeps the robot's limits after {rounds} rounds of lengthening the offending segments", errs)
         rounds += 1
-        T = T * chk.growth(settings.limit_growth_max, settings.limit_growth_min)
+        worst = chk.worst_ratio()
+        if worst > settings.limit_progress * worst_prev:
+            # growing the offending segments did not pay: slow the whole plan down, which
+            # lowers every derivative (a uniformly time-scaled plan stays feasible)
+            g = np.full(len(T), float(np.clip(worst**0.5, settings.limit_growth_all_min, settings.limit_growth_max)))
+        else:
+            g = chk.growth(settings.limit_growth_max, settings.limit_growth_min, boost)
+        boost = np.where(chk.offending_segments(), 2.0 * boost, 1.0)
+        worst_prev = worst
+        T = T * g
         try:
             res = solve(T, res)
         except (InfeasibleError, SolverError):

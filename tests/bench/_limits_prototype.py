@@ -16,9 +16,6 @@ from planner_core._timing import TimingSettings, fit_durations
 from planner_core._types import AccelLimit, SpeedLimit
 
 
-RESHAPE = True
-
-
 def plan_certified(reqd: dict, settings: TimingSettings = TimingSettings(), robot_limits: bool = True):
     t_start = time.perf_counter()
     req = pc.PlanRequest.from_dict(reqd)
@@ -37,14 +34,10 @@ def plan_certified(reqd: dict, settings: TimingSettings = TimingSettings(), robo
     lim = RobotLimits.from_model(model)
 
     def solve(T, prev):
-        if RESHAPE:
-            a = allocate(
-                req.positions(), req.limits.velocity_vector(), req.limits.accel_vector(),
-                req.start.derivatives()[0], req.end.derivatives()[0], accel_weight=opts.accel_weight,
-                fixed_durations=T, coupled_xy=opts.speed_limit == SpeedLimit.ISOTROPIC,
-                planar_speed_factor=float(np.cos(np.pi / (2 * opts.isotropic_directions))), warm_start=alloc)
-        else:
-            a = P._grown_allocation(alloc, T / alloc.segment_durations_s)
+        g = T / alloc.segment_durations_s
+        ph = np.tile(np.array([0.25, 0.5, 0.25])[None, None, :], (3, len(T), 1)) * T[None, :, None]
+        a = dataclasses.replace(alloc, segment_durations_s=T, phase_durations_s=ph,
+                                phase_accel=alloc.phase_accel / g[None, :, None] ** 2)
         ws = prev.warm_start if prev is not None else None
         return P._plan_from_allocation(req, a, t_start, t_alloc, None, singular, 1.0, ws, ())
 
