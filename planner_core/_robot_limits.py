@@ -206,3 +206,52 @@ def boundary_violations(flat_start: np.ndarray, flat_end: np.ndarray, model, lim
             if value > lim * (1.0 - CHECK_MARGIN):
                 out.append((side, kind, value, lim))
     return out
+
+
+LIMIT_POINTER = {
+    RobotLimitKind.LEAN: "/limits/lean",
+    RobotLimitKind.TORQUE: "/limits/accel",  # no request field sets a motor's torque: the knob that lowers it
+    RobotLimitKind.WHEEL_SPEED: "/limits/speed",
+    RobotLimitKind.BASE_SPEED: "/limits/base_speed",
+}
+"""The request field each robot limit's error points at."""
+
+_WHAT = {
+    RobotLimitKind.LEAN: "lean limit",
+    RobotLimitKind.TORQUE: "motor torque limit",
+    RobotLimitKind.WHEEL_SPEED: "wheel speed limit (URDF joint velocity)",
+    RobotLimitKind.BASE_SPEED: "base speed limit",
+}
+
+
+def broken_limit_errors(check: RobotLimitCheck, extra_pointer: str | None = None) -> list:
+    """Field errors naming every robot limit ``check`` finds broken (and, with fixed
+    durations, ``extra_pointer``)."""
+    from ._errors import FieldError
+
+    out = []
+    for kind, r in check.offending().items():
+        segs = [int(j) for j in np.nonzero(r > 1.0)[0]]
+        out.append(FieldError(LIMIT_POINTER[kind], f"the {_WHAT[kind]} is broken (peak {check.peak[kind]:.4g}, "
+                                                  f"{float(np.max(r)):.3f}× the checked limit) on segment(s) {segs}"))
+    if extra_pointer:
+        out.append(FieldError(extra_pointer, "these fixed durations break a robot limit"))
+    return out
+
+
+def boundary_errors(violations, start_state_given: bool) -> list:
+    """Field errors for limits the boundary states break (``boundary_violations``): the
+    boundary field and the limit, each by name."""
+    from ._errors import FieldError
+
+    out = []
+    for side, kind, value, lim in violations:
+        if side == "start" and start_state_given:
+            field = {RobotLimitKind.LEAN: "/start/state/lean", RobotLimitKind.TORQUE: "/start/state/lean",
+                     RobotLimitKind.WHEEL_SPEED: "/start/state/vx", RobotLimitKind.BASE_SPEED: "/start/state/vx"}[kind]
+        else:
+            field = f"/{side}/acceleration" if kind in (RobotLimitKind.LEAN, RobotLimitKind.TORQUE) else f"/{side}/velocity"
+        msg = f"the {side} state alone needs {value:.4g} against the {_WHAT[kind]} {lim:.4g}"
+        out.append(FieldError(field, msg))
+        out.append(FieldError(LIMIT_POINTER[kind], msg))
+    return out

@@ -2,12 +2,16 @@
 
 The time allocation's trapezoid meets ``accel`` with constant-acceleration phases; the
 smooth plan cannot (a rest-to-rest nonic peaks at 35/16 of its mean acceleration), but the
-certified program flattens its profile toward the limit where it must. Measured on seeded
-sets, the certified program becomes feasible at about 1.07–1.13× the trapezoid's own
-durations (median 1.10×, one set in 24 at 1.35×), so:
+certified program flattens its profile toward the limit where it must. So the trapezoid's
+own durations (at accel, not accel / 2.2), uniformly scaled, are nearly feasible. Each
+segment becomes two nonics of equal length (the trapezoid's phase split, with its short
+accelerating phases, needs a larger scale: about 1.2×; 0.25/0.5/0.25 nonic–cubic–nonic
+about 1.10× but 1.5× the pieces; one nonic about 1.25×). Smallest feasible scale by
+bisection on 20 seeded sets of 4 and 11 waypoints: median 1.11–1.125×, largest 1.1375×.
 
 1. **Scale search.** Solve the certified program at ``first_scale`` × the allocation's
    durations; while it is infeasible (or stalls), multiply the scale by ``scale_step``.
+   (Shrinking the segments that keep slack afterwards gained 0–2 % for another solve.)
 2. **Robot limits.** Check the plan on the full flat map (``_robot_limits``); grow only the
    segments that break a limit (by ρ^½ for lean and torque, which follow the acceleration,
    ρ for speeds), re-solve warm-started, at most ``limit_rounds`` times.
@@ -30,12 +34,12 @@ from ._errors import FieldError, InfeasibleError, SolverError
 class TimingSettings:
     """How the certified program's durations are searched."""
 
-    first_scale: float = 1.13
+    first_scale: float = 1.15
     """First uniform scale of the time allocation's durations (dimensionless)."""
     scale_step: float = 1.08
     """Factor the scale grows by after an infeasible or stalled solve."""
     scale_rounds: int = 8
-    """Most certified solves in the scale search (1.12 · 1.08⁷ ≈ 1.92)."""
+    """Most certified solves in the scale search (1.15 · 1.08⁷ ≈ 1.97)."""
     limit_rounds: int = 8
     """Most re-solves for broken robot limits."""
     limit_growth_max: float = 1.5

@@ -16,6 +16,9 @@ from planner_core._timing import TimingSettings, fit_durations
 from planner_core._types import AccelLimit, SpeedLimit
 
 
+SPLIT = [0.5, 0.0, 0.5]
+
+
 def plan_certified(reqd: dict, settings: TimingSettings = TimingSettings(), robot_limits: bool = True):
     t_start = time.perf_counter()
     req = pc.PlanRequest.from_dict(reqd)
@@ -35,7 +38,7 @@ def plan_certified(reqd: dict, settings: TimingSettings = TimingSettings(), robo
 
     def solve(T, prev):
         g = T / alloc.segment_durations_s
-        ph = np.tile(np.array([0.25, 0.5, 0.25])[None, None, :], (3, len(T), 1)) * T[None, :, None]
+        ph = np.tile(np.array(SPLIT)[None, None, :], (3, len(T), 1)) * T[None, :, None]
         a = dataclasses.replace(alloc, segment_durations_s=T, phase_durations_s=ph,
                                 phase_accel=alloc.phase_accel / g[None, :, None] ** 2)
         ws = prev.warm_start if prev is not None else None
