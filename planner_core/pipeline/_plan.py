@@ -22,7 +22,7 @@ from ..contract._result import PlanResult
 from ..contract._types import AccelLimit, PlanRequest, SpeedLimit, VelocityConstraint, WarmStart
 from ..robot import RobotModel, default_model, resolve_start_state
 from ._context import PlanContext
-from ._guaranteed import plan_guaranteed
+from ._guaranteed import plan_guaranteed, report_robot_limits
 from ._stretch import plan_from_allocation
 from ._unconstrained import plan_unconstrained
 
@@ -56,7 +56,7 @@ def plan(
     if req.start_state is not None:
         req = resolve_start_state(req, model.constants, model.dynamics)
     deadline = None if req.options.timeout_ms is None else t_start + req.options.timeout_ms / 1e3
-    ctx = PlanContext(req, settings, float(singular), t_start, deadline)
+    ctx = PlanContext(req, settings, float(singular), t_start, deadline, model)
     if req.options.velocity_constraint == VelocityConstraint.NONE:
         result = plan_unconstrained(ctx)
     else:
@@ -110,19 +110,19 @@ def _plan_constrained(ctx: PlanContext, warm_start: Any) -> PlanResult:
     _check_boundaries(req)
     opts = req.options
     guaranteed = opts.accel_limit == AccelLimit.GUARANTEED
-    kappa = settings.accel_start_scale if guaranteed else 1.0
     ws, ws_warnings = _usable_warm_start(req, warm_start)
     t0 = time.perf_counter()
     moving = bool(np.any(req.start.derivatives()[0]) or np.any(req.end.derivatives()[0]))
-    # From a moving start the trapezoid (accel a knob, not a limit, unless guaranteed) may
-    # have no solution where the smooth plan has one: allocate with a bolder knob, and say so.
-    knobs = settings.allocation_accel_retries if moving and not guaranteed and opts.durations is None else (1.0,)
+    # From a moving start the trapezoid (its accel a shape here: the certified program, or
+    # none, decides the limit) may have no solution where the smooth plan has one: allocate
+    # with a bolder knob, and say so.
+    knobs = settings.allocation_accel_retries if moving and opts.durations is None else (1.0,)
     for k, boost in enumerate(knobs):
         try:
             alloc = allocate(
                 req.positions(),
                 req.limits.velocity_vector(),
-                req.limits.accel_vector() * boost / kappa,
+                req.limits.accel_vector() * boost,
                 req.start.derivatives()[0],
                 req.end.derivatives()[0],
                 accel_weight=opts.accel_weight,
@@ -139,10 +139,11 @@ def _plan_constrained(ctx: PlanContext, warm_start: Any) -> PlanResult:
             ws_warnings = [
                 *ws_warnings,
                 f"time allocation: no trapezoid keeps accel/yaw_accel from this start state; allocated "
-                f"with {boost:g}× (an aggressiveness knob here, not a limit)",
+                f"with {boost:g}× " + ("(its shape only: the plan still keeps accel and yaw_accel)" if guaranteed
+                                       else "(an aggressiveness knob here, not a limit)"),
             ]
         break
     t_alloc = (time.perf_counter() - t0) * 1e3
-    if not guaranteed or opts.durations is not None:
-        return plan_from_allocation(ctx, alloc, t_alloc, kappa, ws, ws_warnings)
-    return plan_guaranteed(ctx, alloc, t_alloc, kappa, ws, ws_warnings)
+    if not guaranteed:
+        return report_robot_limits(ctx, plan_from_allocation(ctx, alloc, t_alloc, ws, ws_warnings))
+    return plan_guaranteed(ctx, alloc, t_alloc, ws, ws_warnings)

@@ -21,6 +21,9 @@ import enum
 
 import numpy as np
 
+from .._errors import FieldError
+from ._samples import ModelSamples
+
 CHECK_STEP_S = 0.01
 """Largest step of the robot-limit check grid, s (the default sample rate's, so the
 response's samples can be the check's)."""
@@ -71,8 +74,8 @@ class RobotLimits:
     def from_model(cls, model, *, lean_rad: float | None = None, base_speed_m_s: float | None = None) -> RobotLimits:
         """The model's limits; ``lean_rad`` None: ``LEAN_MARGIN_RAD`` below its fall limit."""
         lean = model.lean_limit_fell_rad - LEAN_MARGIN_RAD if lean_rad is None else float(lean_rad)
-        wheel = np.array([getattr(w, "velocity_limit_rad_s", np.inf) for w in model.wheels], float)
-        return cls(float(lean), np.asarray(model.torque_limit_Nm, float), wheel, base_speed_m_s)
+        return cls(float(lean), np.asarray(model.torque_limit_Nm, float),
+                   np.asarray(model.wheel_speed_limit_rad_s, float), base_speed_m_s)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,7 +149,7 @@ def _interval_bound(f: np.ndarray, h: float) -> np.ndarray:
     return ends + h * h / 8.0 * k
 
 
-def evaluate_limits(samples, t: np.ndarray, waypoint_times: np.ndarray, limits: RobotLimits) -> RobotLimitCheck:
+def evaluate_limits(samples: ModelSamples, t: np.ndarray, waypoint_times: np.ndarray, limits: RobotLimits) -> RobotLimitCheck:
     """Check ``samples`` (a ModelSamples on the uniform grid ``t``) against ``limits``."""
     h = float(t[1] - t[0])
     n_seg = len(waypoint_times) - 1
@@ -178,7 +181,7 @@ def evaluate_limits(samples, t: np.ndarray, waypoint_times: np.ndarray, limits: 
     return RobotLimitCheck(h, ratio, peak, peak_ratio)
 
 
-def check_trajectory(trajectory, model, limits: RobotLimits) -> tuple[RobotLimitCheck, object]:
+def check_trajectory(trajectory, model, limits: RobotLimits) -> tuple[RobotLimitCheck, ModelSamples]:
     """The full flat map of ``trajectory`` on the check grid, checked: (check, ModelSamples)."""
     t = check_grid(trajectory.duration)
     flat = trajectory.derivatives(t, 5)
@@ -224,11 +227,9 @@ _WHAT = {
 }
 
 
-def broken_limit_errors(check: RobotLimitCheck, extra_pointer: str | None = None) -> list:
+def broken_limit_errors(check: RobotLimitCheck, extra_pointer: str | None = None) -> list[FieldError]:
     """Field errors naming every robot limit ``check`` finds broken (and, with fixed
     durations, ``extra_pointer``)."""
-    from ._errors import FieldError
-
     out = []
     for kind, r in check.offending().items():
         segs = [int(j) for j in np.nonzero(r > 1.0)[0]]
@@ -239,11 +240,9 @@ def broken_limit_errors(check: RobotLimitCheck, extra_pointer: str | None = None
     return out
 
 
-def boundary_errors(violations, start_state_given: bool) -> list:
+def boundary_errors(violations, start_state_given: bool) -> list[FieldError]:
     """Field errors for limits the boundary states break (``boundary_violations``): the
     boundary field and the limit, each by name."""
-    from ._errors import FieldError
-
     out = []
     for side, kind, value, lim in violations:
         if side == "start" and start_state_given:
