@@ -43,6 +43,8 @@ class PlannerSettings:
     robot_limit_rounds: int = 8
     """Most re-solves that lengthen the segments breaking a robot limit (lean, torque, wheel
     or base speed); past them the plan is refused, naming the limit."""
+    robot_limit_segment_rounds: int = 2
+    """Robot-limit rounds that grow the offending segments only; later rounds grow all."""
     robot_limit_growth_min: float = 1.03
     """Smallest growth of an offending segment in one robot-limit round."""
     robot_limit_growth_max: float = 1.5
@@ -50,7 +52,7 @@ class PlannerSettings:
     robot_limit_progress: float = 0.9
     """A round whose worst robot-limit ratio is not below this fraction of the last round's
     grows every segment instead (uniform slowing lowers every derivative)."""
-    robot_limit_growth_all_min: float = 1.1
+    robot_limit_growth_all_min: float = 1.15
     """Smallest uniform growth in such a round."""
     allocation_accel_retries: tuple[float, ...] = (1.0, 2.0, 4.0)
     """Accel/yaw_accel multipliers the time allocation tries in turn from a moving start or

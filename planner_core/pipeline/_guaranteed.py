@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from .._errors import InfeasibleError
+from .._errors import FieldError, InfeasibleError
 from ..allocation import Allocation
 from ..contract._result import PlanResult, RobotLimitsReport, SegmentLimit
 from ..contract._types import WarmStart
@@ -53,9 +53,12 @@ def robot_limits_of(ctx: PlanContext) -> RobotLimits | None:
     return RobotLimits.from_model(ctx.model, lean_rad=lim.lean, base_speed_m_s=lim.base_speed)
 
 
-def refuse_unmeetable(ctx: PlanContext, limits: RobotLimits) -> None:
-    """Raise InfeasibleError when a boundary state alone breaks a robot limit (no duration
-    changes what the robot does at the start or the end)."""
+def unmeetable_robot_limits(ctx: PlanContext) -> list[FieldError]:
+    """Field errors for the robot limits a boundary state alone breaks (no duration changes
+    what the robot does at the start or the end); empty without a model."""
+    limits = robot_limits_of(ctx)
+    if limits is None:
+        return []
     req = ctx.request
     ends = []
     for b, p in ((req.start, req.positions()[0]), (req.end, req.positions()[-1])):
@@ -63,10 +66,7 @@ def refuse_unmeetable(ctx: PlanContext, limits: RobotLimits) -> None:
         flat[0] = np.nan_to_num(p)
         flat[1:] = b.derivatives()
         ends.append(flat)
-    bad = boundary_violations(ends[0], ends[1], ctx.model, limits)
-    if bad:
-        raise InfeasibleError("a boundary state breaks a robot limit, so no trajectory from it can keep it",
-                              boundary_errors(bad, req.start_state is not None))
+    return boundary_errors(boundary_violations(ends[0], ends[1], ctx.model, limits), req.start_state is not None)
 
 
 def plan_guaranteed(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float, ws: WarmStart | None,
@@ -74,8 +74,6 @@ def plan_guaranteed(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float, ws: 
     """The certified plan: the scale search and robot-limit rounds of :func:`._timing.fit_durations`
     (fixed ``options.durations``: one solve, and a broken robot limit is refused)."""
     limits = robot_limits_of(ctx)
-    if limits is not None:
-        refuse_unmeetable(ctx, limits)
 
     def solve(T: np.ndarray, previous: PlanResult | None) -> PlanResult:
         w = previous.warm_start if previous is not None else ws
@@ -153,4 +151,4 @@ def segment_bindings(ctx: PlanContext, traj: Trajectory, chk: RobotLimitCheck | 
     return tuple(SegmentLimit(names[b], float(stack[b, j])) for j, b in enumerate(best))
 
 
-__all__ = ["certified_allocation", "plan_guaranteed", "report_robot_limits"]
+__all__ = ["certified_allocation", "plan_guaranteed", "report_robot_limits", "unmeetable_robot_limits"]

@@ -20,9 +20,9 @@ from .._settings import DEFAULT_SETTINGS, PlannerSettings
 from ..allocation import allocate
 from ..contract._result import PlanResult
 from ..contract._types import AccelLimit, PlanRequest, SpeedLimit, VelocityConstraint, WarmStart
-from ..robot import RobotModel, default_model, resolve_start_state
+from ..robot import RobotLimits, RobotModel, default_model, resolve_start_state
 from ._context import PlanContext
-from ._guaranteed import plan_guaranteed, report_robot_limits
+from ._guaranteed import plan_guaranteed, report_robot_limits, unmeetable_robot_limits
 from ._stretch import plan_from_allocation
 from ._unconstrained import plan_unconstrained
 
@@ -54,6 +54,7 @@ def plan(
             [FieldError("/limits/yaw_rate", f"must be below {yaw_cap:.4g} rad/s")],
         )
     if req.start_state is not None:
+        _refuse_fallen_start(req, model)
         req = resolve_start_state(req, model.constants, model.dynamics)
     deadline = None if req.options.timeout_ms is None else t_start + req.options.timeout_ms / 1e3
     ctx = PlanContext(req, settings, float(singular), t_start, deadline, model)
@@ -64,8 +65,21 @@ def plan(
     return result.with_model(model)
 
 
-def _check_boundaries(req: PlanRequest) -> None:
-    """Raise InfeasibleError when a boundary state already breaks a limit."""
+def _refuse_fallen_start(req: PlanRequest, model: RobotModel) -> None:
+    """A measured start state already leaning past the lean limit: no plan from it keeps it."""
+    if req.options.accel_limit != AccelLimit.GUARANTEED or req.options.velocity_constraint == VelocityConstraint.NONE:
+        return
+    limit = RobotLimits.from_model(model, lean_rad=req.limits.lean).lean_rad
+    lean = req.start_state.lean
+    if abs(lean) > limit:
+        msg = f"|{lean:g}| rad is past the lean limit {limit:g} rad"
+        raise InfeasibleError("the start state already leans past the lean limit, so no plan from it keeps it",
+                              [FieldError("/start/state/lean", msg), FieldError("/limits/lean", msg)])
+
+
+def _check_boundaries(req: PlanRequest, extra: list[FieldError] | tuple = ()) -> None:
+    """Raise InfeasibleError when a boundary state already breaks a limit (``extra``: the
+    robot limits it breaks, by name)."""
     vmax = req.limits.velocity_vector()
     amax = req.limits.accel_vector()
     errs = []
@@ -82,6 +96,7 @@ def _check_boundaries(req: PlanRequest) -> None:
             for a in range(3):
                 if abs(acc[a]) > amax[a] * (1 - 1e-9):
                     errs.append(FieldError(f"/{side}/acceleration/{a}", f"|{acc[a]:g}| exceeds the guaranteed accel limit"))
+    errs.extend(extra)
     if errs:
         raise InfeasibleError("a boundary state violates the limits, so no trajectory from it can respect them", errs)
 
@@ -107,9 +122,9 @@ def _usable_warm_start(req: PlanRequest, warm_start: Any) -> tuple[WarmStart | N
 def _plan_constrained(ctx: PlanContext, warm_start: Any) -> PlanResult:
     req = ctx.request
     settings = ctx.settings
-    _check_boundaries(req)
     opts = req.options
     guaranteed = opts.accel_limit == AccelLimit.GUARANTEED
+    _check_boundaries(req, unmeetable_robot_limits(ctx) if guaranteed else ())
     ws, ws_warnings = _usable_warm_start(req, warm_start)
     t0 = time.perf_counter()
     moving = bool(np.any(req.start.derivatives()[0]) or np.any(req.end.derivatives()[0]))

@@ -14,7 +14,9 @@ bisection on 20 seeded sets of 4 and 11 waypoints: median 1.11–1.125×, larges
    (Shrinking the segments that keep slack afterwards gained 0–2 % for another solve.)
 2. **Robot limits.** Check the plan on the full flat map (``planner_core.robot._limits``); grow only the
    segments that break a limit (by ρ^½ for lean and torque, which follow the acceleration,
-   ρ for speeds), re-solve warm-started, at most ``robot_limit_rounds`` times.
+   ρ for speeds), re-solve warm-started; after ``robot_limit_segment_rounds`` such rounds,
+   or a round that did not lower the worst ratio by 10 %, grow every segment by ρ
+   (ρ², ρ⁴ … in the rounds after) instead; at most ``robot_limit_rounds`` rounds, then the plan is refused naming the limit.
 
 Replaces the allocation at accel / 2.2 and its growth rounds (1.39× box's durations);
 the figures are in tests/bench/bench_limits.py's table (docs/benchmarks.md).
@@ -80,6 +82,7 @@ def fit_durations(
     rounds = 0
     boost = np.ones(len(T0))
     worst_prev = np.inf
+    uniform_exp = 1.0
     while chk is not None and not chk.ok:
         if rounds >= settings.robot_limit_rounds:
             errs = limit_pointer(chk) if limit_pointer else [FieldError("/limits", "a robot limit is broken")]
@@ -87,10 +90,13 @@ def fit_durations(
                 f"no plan keeps the robot's limits after {rounds} rounds of lengthening the offending segments", errs)
         rounds += 1
         worst = chk.worst_ratio()
-        if worst > settings.robot_limit_progress * worst_prev:
-            # growing the offending segments did not pay: slow the whole plan down, which
-            # lowers every derivative (a uniformly time-scaled plan stays feasible)
-            g = np.full(len(T), float(np.clip(worst**0.5, settings.robot_limit_growth_all_min, settings.robot_limit_growth_max)))
+        if rounds > settings.robot_limit_segment_rounds or worst > settings.robot_limit_progress * worst_prev:
+            # growing the offending segments did not pay (the certified program reshapes its
+            # neighbours, e.g. a long segment between short ones brakes harder): slow the whole
+            # plan down, which lowers every derivative (a uniformly time-scaled plan is feasible)
+            g = np.full(len(T), float(np.clip(worst**uniform_exp, settings.robot_limit_growth_all_min,
+                                              settings.robot_limit_growth_max)))
+            uniform_exp *= 2.0  # the next uniform round, if needed, is bolder
         else:
             g = chk.growth(settings.robot_limit_growth_max, settings.robot_limit_growth_min, boost)
         boost = np.where(chk.offending_segments(), 2.0 * boost, 1.0)
