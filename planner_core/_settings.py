@@ -33,6 +33,9 @@ class PlannerSettings:
     guaranteed_stretches: int = 1
     """``accel_limit=guaranteed`` tries only this many of ``time_stretches``: the duration
     search grows the scale instead (``certified_scale_step``)."""
+    certified_accel_scale: float = 1.0
+    """κ: ``accel_limit=guaranteed`` allocates with accel / κ (the smooth certified profile
+    needs a little more time than the trapezoid for the same velocity change)."""
     certified_first_scale: float = 1.15
     """``accel_limit=guaranteed``: the certified program is first solved at this × the time
     allocation's durations (the smallest feasible scale is 1.07–1.14 on seeded sets)."""

@@ -28,21 +28,81 @@ from ._context import PlanContext
 from ._stretch import plan_from_allocation
 from ._timing import fit_durations
 
-CERTIFIED_SPLIT = np.array([0.5, 0.0, 0.5])
-"""Each segment of the certified program: two nonics of equal length (see :mod:`._timing`)."""
+CRUISE_KEPT = 0.5
+"""A segment where some axis's trapezoid cruises for at least this fraction of it keeps
+that cruise as a cubic (one nonic cannot hold a speed for long); the other segments are two
+nonics of equal length, which the certified program meets at shorter durations."""
+
+ACCEL_PHASE_WIDENING = 2.2
+"""In a segment that keeps its cruise, each accelerating phase gets this × its trapezoid
+length (accel / 2 instead of accel: a smooth velocity change within the limit needs about
+twice the trapezoid's time), and the segment the time that costs, (c − 1)(t1 + t3)/2."""
 
 
-def certified_allocation(alloc: Allocation, durations_s: np.ndarray) -> Allocation:
-    """``alloc`` at ``durations_s``, each segment split into two equal nonics; the trapezoid's
-    acceleration signs (for the monotone mode) kept, its accelerations scaled by 1/growth²."""
+@dataclasses.dataclass(frozen=True)
+class CertifiedShape:
+    """The certified program's segment shape, from the time allocation at accel."""
+
+    base_durations_s: np.ndarray
+    """(n_seg,) durations at scale 1, s (a cruising segment's with its widened phases)."""
+    scale_weight: np.ndarray
+    """(n_seg,) how much of the scale applies to each segment: 1 for the two-nonic ones,
+    the accelerating share for a cruising one (its cruise needs no more time)."""
+    phases_s: np.ndarray
+    """(3, n_seg, 3) phase durations at scale 1 (two-nonic segments: T/2, 0, T/2)."""
+
+    first_scale: float
+    """The scale search's first scale: a cruising segment takes its base duration there."""
+
+    def durations(self, scale: float) -> np.ndarray:
+        """(n_seg,) durations at ``scale``: two-nonic segments × scale; a cruising segment
+        × (1 + (scale / first_scale − 1) · its accelerating share), as its widened phases
+        already give the smooth profile room."""
+        cruise = self.scale_weight < 1.0
+        return self.base_durations_s * np.where(
+            cruise, 1.0 + (scale / self.first_scale - 1.0) * self.scale_weight, scale)
+
+
+TIGHT_ACCEL = 0.5
+"""An axis's trapezoid phase whose |acceleration| reaches this fraction of the limit is
+time-critical: its segment takes the whole scale."""
+
+
+def certified_shape(alloc: Allocation, accel_max: np.ndarray, sign_threshold: float, first_scale: float) -> CertifiedShape:
+    """Which segments keep a cruise, their widened phases, and the two-nonic split elsewhere.
+    Only the phases that accelerate count (a still axis's trapezoid phases are arbitrary)."""
+    T = alloc.segment_durations_s
+    ph = alloc.phase_durations_s
+    acc = np.abs(alloc.phase_accel) / accel_max[:, None, None]  # (3, n_seg, 2)
+    active = acc > sign_threshold
+    accel_time = ph[:, :, 0] * active[:, :, 0] + ph[:, :, 2] * active[:, :, 1]  # (3, n_seg)
+    moving = active.any(axis=2)
+    cruising_axis = moving & (ph[:, :, 1] >= CRUISE_KEPT * T[None, :])
+    tight_elsewhere = np.any(moving & ~cruising_axis & (acc.max(axis=2) >= TIGHT_ACCEL), axis=0)
+    cruising = cruising_axis.any(axis=0) & ~tight_elsewhere
+    c = ACCEL_PHASE_WIDENING
+    extra = np.where(cruising, (c - 1.0) * np.max(accel_time * cruising_axis, axis=0) / 2.0, 0.0)
+    base = T + extra
+    out = np.zeros_like(ph)
+    wide = ph * np.array([c, 0.0, c])
+    wide[:, :, 1] = base[None, :] - wide[:, :, 0] - wide[:, :, 2]
+    keep = cruising[None, :] & cruising_axis & (wide[:, :, 1] > 0.0)
+    out[keep] = wide[keep]
+    halves = ~keep
+    out[..., 0] = np.where(halves, 0.5 * base[None, :], out[..., 0])
+    out[..., 2] = np.where(halves, 0.5 * base[None, :], out[..., 2])
+    share = np.max(c * accel_time * keep, axis=0) / base
+    return CertifiedShape(base, np.where(cruising, np.clip(share, 0.0, 0.999), 1.0), out, first_scale)
+
+
+def certified_allocation(alloc: Allocation, shape: CertifiedShape, durations_s: np.ndarray) -> Allocation:
+    """``alloc`` at ``durations_s`` with ``shape``'s phases, stretched per segment to them; the
+    trapezoid's acceleration signs (for the monotone mode) kept, its accelerations / growth²."""
     T = np.asarray(durations_s, float)
-    g = T / alloc.segment_durations_s
-    return dataclasses.replace(
-        alloc,
-        segment_durations_s=T,
-        phase_durations_s=np.tile(CERTIFIED_SPLIT[None, None, :], (3, len(T), 1)) * T[None, :, None],
-        phase_accel=alloc.phase_accel / g[None, :, None] ** 2,
-    )
+    g = T / shape.base_durations_s
+    g_alloc = T / alloc.segment_durations_s
+    return dataclasses.replace(alloc, segment_durations_s=T, phase_durations_s=shape.phases_s * g[None, :, None],
+                               phase_accel=alloc.phase_accel / g_alloc[None, :, None] ** 2)
 
 
 def robot_limits_of(ctx: PlanContext) -> RobotLimits | None:
@@ -75,9 +135,12 @@ def plan_guaranteed(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float, ws: 
     (fixed ``options.durations``: one solve, and a broken robot limit is refused)."""
     limits = robot_limits_of(ctx)
 
+    shape = certified_shape(alloc, ctx.request.limits.accel_vector(), ctx.settings.sign_threshold,
+                            ctx.settings.certified_first_scale)
+
     def solve(T: np.ndarray, previous: PlanResult | None) -> PlanResult:
         w = previous.warm_start if previous is not None else ws
-        return plan_from_allocation(ctx, certified_allocation(alloc, T), t_alloc_ms, w, ws_warnings)
+        return plan_from_allocation(ctx, certified_allocation(alloc, shape, T), t_alloc_ms, w, ws_warnings)
 
     def check(res: PlanResult) -> RobotLimitCheck:
         return check_trajectory(res.trajectory, ctx.model, limits)[0]
@@ -91,7 +154,7 @@ def plan_guaranteed(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float, ws: 
                                   broken_limit_errors(chk, "/options/durations"))
         scale, rounds = 1.0, 0
     else:
-        res, chk, rep = fit_durations(solve, alloc.segment_durations_s, ctx.settings,
+        res, chk, rep = fit_durations(solve, shape.durations, ctx.settings,
                                       None if limits is None else check, broken_limit_errors)
         scale, rounds = rep.scale, rep.limit_rounds
     return with_limit_report(ctx, res, chk, limits, held=True, extra_ms=(time.perf_counter() - tc) * 1e3,

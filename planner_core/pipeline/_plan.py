@@ -137,7 +137,7 @@ def _plan_constrained(ctx: PlanContext, warm_start: Any) -> PlanResult:
             alloc = allocate(
                 req.positions(),
                 req.limits.velocity_vector(),
-                req.limits.accel_vector() * boost,
+                req.limits.accel_vector() * boost / (settings.certified_accel_scale if guaranteed else 1.0),
                 req.start.derivatives()[0],
                 req.end.derivatives()[0],
                 accel_weight=opts.accel_weight,

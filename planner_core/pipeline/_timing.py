@@ -50,7 +50,7 @@ class TimingReport:
 
 def fit_durations(
     solve: Callable[[np.ndarray, Any], Any],
-    base_durations_s: np.ndarray,
+    durations_at: Callable[[float], np.ndarray],
     settings: PlannerSettings,
     check: Callable[[Any], Any] | None = None,
     limit_pointer: Callable[[Any], list[FieldError]] | None = None,
@@ -61,7 +61,7 @@ def fit_durations(
     (``previous``: the last plan, to warm-start from); ``check(plan)`` returns a
     ``RobotLimitCheck`` (None: no robot limits). Returns (plan, last check, report).
     """
-    T0 = np.asarray(base_durations_s, float)
+    T0 = np.asarray(durations_at(1.0), float)
     scale = settings.certified_first_scale
     last_err: Exception | None = None
     res = None
@@ -69,7 +69,7 @@ def fit_durations(
     for _ in range(settings.certified_scale_rounds):
         solves += 1
         try:
-            res = solve(scale * T0, None)
+            res = solve(durations_at(scale), None)
             break
         except (InfeasibleError, SolverError) as exc:
             last_err = exc
@@ -77,7 +77,7 @@ def fit_durations(
     if res is None:
         assert last_err is not None
         raise last_err
-    T = scale * T0
+    T = np.asarray(durations_at(scale), float)
     chk = None if check is None else check(res)
     rounds = 0
     boost = np.ones(len(T0))
