@@ -13,7 +13,7 @@ import numpy as np
 from .._errors import FieldError, InfeasibleError
 from ..allocation import Allocation
 from ..contract._result import PlanResult, RobotLimitsReport, SegmentLimit
-from ..contract._types import WarmStart
+from ..contract._types import SpeedLimit, WarmStart
 from ..robot._limits import (
     CHECK_MARGIN,
     RobotLimitCheck,
@@ -68,7 +68,8 @@ TIGHT_ACCEL = 0.5
 time-critical: its segment takes the whole scale."""
 
 
-def certified_shape(alloc: Allocation, accel_max: np.ndarray, sign_threshold: float, first_scale: float) -> CertifiedShape:
+def certified_shape(alloc: Allocation, accel_max: np.ndarray, sign_threshold: float, first_scale: float,
+                    coupled_xy: bool = False) -> CertifiedShape:
     """Which segments keep a cruise, their widened phases, and the two-nonic split elsewhere.
     Only the phases that accelerate count (a still axis's trapezoid phases are arbitrary)."""
     T = alloc.segment_durations_s
@@ -91,8 +92,22 @@ def certified_shape(alloc: Allocation, accel_max: np.ndarray, sign_threshold: fl
     halves = ~keep
     out[..., 0] = np.where(halves, 0.5 * base[None, :], out[..., 0])
     out[..., 2] = np.where(halves, 0.5 * base[None, :], out[..., 2])
+    if coupled_xy:  # an isotropic limit couples S1 and S2: one piece structure for both
+        out[1] = out[0]
     share = np.max(c * accel_time * keep, axis=0) / base
     return CertifiedShape(base, np.where(cruising, np.clip(share, 0.0, 0.999), 1.0), out, first_scale)
+
+
+def _moving_ends_unscaled(ctx: PlanContext, shape: CertifiedShape) -> CertifiedShape:
+    """A segment that starts (or ends) the plan in motion keeps its allocated duration: its
+    time is set by where the motion already goes (a yawing start must meet the next yaw;
+    more time there means braking harder), not by how long a velocity change takes."""
+    req = ctx.request
+    w = shape.scale_weight.copy()
+    for j, b in ((0, req.start), (len(w) - 1, req.end)):
+        if np.any(b.derivatives()[0]):
+            w[j] = 0.0
+    return shape if np.array_equal(w, shape.scale_weight) else dataclasses.replace(shape, scale_weight=w)
 
 
 def certified_allocation(alloc: Allocation, shape: CertifiedShape, durations_s: np.ndarray) -> Allocation:
@@ -136,7 +151,12 @@ def plan_guaranteed(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float, ws: 
     limits = robot_limits_of(ctx)
 
     shape = certified_shape(alloc, ctx.request.limits.accel_vector(), ctx.settings.sign_threshold,
-                            ctx.settings.certified_first_scale)
+                            ctx.settings.certified_first_scale,
+                            ctx.request.options.speed_limit == SpeedLimit.ISOTROPIC)
+    shapes = [shape.durations]
+    held = _moving_ends_unscaled(ctx, shape)
+    if held is not shape:
+        shapes.insert(0, held.durations)
 
     def solve(T: np.ndarray, previous: PlanResult | None) -> PlanResult:
         w = previous.warm_start if previous is not None else ws
@@ -154,7 +174,7 @@ def plan_guaranteed(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float, ws: 
                                   broken_limit_errors(chk, "/options/durations"))
         scale, rounds = 1.0, 0
     else:
-        res, chk, rep = fit_durations(solve, shape.durations, ctx.settings,
+        res, chk, rep = fit_durations(solve, shapes, ctx.settings,
                                       None if limits is None else check, broken_limit_errors)
         scale, rounds = rep.scale, rep.limit_rounds
     return with_limit_report(ctx, res, chk, limits, held=True, extra_ms=(time.perf_counter() - tc) * 1e3,

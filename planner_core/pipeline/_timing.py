@@ -25,7 +25,7 @@ the figures are in tests/bench/bench_limits.py's table (docs/benchmarks.md).
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -50,33 +50,39 @@ class TimingReport:
 
 def fit_durations(
     solve: Callable[[np.ndarray, Any], Any],
-    durations_at: Callable[[float], np.ndarray],
+    shapes: Sequence[Callable[[float], np.ndarray]],
     settings: PlannerSettings,
     check: Callable[[Any], Any] | None = None,
     limit_pointer: Callable[[Any], list[FieldError]] | None = None,
 ) -> tuple[Any, Any, TimingReport]:
     """Run the scale search and the robot-limit rounds.
 
-    ``solve(durations, previous)`` returns a plan or raises InfeasibleError/SolverError
-    (``previous``: the last plan, to warm-start from); ``check(plan)`` returns a
-    ``RobotLimitCheck`` (None: no robot limits). Returns (plan, last check, report).
+    ``shapes``: functions from a scale to the (n_seg,) durations, tried in turn until one's
+    scale search finds a feasible program (e.g. with, then without, the segments next to a
+    moving boundary held at their allocated durations). ``solve(durations, previous)``
+    returns a plan or raises InfeasibleError/SolverError (``previous``: the last plan, to
+    warm-start from); ``check(plan)`` returns a ``RobotLimitCheck`` (None: no robot limits).
+    Returns (plan, last check, report).
     """
-    T0 = np.asarray(durations_at(1.0), float)
-    scale = settings.certified_first_scale
     last_err: Exception | None = None
     res = None
     solves = 0
-    for _ in range(settings.certified_scale_rounds):
-        solves += 1
-        try:
-            res = solve(durations_at(scale), None)
+    for durations_at in shapes:
+        scale = settings.certified_first_scale
+        for _ in range(settings.certified_scale_rounds):
+            solves += 1
+            try:
+                res = solve(durations_at(scale), None)
+                break
+            except (InfeasibleError, SolverError) as exc:
+                last_err = exc
+                scale *= settings.certified_scale_step
+        if res is not None:
             break
-        except (InfeasibleError, SolverError) as exc:
-            last_err = exc
-            scale *= settings.certified_scale_step
     if res is None:
         assert last_err is not None
         raise last_err
+    T0 = np.asarray(durations_at(1.0), float)
     T = np.asarray(durations_at(scale), float)
     chk = None if check is None else check(res)
     rounds = 0
