@@ -27,6 +27,8 @@ def status_markdown(
             if cert
             else ("limits not enforced (mode none)" if mode == "none" else "**NOT certified**")
         )
+        if cert and d.get("robot_limits_ok") is False:  # the flat limits hold, the robot's do not
+            cert_txt = "flat limits certified · **robot limits broken** (lean/torque/wheel speed)"
         lines.append(f"Duration **{view.duration_s:.3f} s** · {cert_txt}")
         ratios = []
         for key, label in (("max_speed_ratio", "speed"), ("max_yaw_rate_ratio", "yaw rate")):
