@@ -3,23 +3,26 @@
 The time allocation's trapezoid meets ``accel`` with constant-acceleration phases; the
 smooth plan cannot (a rest-to-rest nonic peaks at 35/16 of its mean acceleration), but the
 certified program flattens its profile toward the limit where it must. So the trapezoid's
-own durations (at accel, not accel / 2.2), uniformly scaled, are nearly feasible. Each
-segment becomes two nonics of equal length (the trapezoid's phase split, with its short
-accelerating phases, needs a larger scale: about 1.2×; 0.25/0.5/0.25 nonic–cubic–nonic
-about 1.10× but 1.5× the pieces; one nonic about 1.25×). Smallest feasible scale by
-bisection on 20 seeded sets of 4 and 11 waypoints: median 1.11–1.125×, largest 1.1375×.
+own durations (at accel, not accel / 2.2), uniformly scaled, are nearly feasible once each
+segment is two nonics of equal length (``_guaranteed.certified_shape``; a segment that
+cruises keeps its cubic). Smallest feasible scale by bisection on 20 seeded sets of 4 and
+11 waypoints: median 1.11–1.125×, largest 1.1375× (the trapezoid's own phase split needed
+about 1.2×, nonic–cubic–nonic at 0.25/0.5/0.25 about 1.10× with 1.5× the pieces and 1.4×
+the solve time, one nonic per segment about 1.25×).
 
-1. **Scale search.** Solve the certified program at ``certified_first_scale`` × the allocation's
-   durations; while it is infeasible (or stalls), multiply the scale by ``certified_scale_step``.
-   (Shrinking the segments that keep slack afterwards gained 0–2 % for another solve.)
-2. **Robot limits.** Check the plan on the full flat map (``planner_core.robot._limits``); grow only the
-   segments that break a limit (by ρ^½ for lean and torque, which follow the acceleration,
-   ρ for speeds), re-solve warm-started; after ``robot_limit_segment_rounds`` such rounds,
-   or a round that did not lower the worst ratio by 10 %, grow every segment by ρ
-   (ρ², ρ⁴ … in the rounds after) instead; at most ``robot_limit_rounds`` rounds, then the plan is refused naming the limit.
+1. **Scale search.** Solve the certified program at ``certified_first_scale`` × those
+   durations; while it is infeasible (or stalls), multiply the scale by
+   ``certified_scale_step``. (Shrinking the segments that keep slack afterwards gained
+   0–2 % for another solve.)
+2. **Robot limits.** Check the plan on the full flat map (``planner_core.robot._limits``);
+   grow only the segments that break a limit (by ρ^½ for lean and torque, which follow the
+   acceleration, ρ for speeds), re-solve warm-started; after ``robot_limit_segment_rounds``
+   such rounds, or a round that did not lower the worst ratio by 10 %, grow every segment
+   by ρ (ρ², ρ⁴ … in the rounds after) instead; at most ``robot_limit_rounds`` rounds,
+   then the plan is refused naming the limit.
 
-Replaces the allocation at accel / 2.2 and its growth rounds (1.39× box's durations);
-the figures are in tests/bench/bench_limits.py's table (docs/benchmarks.md).
+This replaces the allocation at accel / 2.2 and its growth rounds (1.39× box's
+durations); the figures are in tests/bench/bench_limits.py's table (docs/benchmarks.md).
 """
 
 from __future__ import annotations

@@ -70,7 +70,7 @@ def robot_peaks(res, model) -> dict:
     """Peaks of the full flat map on a 1 ms grid (10× finer than the planner's check)."""
     t = np.linspace(0.0, res.duration, max(int(np.ceil(res.duration / FINE_STEP_S)), 2) + 1)
     ms = model.evaluate(res.trajectory.derivatives(t, 5), t_s=t)
-    wheel_lim = np.array([getattr(w, "velocity_limit_rad_s", np.inf) for w in model.wheels])
+    wheel_lim = model.wheel_speed_limit_rad_s
     return {
         "lean": float(np.max(np.abs(ms.lean_rad))),
         "torque": float(np.max(np.abs(ms.torque_Nm) / model.torque_limit_Nm)),
