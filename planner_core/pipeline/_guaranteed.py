@@ -162,10 +162,14 @@ def plan_guaranteed(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float, ws: 
         w = previous.warm_start if previous is not None else ws
         return plan_from_allocation(ctx, certified_allocation(alloc, shape, T), t_alloc_ms, w, ws_warnings)
 
-    def check(res: PlanResult) -> RobotLimitCheck:
-        return check_trajectory(res.trajectory, ctx.model, limits)[0]
+    check_ms = [0.0]
 
-    tc = time.perf_counter()
+    def check(res: PlanResult) -> RobotLimitCheck:
+        tc = time.perf_counter()
+        out = check_trajectory(res.trajectory, ctx.model, limits)[0]
+        check_ms[0] += (time.perf_counter() - tc) * 1e3
+        return out
+
     if ctx.request.options.durations is not None:
         res = solve(alloc.segment_durations_s, None)
         chk = None if limits is None else check(res)
@@ -177,7 +181,7 @@ def plan_guaranteed(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float, ws: 
         res, chk, rep = fit_durations(solve, shapes, ctx.settings,
                                       None if limits is None else check, broken_limit_errors)
         scale, rounds = rep.scale, rep.limit_rounds
-    return with_limit_report(ctx, res, chk, limits, held=True, extra_ms=(time.perf_counter() - tc) * 1e3,
+    return with_limit_report(ctx, res, chk, limits, held=True, extra_ms=check_ms[0],
                              duration_scale=scale, robot_limit_rounds=rounds)
 
 
@@ -200,7 +204,7 @@ def with_limit_report(ctx: PlanContext, res: PlanResult, chk: RobotLimitCheck | 
             base_speed_limit_m_s=limits.base_speed_m_s,
             peak_ratio={k.value: v * 1.0 for k, v in chk.peak_ratio.items()})
     timings = dict(d.timings_ms)
-    timings["robot_limits"] = extra_ms
+    timings["robot_limits"] = extra_ms  # the checks on the full flat map (all rounds)
     timings["total"] = ctx.elapsed_ms()
     return dataclasses.replace(res, diagnostics=dataclasses.replace(
         d, segments=segment_bindings(ctx, res.trajectory, chk), robot_limits=report, timings_ms=timings, **fields))
