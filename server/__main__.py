@@ -1,7 +1,10 @@
 """``cmd-planner serve``: the HTTP API and (when available) the viser 3D view, one process.
 
 SIGTERM or SIGINT: stop accepting, let in-flight requests finish within
-``--drain-timeout``, stop the workers and the scene, exit 0.
+``--drain-timeout``, stop the solver processes and the scene, exit 0.
+
+``$CMD_PLANNER_API_TOKEN`` (when set) is the bearer token of the HTTP API; the 3D view's
+port has no authentication (``--viser-port 0`` turns it off).
 """
 
 from __future__ import annotations
@@ -50,7 +53,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=_nonneg_int, default=0, help="solver processes (default: one per core)")
     s.add_argument("--viser-port", type=_nonneg_int, default=8080, help="3D view port (0: no 3D view)")
     s.add_argument("--queue", type=_nonneg_int, default=0, help="queued jobs beyond busy workers (default 4 per worker)")
-    s.add_argument("--max-connections", type=_nonneg_int, default=64)
+    s.add_argument("--queue-per-client", type=_nonneg_int, default=0,
+                   help="queued jobs one client (peer address) may have (default: no share below --queue)")
+    s.add_argument("--max-connections", type=_nonneg_int, default=256, help="open connections in all")
+    s.add_argument("--max-connections-per-client", type=_nonneg_int, default=16,
+                   help="open connections from one peer address")
+    s.add_argument("--header-timeout", type=_positive_float, default=3.0,
+                   help="time for a request line and headers (and a new connection's first byte), s")
+    s.add_argument("--min-body-rate", type=_positive_float, default=8192.0,
+                   help="slowest accepted body upload after the header-timeout grace, bytes/s")
+    s.add_argument("--write-stall", type=_positive_float, default=2.0,
+                   help="drop a connection whose response makes no progress for this long, s")
     s.add_argument("--request-timeout", type=_positive_float, default=10.0,
                    help="total time for a request's headers and body, s")
     s.add_argument("--idle-timeout", type=_positive_float, default=5.0, help="keep-alive idle limit, s")
@@ -60,7 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-timeout-ms", type=_positive_float, default=60_000.0)
     s.add_argument("--drain-timeout", type=_positive_float, default=20.0,
                    help="on SIGTERM, time allowed for in-flight requests, s")
-    s.add_argument("--no-warm", action="store_true", help="skip the warm-up plan in each worker")
+    s.add_argument("--no-warm", action="store_true", help="skip the warm-up plan in each solver process")
+    s.add_argument("--allow-reference-solver", action="store_true",
+                   help="accept options.solver='cvxpy' (the slow reference path; off by default)")
+    s.add_argument("--autosave", default=None, metavar="PATH",
+                   help="3D view autosave file (default $XDG_STATE_HOME/cmd-planner/scene_autosave.json)")
+    s.add_argument("--no-autosave", action="store_true", help="3D view: neither autosave nor restore")
     r = sub.add_parser("robot", help="robot descriptions").add_subparsers(dest="robot_command", required=True)
     c = r.add_parser("check", help="lint a robot description; print what the planner derives (docs/robots.md)")
     c.add_argument("params", nargs="+", metavar="PARAMS.json", help="robot params file(s)")
@@ -68,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _start_scene(host: str, port: int):
+def _start_scene(host: str, port: int, autosave: str | None = None, no_autosave: bool = False):
     """Start ``server.scene`` if it exists; a missing or failing scene never stops the API."""
     if port == 0:
         return None
@@ -79,7 +97,8 @@ def _start_scene(host: str, port: int):
         start = getattr(scene, "start_scene", None)
         if start is None:
             return None
-        return start(host, port)
+        path = None if no_autosave else (autosave or scene.default_autosave_path())
+        return start(host, port, autosave_path=path)
     except Exception as exc:
         print(json.dumps({"ts": round(time.time(), 3), "event": "scene_failed", "error": repr(exc)[:300]}),
               file=sys.stderr, flush=True)
@@ -87,7 +106,7 @@ def _start_scene(host: str, port: int):
 
 
 def serve(args: argparse.Namespace) -> int:
-    from server.api import FAULT_ENV, ApiServer, HttpLimits, ServerConfig
+    from server.api import FAULT_ENV, TOKEN_ENV, ApiServer, HttpLimits, ServerConfig
 
     viser_url = None
     if args.viser_port:
@@ -98,8 +117,13 @@ def serve(args: argparse.Namespace) -> int:
         port=args.port,
         workers=args.workers,
         queue_size=args.queue,
+        queue_per_client=args.queue_per_client,
         http=HttpLimits(
             max_connections=max(1, args.max_connections),
+            max_connections_per_client=max(1, args.max_connections_per_client),
+            header_timeout_s=args.header_timeout,
+            min_body_rate_bytes_s=args.min_body_rate,
+            write_stall_s=args.write_stall,
             request_timeout_s=args.request_timeout,
             idle_timeout_s=args.idle_timeout,
             max_body_bytes=args.max_body_bytes,
@@ -108,6 +132,8 @@ def serve(args: argparse.Namespace) -> int:
         max_timeout_ms=args.max_timeout_ms,
         drain_timeout_s=args.drain_timeout,
         fault_injection=os.environ.get(FAULT_ENV) == "1",
+        allow_reference_solver=args.allow_reference_solver,
+        api_token=os.environ.get(TOKEN_ENV) or None,
         warm=not args.no_warm,
         viser_url=viser_url,
     )
@@ -125,7 +151,7 @@ def serve(args: argparse.Namespace) -> int:
               file=sys.stderr, flush=True)
         return 2
     api.start()
-    scene = _start_scene(args.host, args.viser_port)
+    scene = _start_scene(args.host, args.viser_port, args.autosave, args.no_autosave)
     if scene is not None:
         api.log({"event": "scene_started", "port": args.viser_port})
     while not stop.wait(0.5):
