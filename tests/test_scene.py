@@ -319,6 +319,39 @@ def test_gizmos_stay_on_the_ground_plane(scene_factory):
         assert g.position[2] == 0.0
 
 
+def test_handles_are_screen_sized_with_a_yaw_ring_on_the_selection(scene_factory):
+    """D10: screen-space gizmos, labels above them (and toggleable), a yaw ring (rotation
+    about z only) on the selected waypoint that sets its yaw in one undo step."""
+    from server.scene._nodes import GIZMO_PX
+
+    h = scene_factory()
+    s = h.scene
+    g1 = h.server.scene.get_handle_by_name("/waypoints/wp_1")
+    assert g1.fixed is True and g1.scale == GIZMO_PX >= 100
+    label = h.server.scene.get_handle_by_name("/waypoints/wp_1/label")
+    assert label.position[2] > 0.3  # above the sphere and the gizmo's plane
+    assert "t 1." in label.text and "m/s" in label.text  # the hover info, in the label
+    s.select(1)
+    assert g1.disable_rotations is False and tuple(g1.active_axes) == (True, True, False)
+    # The gizmo is turned to the waypoint's yaw (90°).
+    assert _wrap(_quat_axis_angle(g1.wxyz, (0, 0, 1)) - math.pi / 2) == pytest.approx(0, abs=1e-9)
+    # Turning the ring by +30° (wrapped angle from the gizmo) sets the yaw, unwrapped.
+    w = s.waypoints[1]
+    s.drag_event(1, 7, "start", (w.x_m, w.y_m), math.pi / 2)
+    s.drag_event(1, 7, "update", (w.x_m, w.y_m), math.radians(120))
+    s.drag_event(1, 7, "end", (w.x_m, w.y_m), math.radians(120))
+    assert s.waypoints[1].yaw_rad == pytest.approx(math.radians(120))
+    assert s.undo() and s.waypoints[1].yaw_rad == pytest.approx(math.pi / 2)
+    # W3's yaw is π: a ring at −170° (wrapped) is +190°, not −170°.
+    s.select(3)
+    w3 = s.waypoints[3]
+    s.drag_event(3, 7, "start", (w3.x_m, w3.y_m), math.pi)
+    s.drag_event(3, 7, "end", (w3.x_m, w3.y_m), math.radians(-170))
+    assert s.waypoints[3].yaw_rad == pytest.approx(math.radians(190))
+    s.panel.labels_box.value = False
+    assert not h.server.scene.get_handle_by_name("/waypoints/wp_0/label").visible
+
+
 def test_drag_end_replans_through_the_moved_waypoint(scene_factory):
     h = scene_factory()
     s = h.scene
@@ -542,8 +575,9 @@ def test_play_pause_scrub_speed(scene_factory):
     elapsed = time.perf_counter() - t0
     assert not s.playing and s.panel.play_button.label == "Play"
     t_paused = s.t_s
-    # About 2 × the wall time played (the playback thread ticks at 30 Hz: one tick slack).
-    assert 2 * (elapsed - 0.1) < t_paused <= 2 * elapsed + 1e-9, (t_paused, elapsed)
+    # Never ahead of 2 × the wall time played (how far behind depends on the machine's
+    # load; the rate itself is checked on PlaybackClock below, not on wall-clock frames).
+    assert 0.0 < t_paused <= 2 * elapsed + 1e-9, (t_paused, elapsed)
     time.sleep(0.3)
     assert s.t_s == t_paused, "pausing stops the clock"
     assert s.last_pose.t_s == pytest.approx(t_paused)
@@ -559,6 +593,23 @@ def test_play_pause_scrub_speed(scene_factory):
     while s.playing and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not s.playing and s.t_s == pytest.approx(s.view.duration_s)
+
+
+def test_playback_clock_advances_at_the_speed_factor_and_loops_or_stops():
+    from server.scene import PlaybackClock
+
+    c = PlaybackClock(speed_factor=2.0, loop=False)
+    assert not c.advance(0.5, 3.0) and c.t_s == 0.0, "paused: no motion"
+    c.play(3.0)
+    assert not c.advance(0.5, 3.0) and c.t_s == pytest.approx(1.0)
+    assert c.advance(1.5, 3.0) and c.t_s == 3.0 and not c.playing, "stops at the end"
+    c.play(3.0)
+    assert c.t_s == 0.0, "play at the end restarts"
+    c.loop = True
+    c.advance(1.75, 3.0)
+    assert c.t_s == pytest.approx(0.5) and c.playing, "loops"
+    c.set_speed_factor(100.0)
+    assert c.speed_factor == 10.0
 
 
 def test_animation_runs_near_30_hz_not_faster(scene_factory):
