@@ -30,6 +30,12 @@ class PlannerSettings:
     """Successive stretches of the allocated durations: the trapezoid's minimum time leaves
     the SDP no strict interior where a segment cruises at the limit throughout; each failure
     (solver status or certification) retries with the next."""
+    rescue_stretches: tuple[float, ...] = (1.3, 1.8, 2.6, 4.0)
+    """Stretches tried after ``time_stretches`` (each use is a warning; not in
+    ``accel_limit=guaranteed``). With an acceleration far above speed²/distance the trapezoid
+    cruises at the limit almost from rest, and the smooth rest-to-rest nonic replacing it
+    peaks at 2.46× its mean speed: no few-percent stretch makes room. Longer durations always
+    do (the boundary states are checked to lie inside the limits)."""
     guaranteed_stretches: int = 1
     """``accel_limit=guaranteed`` tries only this many of ``time_stretches``: the duration
     search grows the scale instead (``certified_scale_step``)."""

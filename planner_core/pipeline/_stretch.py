@@ -74,8 +74,9 @@ def _axis_problems(ctx: PlanContext, alloc: Allocation, stretch: float) -> list[
 
 
 def _solve_stretch(ctx: PlanContext, probs: list[AxisProblem], ws: WarmStart | None, pointer: str,
-                   tally: SolveTally) -> StretchSolution:
-    """Solve the three axes (S1 and S2 together for an isotropic limit); effort goes to ``tally``."""
+                   tally: SolveTally, stalled: list[str] | None = None) -> StretchSolution:
+    """Solve the three axes (S1 and S2 together for an isotropic limit); effort goes to
+    ``tally``, the statuses of stalled solves whose last iterate was kept to ``stalled``."""
     opts = ctx.request.options
     kind = CONSTRAINT_OF_MODE[opts.velocity_constraint]
     isotropic = opts.speed_limit == SpeedLimit.ISOTROPIC
@@ -86,7 +87,7 @@ def _solve_stretch(ctx: PlanContext, probs: list[AxisProblem], ws: WarmStart | N
     if isotropic:
         planar_kind = PieceConstraint.BOX if kind == PieceConstraint.MONOTONE else kind
         sol = solve_planar(probs[0], probs[1], opts.isotropic_directions, planar_kind, opts.solver, limit_s,
-                           ctx.settings, pointer if opts.durations is not None else "/limits/speed")
+                           ctx.settings, pointer if opts.durations is not None else "/limits/speed", stalled)
         for a in (0, 1):
             axes[a] = PiecewisePolynomial(breaks(probs[a].pieces), sol.coeffs[a], probs[a].pieces.degrees)
         tally.build_ms += sol.build_ms
@@ -99,7 +100,7 @@ def _solve_stretch(ctx: PlanContext, probs: list[AxisProblem], ws: WarmStart | N
         if ws is not None and ws.pieces_per_axis[a] == prob.pieces.n:
             seed = frozenset(ws.certified_sides[a])
         try:
-            res = solve_axis(prob, kind, opts.solver, limit_s, ctx.settings, seed, pointer)
+            res = solve_axis(prob, kind, opts.solver, limit_s, ctx.settings, seed, pointer, stalled)
         except (SolverError, InfeasibleError) as exc:
             if kind == PieceConstraint.BOX:
                 raise
@@ -109,7 +110,7 @@ def _solve_stretch(ctx: PlanContext, probs: list[AxisProblem], ws: WarmStart | N
             # guaranteed acceleration limit, mostly): the box certificate contains
             # them all, at the same durations.
             limit_s = ctx.time_left_s()  # what is left of the budget, not the stretch's
-            res = solve_axis(prob, PieceConstraint.BOX, opts.solver, limit_s, ctx.settings, seed, pointer)
+            res = solve_axis(prob, PieceConstraint.BOX, opts.solver, limit_s, ctx.settings, seed, pointer, stalled)
             fallbacks.append((AXES[a], isinstance(exc, InfeasibleError), getattr(exc, "solver_status", "")))
         tally.build_ms += res.build_ms
         tally.solve_ms += res.solve_ms
@@ -143,7 +144,7 @@ def plan_from_allocation(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float,
     elif guaranteed:  # an infeasible round grows the offending segments instead
         stretches = settings.time_stretches[: settings.guaranteed_stretches]
     else:
-        stretches = settings.time_stretches
+        stretches = settings.time_stretches + settings.rescue_stretches
     last_err: PlanError | None = None
     # with fixed durations, an infeasible program is the durations' fault
     pointer = "/options/durations" if opts.durations is not None else "/limits"
@@ -151,8 +152,9 @@ def plan_from_allocation(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float,
     cert_ms = 0.0
     for stretch in stretches:
         ctx.check_deadline()
+        stalled: list[str] = []
         try:
-            sol = _solve_stretch(ctx, _axis_problems(ctx, alloc, stretch), ws, pointer, tally)
+            sol = _solve_stretch(ctx, _axis_problems(ctx, alloc, stretch), ws, pointer, tally, stalled)
         except (SolverError, InfeasibleError) as exc:
             last_err = exc
             continue
@@ -171,6 +173,12 @@ def plan_from_allocation(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float,
         warnings = [_fallback_warning(kind, *f) for f in sol.fallbacks]
         if opts.speed_limit == SpeedLimit.ISOTROPIC and kind == PieceConstraint.MONOTONE:
             warnings.append("isotropic speed limit: S1 and S2 are certified with the box family (direction certificates)")
+        if stretch > settings.time_stretches[-1]:
+            warnings.append(f"durations stretched ×{stretch:g} over the time allocation: no certified plan at "
+                            f"×{settings.time_stretches[-1]:g} or less ({last_err})")
+        if stalled:
+            warnings.append(f"the conic solver stalled ({', '.join(sorted(set(stalled)))}); its last iterate "
+                            "certified exactly, so the limits hold, but optimality is not proven")
         warnings.extend(ws_warnings)
         pieces_n = tuple(ax.n_pieces for ax in sol.axes)
         diag = diagnostics(

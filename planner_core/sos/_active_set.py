@@ -66,12 +66,24 @@ def is_stationary(prob: AxisProblem) -> bool:
     return bool(np.all(k == k[0]) and not np.any(prob.start) and not np.any(prob.end))
 
 
-def solve_optimal(b: ConicBuilder, backend: str, time_limit_s, pointer: str, what: str) -> ConicSolution:
-    """Solve with ``backend``; anything but OPTIMAL raises the typed error it means."""
+STALLED_STATUSES = frozenset({ConicStatus.INACCURATE, ConicStatus.NUMERICAL_ERROR, ConicStatus.ITERATION_LIMIT})
+"""Conic outcomes whose last iterate is kept as a candidate (AlmostSolved, InsufficientProgress,
+NumericalError, MaxIterations): the exact certification decides whether it is a plan, so a
+stall near the optimum is recovered from instead of failing the stretch."""
+
+
+def solve_optimal(b: ConicBuilder, backend: str, time_limit_s, pointer: str, what: str,
+                  stalled: list[str] | None = None) -> ConicSolution:
+    """Solve with ``backend``; anything but OPTIMAL raises the typed error it means, except
+    that with ``stalled`` given a stalled solve's finite last iterate is returned and its
+    status appended to ``stalled`` (the caller certifies it exactly)."""
     sol = BACKENDS[backend].solve(b, time_limit_s=time_limit_s)
-    if sol.status != ConicStatus.OPTIMAL:
-        raise_for(sol, backend, pointer, what)
-    return sol
+    if sol.status == ConicStatus.OPTIMAL:
+        return sol
+    if stalled is not None and sol.status in STALLED_STATUSES and sol.x is not None:
+        stalled.append(sol.solver_status)
+        return sol
+    raise_for(sol, backend, pointer, what)
 
 
 def raise_for(sol: ConicSolution, backend: str, pointer: str, what: str):
@@ -98,6 +110,7 @@ def solve_axis(
     settings: PlannerSettings,
     initial_sides: frozenset[tuple[int, int]] | None = None,
     pointer: str = "/limits",
+    stalled: list[str] | None = None,
 ) -> AxisSolution:
     """Solve one axis (see the module docstring); ``initial_sides`` seed the active set."""
     if is_stationary(prob):  # the constant is optimal (zero crackle) and trivially within limits
@@ -148,9 +161,10 @@ def solve_axis(
         b = ConicBuilder()
         av = build_axis(b, prob, kind, t_ref, prep=prep, sos_pieces=sos, accel_sides=acc, monotone_pieces=mono)
         build_ms += (time.perf_counter() - tb) * 1e3
-        # A stalled solve (numerical error, AlmostSolved) fails this stretch at once: the
-        # caller retries with longer durations (certifying every side instead stalled too).
-        sol = solve_optimal(b, backend, time_limit_s, pointer, "the velocity-constrained program")
+        # A stalled solve (numerical error, AlmostSolved) goes on with its last iterate
+        # (``stalled``): the exact checks below and the final certification decide; if it
+        # is no plan, the caller retries with longer durations.
+        sol = solve_optimal(b, backend, time_limit_s, pointer, "the velocity-constrained program", stalled)
         solve_ms += sol.solve_ms
         iterations += sol.iterations
         coeffs = extract_axis(sol.x, av, prob.pieces)
