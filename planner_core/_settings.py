@@ -62,7 +62,9 @@ class PlannerSettings:
     """A round whose worst robot-limit ratio is not below this fraction of the last round's
     grows every segment instead (uniform slowing lowers every derivative)."""
     robot_limit_growth_all_min: float = 1.15
-    """Smallest uniform growth in such a round."""
+    """Smallest uniform growth in such a round..."""
+    robot_limit_growth_all_max: float = 10.0
+    """...and the largest (a speed far past a wheel's limit needs its whole ratio at once)."""
     allocation_accel_retries: tuple[float, ...] = (1.0, 2.0, 4.0)
     """Accel/yaw_accel multipliers the time allocation tries in turn from a moving start or
     end (its trapezoid can have no solution where a smooth plan has one)."""

@@ -104,7 +104,7 @@ def fit_durations(
             # neighbours, e.g. a long segment between short ones brakes harder): slow the whole
             # plan down, which lowers every derivative (a uniformly time-scaled plan is feasible)
             g = np.full(len(T), float(np.clip(worst**uniform_exp, settings.robot_limit_growth_all_min,
-                                              settings.robot_limit_growth_max)))
+                                              settings.robot_limit_growth_all_max)))
             uniform_exp *= 2.0  # the next uniform round, if needed, is bolder
         else:
             g = chk.growth(settings.robot_limit_growth_max, settings.robot_limit_growth_min, boost)
