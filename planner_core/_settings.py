@@ -36,24 +36,38 @@ class PlannerSettings:
     cruises at the limit almost from rest, and the smooth rest-to-rest nonic replacing it
     peaks at 2.46× its mean speed: no few-percent stretch makes room. Longer durations always
     do (the boundary states are checked to lie inside the limits)."""
-    guaranteed_stretches: int = 2
-    """``accel_limit=guaranteed`` tries only this many of ``time_stretches``: an infeasible
-    round grows the offending segments instead."""
-    accel_start_scale: float = 2.2
-    """κ: ``accel_limit=guaranteed`` allocates with accel / κ; a smooth rest-to-rest velocity
-    change peaks at 35/16 ≈ 2.19× its mean acceleration."""
-    accel_growth_rounds: int = 6
-    """``accel_limit=guaranteed``: at most this many rounds of growing the offending segments."""
-    accel_growth_min: float = 1.02
-    """Smallest growth of an offending segment's duration in one round."""
-    accel_growth_max: float = 1.3
-    """Largest growth of one segment's duration in one round."""
-    accel_growth_all: float = 1.1
-    """Growth of every segment in a round where no segment offends without the limit, yet the
-    certified program is infeasible (a thin interior)."""
+    guaranteed_stretches: int = 1
+    """``accel_limit=guaranteed`` tries only this many of ``time_stretches``: the duration
+    search grows the scale instead (``certified_scale_step``)."""
+    certified_accel_scale: float = 1.0
+    """κ: ``accel_limit=guaranteed`` allocates with accel / κ (the smooth certified profile
+    needs a little more time than the trapezoid for the same velocity change)."""
+    certified_first_scale: float = 1.15
+    """``accel_limit=guaranteed``: the certified program is first solved at this × the time
+    allocation's durations (the smallest feasible scale is 1.07–1.14 on seeded sets)."""
+    certified_scale_step: float = 1.08
+    """...and at this factor more after each infeasible or stalled solve..."""
+    certified_scale_rounds: int = 8
+    """...for at most this many solves (1.15 · 1.08⁷ ≈ 1.97)."""
+    robot_limit_rounds: int = 8
+    """Most re-solves that lengthen the segments breaking a robot limit (lean, torque, wheel
+    or base speed); past them the plan is refused, naming the limit."""
+    robot_limit_segment_rounds: int = 2
+    """Robot-limit rounds that grow the offending segments only; later rounds grow all."""
+    robot_limit_growth_min: float = 1.03
+    """Smallest growth of an offending segment in one robot-limit round."""
+    robot_limit_growth_max: float = 1.5
+    """Largest growth of one segment in one robot-limit round."""
+    robot_limit_progress: float = 0.9
+    """A round whose worst robot-limit ratio is not below this fraction of the last round's
+    grows every segment instead (uniform slowing lowers every derivative)."""
+    robot_limit_growth_all_min: float = 1.15
+    """Smallest uniform growth in such a round..."""
+    robot_limit_growth_all_max: float = 10.0
+    """...and the largest (a speed far past a wheel's limit needs its whole ratio at once)."""
     allocation_accel_retries: tuple[float, ...] = (1.0, 2.0, 4.0)
     """Accel/yaw_accel multipliers the time allocation tries in turn from a moving start or
-    end (``accel_limit=allocation`` only)."""
+    end (its trapezoid can have no solution where a smooth plan has one)."""
     min_piece_fraction: float = 0.08
     """Pieces shorter than this fraction of their segment are merged into a neighbour: they
     add nothing to the motion and ruin the SDP's conditioning (crackle cost ∝ T⁻⁹)."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import io
+import json
 import os
 import re
 import time
@@ -254,8 +255,10 @@ def test_a_limit_violation_is_marked_in_the_status_on_the_path_and_on_the_plot(b
     """D4 in the browser: the paper's fig. 4 request at accel 2.0 needs more torque than
     the motors have; the view says so and marks where, in the 3D view and on the chart."""
     s = scene.scene
-    fig4 = (Path(__file__).parent / "scenarios" / "fig4_three_waypoints.json").read_text()
-    assert s.import_json(fig4) and s.wait_idle(120)
+    fig4 = json.loads((Path(__file__).parent / "scenarios" / "fig4_three_waypoints.json").read_text())
+    # the paper's mode: accel only shapes the allocation (the default keeps the motors' limit)
+    fig4["request"]["options"] = {**fig4["request"].get("options", {}), "accel_limit": "allocation"}
+    assert s.import_json(json.dumps(fig4)) and s.wait_idle(120)
     s.seek(3.85)  # the robot at the over-torque stretch
     page = _open(browser, scene)
     page.get_by_text("LIMIT EXCEEDED").first.wait_for(timeout=60_000)

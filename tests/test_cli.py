@@ -16,7 +16,7 @@ def _run(*args, stdin=None):
 
 
 def test_cmd_plan_prints_the_contract_for_a_scenario_file():
-    p = _run(str(SCENARIOS / "narrow_gap.json"))
+    p = _run(str(SCENARIOS / "narrow_gap.json"), "--accel-limit", "allocation")  # the paper's 2.9 s
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
     assert out["status"] == "ok"

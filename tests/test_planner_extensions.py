@@ -60,7 +60,7 @@ def test_isotropic_limit_holds_exactly(req, k):
 @settings(max_examples=6, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(req=planar_requests(max_waypoints=5))
 def test_guaranteed_acceleration_holds_exactly(req):
-    free = pc.plan({**req, "options": {"velocity_constraint": "box"}})
+    free = pc.plan({**req, "options": {"velocity_constraint": "box", "accel_limit": "allocation"}})
     res = pc.plan({**req, "options": {"velocity_constraint": "box", "accel_limit": "guaranteed"}})
     a = _dense(res, 2)
     assert np.abs(a[:, :2]).max() <= LIMITS["accel"] * (1 + 1e-6)
@@ -70,24 +70,6 @@ def test_guaranteed_acceleration_holds_exactly(req):
     assert max(free.diagnostics.peak_accel[:2]) > LIMITS["accel"]
     assert res.duration >= free.duration
     assert res.diagnostics.certified
-
-
-def test_guaranteed_acceleration_grows_segments_individually():
-    """From the paper's allocation (κ = 1, which no smooth plan can keep), the growth rounds
-    lengthen segments by their own factors (never shorten one), not by one global factor,
-    and the result keeps the acceleration limits exactly."""
-    req = {**request("square_twice"), "options": {"velocity_constraint": "box", "accel_limit": "guaranteed"}}
-    paper = pc.plan({**req, "options": {"velocity_constraint": "box"}})
-    res = pc.plan(req, settings=pc.PlannerSettings(accel_start_scale=1.0))
-    d = res.diagnostics
-    assert d.certified and d.accel_growth_rounds >= 1
-    a = _dense(res, 2)
-    lim = res.request.limits
-    assert np.abs(a[:, :2]).max() <= lim.accel * (1 + 1e-6) and np.abs(a[:, 2]).max() <= lim.yaw_accel * (1 + 1e-6)
-    grown = np.diff(res.waypoint_times) / (np.diff(paper.waypoint_times) / paper.diagnostics.time_stretch)
-    print(f"\ngrowth per segment {np.round(grown, 3)} in {d.accel_growth_rounds} rounds")
-    assert np.all(grown >= 1.0 - 1e-3)
-    assert grown.max() > 1.2 and grown.max() / grown.min() > 1.05  # per segment, not one global factor
 
 
 def _full_model_lean_bound(model, accel_n, speed_perp, yaw_rate, n=20001):
@@ -257,7 +239,7 @@ def test_yaw_rate_margin_and_refusal_near_the_singularity():
 
 
 def test_replanning_from_a_measured_robot_state():
-    first = pc.plan(request("narrow_gap"))
+    first = pc.plan({**request("narrow_gap"), "options": {"accel_limit": "allocation"}})
     t = np.array([0.9])
     ms = pc.default_model().evaluate(first.trajectory.derivatives(t, 5))
     state = {
@@ -266,7 +248,8 @@ def test_replanning_from_a_measured_robot_state():
         "yaw_rate": float(ms.yaw_rate_rad_s[0]), "lean_rate": float(ms.lean_rate_rad_s[0]),
     }
     req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, *request("narrow_gap")["waypoints"][2:]],
-           "limits": request("narrow_gap")["limits"], "start": {"state": state}}
+           "limits": request("narrow_gap")["limits"], "start": {"state": state},
+           "options": {"accel_limit": "allocation"}}
     res = pc.plan(req)
     assert res.diagnostics.certified
     # the new plan starts at the flat output and velocity the robot is at (the flat map's inverse)
@@ -320,7 +303,7 @@ def test_response_states_and_torques_are_the_full_flat_maps():
     """The response's samples come from the full flat map (the lean solves the full model's
     internal equation along the sample times), so the torques drive the modelled robot along
     the plan; if the lean solve fails, they are the first-order map's, and say so."""
-    res = pc.plan(request("narrow_gap"))
+    res = pc.plan({**request("narrow_gap"), "options": {"accel_limit": "allocation"}})
     out = res.to_json()
     d, st = out["diagnostics"], out["samples"]["state"]
     model = pc.default_model()
@@ -385,7 +368,7 @@ def test_replanning_where_the_trapezoid_cannot_keep_the_accel_knob():
     """At 1.2 s of the narrow gap the robot yaws at 0.68 rad/s 6 cm before a waypoint whose
     yaw it must meet: no trapezoid with accel/yaw_accel as given fits, though the smooth plan
     does it. The allocation retries with a bolder knob, says so, and the plan is certified."""
-    req = request("narrow_gap")
+    req = {**request("narrow_gap"), "options": {"accel_limit": "allocation"}}
     first = pc.plan(req)
     t = 1.2
     d = [first.at_time(t, k) for k in range(5)]
@@ -423,8 +406,8 @@ def test_a_plan_the_robot_cannot_follow_says_so():
     """The paper's fig. 4 request (accel 2.0 m/s²) is certified for its velocity limits, but
     the flat outputs' limits bound neither lean nor torque: its lean passes the robot's fall
     limit and its torques the motors'. The response says so in words, with the numbers the
-    model computes; the guaranteed acceleration mode brings both back within limits."""
-    req = request("fig4_three_waypoints")
+    model computes; the default (guaranteed) mode brings both back within limits."""
+    req = {**request("fig4_three_waypoints"), "options": {"accel_limit": "allocation"}}
     model = pc.default_model()
     out = pc.plan(req).to_json()
     d = out["diagnostics"]

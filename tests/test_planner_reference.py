@@ -105,7 +105,7 @@ def test_fig4_split_qp_violates_mid_piece_and_sos_does_not(mode):
 @pytest.mark.parametrize("mode", ["monotone", "box"])
 def test_paper_durations_within_five_percent(name, mode):
     sc = scenario(name)
-    req = {**sc["request"], "options": {"velocity_constraint": mode}}
+    req = {**sc["request"], "options": {"velocity_constraint": mode, "accel_limit": "allocation"}}
     res = pc.plan(req)
     paper = sc["paper"]["duration_s"]
     print(f"\n{name} ({mode}): {res.duration:.3f} s, paper {paper} s, certified={res.diagnostics.certified}")
@@ -114,7 +114,7 @@ def test_paper_durations_within_five_percent(name, mode):
 
 
 def test_square_passes_intermediate_waypoints_at_max_speed():
-    res = pc.plan(request("square_twice"))
+    res = pc.plan({**request("square_twice"), "options": {"accel_limit": "allocation"}})
     v = res.at_time(res.waypoint_times[1:-1], 1)
     # the robot sweeps through the corners rather than stopping: at each one its planar
     # speed is above 75 % of the limit (the paper: "passed at the maximal allowed velocity")
@@ -165,12 +165,17 @@ def test_long_straight_moves_cruise_at_the_limit(distance_m):
     at 35/16·(mean speed) > the limit): the plan takes the trapezoid's time, d/v + v/a."""
     lim = {"speed": 1.0, "yaw_rate": 3.0, "accel": 1.1, "yaw_accel": 5.4}
     req = {"waypoints": [{"x": 0.0, "y": 0.0, "yaw": 0.0}, {"x": distance_m, "y": 0.0}], "limits": lim,
-           "options": {"velocity_constraint": "box", "sample_rate": 5}}
+           "options": {"velocity_constraint": "box", "sample_rate": 5, "accel_limit": "allocation"}}
     res = pc.plan(req)
     assert res.diagnostics.certified
     trapezoid = distance_m / lim["speed"] + lim["speed"] / lim["accel"]
     assert res.duration == pytest.approx(trapezoid, rel=0.011)
     assert res.diagnostics.pieces_per_axis[0] == 3
+    # the certified acceleration keeps the cruise too: the trapezoid at accel / 2.2 (the
+    # smooth accelerating nonics' room), d/v + 2.2 v/a, within its 0.2 % stretch
+    certified = pc.plan({**req, "options": {**req["options"], "accel_limit": "guaranteed"}})
+    assert certified.duration == pytest.approx(distance_m / lim["speed"] + 2.2 * lim["speed"] / lim["accel"], rel=0.003)
+    assert certified.diagnostics.pieces_per_axis[0] == 3
 
 
 def test_box_is_the_crackle_optimum_on_uneven_piece_durations():

@@ -241,8 +241,10 @@ def test_plots_show_the_plan_against_limits_with_a_cursor(scene_factory):
 def _fig4(scene_factory):
     h = scene_factory()
     s = h.scene
-    fig4 = (Path(__file__).parent / "scenarios" / "fig4_three_waypoints.json").read_text()
-    assert s.import_json(fig4)
+    fig4 = json.loads((Path(__file__).parent / "scenarios" / "fig4_three_waypoints.json").read_text())
+    # the paper's mode: accel only shapes the allocation, so the plan breaks the robot's limits
+    fig4["request"]["options"] = {**fig4["request"].get("options", {}), "accel_limit": "allocation"}
+    assert s.import_json(json.dumps(fig4))
     assert s.wait_idle(120)
     assert s.last_error is None
     return h, s

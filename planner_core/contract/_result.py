@@ -17,6 +17,42 @@ MAX_SAMPLES = 200_000
 
 
 @dataclasses.dataclass(frozen=True)
+class SegmentLimit:
+    """The constraint that binds one waypoint segment."""
+
+    binding: str
+    """The limit with the largest peak / limit in the segment: ``speed``, ``yaw_rate``,
+    ``accel``, ``yaw_accel`` (exact peaks), ``lean``, ``torque``, ``wheel_speed`` or
+    ``base_speed`` (on the robot-limit check's grid, with its bound between points)."""
+    ratio: float
+    """That peak / limit (1: the limit is reached; ≤ 1 unless ``accel_limit=allocation``)."""
+
+    def to_json(self) -> dict:
+        return {"binding": self.binding, "ratio": self.ratio}
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotLimitsReport:
+    """The robot's limits along the plan, from the check on the full flat map."""
+
+    held: bool
+    """Whether the planner held them (``accel_limit=guaranteed``) or only checked them."""
+    ok: bool
+    """Whether every limit holds on the check grid, with its bound between grid points."""
+    check_step_s: float
+    """The check grid's step, s."""
+    lean_limit_rad: float
+    """The lean limit used, rad (limits.lean, or the fall limit less a margin)."""
+    base_speed_limit_m_s: float | None
+    """limits.base_speed, m/s (None: none)."""
+    peak_ratio: dict[str, float]
+    """Per limit (lean, torque, wheel_speed, base_speed): the largest bound / limit."""
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
 class Diagnostics:
     """How the plan was made and what it guarantees."""
 
@@ -24,7 +60,8 @@ class Diagnostics:
     """The velocity-constraint mode used."""
     certified: bool
     """True when the exact continuous-time velocity peaks all respect the limits (and the
-    acceleration peaks, with ``accel_limit=guaranteed``)."""
+    acceleration peaks, with ``accel_limit=guaranteed``). The robot's limits are in
+    ``robot_limits``."""
     max_speed_ratio: float
     """Exact max over t of |Ṡ1|, |Ṡ2| (or ‖(Ṡ1, Ṡ2)‖ for isotropic limits) / speed."""
     max_yaw_rate_ratio: float
@@ -55,13 +92,21 @@ class Diagnostics:
     (sampling, model when sampled) and total."""
     warnings: tuple[str, ...] = ()
     """Anything a user should know (e.g. an uncertified unconstrained plan)."""
-    allocation_accel_scale: float = 1.0
-    """κ: the time allocation ran with accel / κ (κ > 1 only with ``accel_limit=guaranteed``)."""
-    accel_growth_rounds: int = 0
-    """``accel_limit=guaranteed``: rounds in which the offending segments were lengthened."""
+    duration_scale: float = 1.0
+    """``accel_limit=guaranteed``: the uniform scale of the time allocation's durations at
+    which the certified program was solved (before any robot-limit growth)."""
+    robot_limit_rounds: int = 0
+    """Rounds in which segments breaking a robot limit were lengthened."""
+    segments: tuple[SegmentLimit, ...] = ()
+    """Per waypoint segment, the binding constraint."""
+    robot_limits: RobotLimitsReport | None = None
+    """The robot-limit check (None: not run, e.g. ``velocity_constraint=none``)."""
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
+        d["segments"] = [sg.to_json() for sg in self.segments]
+        d["robot_limits"] = None if self.robot_limits is None else self.robot_limits.to_json()
+        d["robot_limits_ok"] = None if self.robot_limits is None else self.robot_limits.ok
         d["peak_accel"] = list(self.peak_accel)
         d["pieces_per_axis"] = list(self.pieces_per_axis)
         d["sdp_iterations"] = list(self.sdp_iterations)

@@ -56,9 +56,11 @@ class AccelLimit(str, enum.Enum):
     """What ``limits.accel`` means (``options.accel_limit``)."""
 
     ALLOCATION = "allocation"
-    """Only a time-allocation knob (the paper): the smooth plan's true peak exceeds it."""
+    """Only a time-allocation knob (the paper): the smooth plan's true peak exceeds it, and
+    the robot's limits (lean, torque, wheel and base speed) are reported, not held."""
     GUARANTEED = "guaranteed"
-    """|S̈| ≤ accel (and yaw_accel) certified in continuous time; durations grow if needed."""
+    """The default: |S̈| ≤ accel (and yaw_accel) certified in continuous time, and the
+    robot's limits held on the full flat map; the durations are searched to meet both."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,9 +84,16 @@ class Limits:
     yaw_rate: float = 6.0
     """Limit on |Ṡ3|, rad/s. Must stay below the robot's flatness singularity."""
     accel: float = 1.1
-    """Acceleration of S1, S2 in the time allocation, m/s² (a limit only when guaranteed)."""
+    """Limit on |S̈1| and |S̈2|, m/s², certified (with ``accel_limit=allocation``, the default
+    until 2026-12-16, only the time allocation's knob)."""
     yaw_accel: float = 5.4
-    """Yaw acceleration in the time allocation, rad/s² (a limit only when guaranteed)."""
+    """Limit on |S̈3|, rad/s², certified like ``accel``."""
+    lean: float | None = None
+    """Limit on the robot's |lean|, rad (None: the robot's fall limit less 0.05 rad),
+    held on the full flat map unless ``accel_limit=allocation``."""
+    base_speed: float | None = None
+    """Limit on the base's (axle centre's) planar speed, world frame, m/s (None: none),
+    held on the full flat map unless ``accel_limit=allocation``."""
 
     def velocity_vector(self) -> np.ndarray:
         """Per-axis velocity limits [speed, speed, yaw_rate]."""
@@ -167,8 +176,9 @@ class PlanOptions:
     isotropic_directions: int = 8
     """K: directions over a half-turn, each bounded both ways (a regular 2K-gon inscribed in
     the speed circle) for an isotropic speed limit."""
-    accel_limit: AccelLimit = AccelLimit.ALLOCATION
-    """Whether ``limits.accel`` is only a time-allocation knob or a guaranteed bound."""
+    accel_limit: AccelLimit = AccelLimit.GUARANTEED
+    """Whether ``limits.accel`` is a certified bound and the robot's limits hold (the
+    default), or only a time-allocation knob as in the paper."""
     solver: str = "clarabel"
     """SDP backend: ``clarabel`` (direct conic assembly, fast) or ``cvxpy`` (reference)."""
     timeout_ms: float | None = None
@@ -306,7 +316,7 @@ class PlanRequest:
                 {"x": w.x, "y": w.y, **({"yaw": w.yaw} if w.yaw is not None else {})}
                 for w in self.waypoints
             ],
-            "limits": dataclasses.asdict(self.limits),
+            "limits": {k: v for k, v in dataclasses.asdict(self.limits).items() if v is not None},
             "start": bs(self.start),
             "end": bs(self.end),
             "options": {k: v for k, v in opts.items() if v is not None},
@@ -451,13 +461,16 @@ def _parse_request(data: Any) -> PlanRequest:
         if not isinstance(lraw, Mapping):
             c.add("/limits", "must be an object")
         else:
-            c.unknown(lraw, {"speed", "yaw_rate", "accel", "yaw_accel"}, "/limits")
+            optional = {"lean", "base_speed"}
+            c.unknown(lraw, {f.name for f in dataclasses.fields(Limits)}, "/limits")
             d = Limits()
             vals = {
-                f.name: c.number(lraw, f.name, "/limits", default=getattr(d, f.name), positive=True)
+                f.name: c.number(lraw, f.name, "/limits", default=getattr(d, f.name), positive=True,
+                                 nullable=f.name in optional)
                 for f in dataclasses.fields(Limits)
             }
-            if all(v is not None for v in vals.values()):
+            if all(v is not None for k, v in vals.items() if k not in optional) and not any(
+                    e.pointer.startswith("/limits") for e in c.errors):
                 limits = Limits(**vals)
 
     start_state = None
@@ -642,6 +655,8 @@ def _check_request(r: PlanRequest) -> None:
             )
     for f in dataclasses.fields(Limits):
         v = getattr(r.limits, f.name)
+        if v is None and f.name in ("lean", "base_speed"):
+            continue
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
             errs.append(FieldError(f"/limits/{f.name}", "must be a positive finite number"))
     for side, b in (("start", r.start), ("end", r.end)):

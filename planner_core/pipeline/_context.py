@@ -1,10 +1,10 @@
-"""What every stage of one plan shares: the request, the settings, the robot's yaw-rate
-singularity and the clock."""
+"""What every stage of one plan shares: the request, the settings, the robot and the clock."""
 
 from __future__ import annotations
 
 import dataclasses
 import time
+from typing import Any
 
 from .._errors import DeadlineError
 from .._settings import PlannerSettings
@@ -25,6 +25,8 @@ class PlanContext:
     """``time.perf_counter()`` when the plan began, s."""
     deadline: float | None
     """``time.perf_counter()`` by which the plan must end (None: no budget)."""
+    model: Any = None
+    """The :class:`~planner_core.RobotModel` whose limits the plan keeps (None: none checked)."""
 
     def time_left_s(self) -> float | None:
         """What is left of the budget, s (at least 1 ms; None without one)."""

@@ -20,7 +20,6 @@ def diagnostics(
     sdp_iterations: tuple[int, ...],
     timings_ms: dict[str, float],
     warnings: tuple[str, ...],
-    allocation_accel_scale: float = 1.0,
 ) -> Diagnostics:
     """Diagnostics of a plan from its certification and the figures of its stages."""
     limits = ctx.request.limits
@@ -41,5 +40,4 @@ def diagnostics(
         yaw_rate_margin=float(1.0 - cert.yaw_rate_ratio * limits.yaw_rate / ctx.singularity_yaw_rate_rad_s),
         timings_ms=timings_ms,
         warnings=tuple(warnings),
-        allocation_accel_scale=float(allocation_accel_scale),
     )

@@ -21,9 +21,9 @@ from .._settings import DEFAULT_SETTINGS, PlannerSettings
 from ..allocation import allocate
 from ..contract._result import PlanResult
 from ..contract._types import AccelLimit, PlanRequest, SpeedLimit, VelocityConstraint, WarmStart
-from ..robot import RobotModel, default_model, resolve_start_state
+from ..robot import RobotLimits, RobotModel, default_model, resolve_start_state
 from ._context import PlanContext
-from ._guaranteed import plan_guaranteed
+from ._guaranteed import plan_guaranteed, report_robot_limits, unmeetable_robot_limits
 from ._stretch import plan_from_allocation
 from ._unconstrained import plan_unconstrained
 
@@ -60,9 +60,10 @@ def plan(
             [FieldError("/limits/yaw_rate", f"must be below {yaw_cap:.4g} rad/s")],
         )
     if req.start_state is not None:
+        _refuse_fallen_start(req, model)
         req = resolve_start_state(req, model.constants, model.dynamics)
     deadline = None if req.options.timeout_ms is None else t_start + req.options.timeout_ms / 1e3
-    ctx = PlanContext(req, settings, float(singular), t_start, deadline)
+    ctx = PlanContext(req, settings, float(singular), t_start, deadline, model)
     if req.options.velocity_constraint == VelocityConstraint.NONE:
         result = plan_unconstrained(ctx)
     else:
@@ -83,8 +84,21 @@ fallback order as a whole: a stalled solve's last iterate, certified exactly
 ``rescue_stretches``); per axis, sdsos/dsos → box's PSD cones; last, this mode."""
 
 
-def _check_boundaries(req: PlanRequest) -> None:
-    """Raise InfeasibleError when a boundary state already breaks a limit."""
+def _refuse_fallen_start(req: PlanRequest, model: RobotModel) -> None:
+    """A measured start state already leaning past the lean limit: no plan from it keeps it."""
+    if req.options.accel_limit != AccelLimit.GUARANTEED or req.options.velocity_constraint == VelocityConstraint.NONE:
+        return
+    limit = RobotLimits.from_model(model, lean_rad=req.limits.lean).lean_rad
+    lean = req.start_state.lean
+    if abs(lean) > limit:
+        msg = f"|{lean:g}| rad is past the lean limit {limit:g} rad"
+        raise InfeasibleError("the start state already leans past the lean limit, so no plan from it keeps it",
+                              [FieldError("/start/state/lean", msg), FieldError("/limits/lean", msg)])
+
+
+def _check_boundaries(req: PlanRequest, extra: list[FieldError] | tuple = ()) -> None:
+    """Raise InfeasibleError when a boundary state already breaks a limit (``extra``: the
+    robot limits it breaks, by name)."""
     vmax = req.limits.velocity_vector()
     amax = req.limits.accel_vector()
     errs = []
@@ -101,6 +115,7 @@ def _check_boundaries(req: PlanRequest) -> None:
             for a in range(3):
                 if abs(acc[a]) > amax[a] * (1 - 1e-9):
                     errs.append(FieldError(f"/{side}/acceleration/{a}", f"|{acc[a]:g}| exceeds the guaranteed accel limit"))
+    errs.extend(extra)
     if errs:
         raise InfeasibleError("a boundary state violates the limits, so no trajectory from it can respect them", errs)
 
@@ -126,22 +141,22 @@ def _usable_warm_start(req: PlanRequest, warm_start: Any) -> tuple[WarmStart | N
 def _plan_constrained(ctx: PlanContext, warm_start: Any) -> PlanResult:
     req = ctx.request
     settings = ctx.settings
-    _check_boundaries(req)
     opts = req.options
     guaranteed = opts.accel_limit == AccelLimit.GUARANTEED
-    kappa = settings.accel_start_scale if guaranteed else 1.0
+    _check_boundaries(req, unmeetable_robot_limits(ctx) if guaranteed else ())
     ws, ws_warnings = _usable_warm_start(req, warm_start)
     t0 = time.perf_counter()
     moving = bool(np.any(req.start.derivatives()[0]) or np.any(req.end.derivatives()[0]))
-    # From a moving start the trapezoid (accel a knob, not a limit, unless guaranteed) may
-    # have no solution where the smooth plan has one: allocate with a bolder knob, and say so.
-    knobs = settings.allocation_accel_retries if moving and not guaranteed and opts.durations is None else (1.0,)
+    # From a moving start the trapezoid (its accel a shape here: the certified program, or
+    # none, decides the limit) may have no solution where the smooth plan has one: allocate
+    # with a bolder knob, and say so.
+    knobs = settings.allocation_accel_retries if moving and opts.durations is None else (1.0,)
     for k, boost in enumerate(knobs):
         try:
             alloc = allocate(
                 req.positions(),
                 req.limits.velocity_vector(),
-                req.limits.accel_vector() * boost / kappa,
+                req.limits.accel_vector() * boost / (settings.certified_accel_scale if guaranteed else 1.0),
                 req.start.derivatives()[0],
                 req.end.derivatives()[0],
                 accel_weight=opts.accel_weight,
@@ -158,7 +173,8 @@ def _plan_constrained(ctx: PlanContext, warm_start: Any) -> PlanResult:
             ws_warnings = [
                 *ws_warnings,
                 f"time allocation: no trapezoid keeps accel/yaw_accel from this start state; allocated "
-                f"with {boost:g}× (an aggressiveness knob here, not a limit)",
+                f"with {boost:g}× " + ("(its shape only: the plan still keeps accel and yaw_accel)" if guaranteed
+                                       else "(an aggressiveness knob here, not a limit)"),
             ]
         break
     t_alloc = (time.perf_counter() - t0) * 1e3
@@ -166,9 +182,9 @@ def _plan_constrained(ctx: PlanContext, warm_start: Any) -> PlanResult:
         ws_warnings = [*ws_warnings, f"time allocation: {alloc.fallback}; the rest-to-rest trapezoid durations "
                                      "were used instead of the minimum-time allocation"]
     try:
-        if not guaranteed or opts.durations is not None:
-            return plan_from_allocation(ctx, alloc, t_alloc, kappa, ws, ws_warnings)
-        return plan_guaranteed(ctx, alloc, t_alloc, kappa, ws, ws_warnings)
+        if not guaranteed:
+            return report_robot_limits(ctx, plan_from_allocation(ctx, alloc, t_alloc, ws, ws_warnings))
+        return plan_guaranteed(ctx, alloc, t_alloc, ws, ws_warnings)
     except SolverError as exc:
         # the last rung of the fallback order: the other certificate family (box ↔ monotone)
         other = MODE_FALLBACK.get(opts.velocity_constraint)
@@ -177,9 +193,9 @@ def _plan_constrained(ctx: PlanContext, warm_start: Any) -> PlanResult:
             raise DeadlineError(f"no certified plan within options.timeout_ms = {opts.timeout_ms:g} ms "
                                 f"(last: {exc})") from exc
         if other is None or guaranteed:
-            raise  # (the guaranteed mode has its own rescue: growing the offending segments)
+            raise  # (the guaranteed mode has its own rescue: the scale search)
         alt = dataclasses.replace(req, options=dataclasses.replace(opts, velocity_constraint=other))
         note = [*ws_warnings, f"the {opts.velocity_constraint.value} program failed at every stretch ({exc}); "
                               f"planned with the {other.value} certificate instead"]
-        res = plan_from_allocation(dataclasses.replace(ctx, request=alt), alloc, t_alloc, kappa, None, note)
-        return dataclasses.replace(res, request=req)
+        res = plan_from_allocation(dataclasses.replace(ctx, request=alt), alloc, t_alloc, None, note)
+        return report_robot_limits(ctx, dataclasses.replace(res, request=req))

@@ -55,7 +55,7 @@ class StretchSolution:
     """(axis, infeasible?, solver status) of each axis that fell back to the box cone."""
 
 
-def _axis_problems(ctx: PlanContext, alloc: Allocation, stretch: float, kappa: float) -> list[AxisProblem]:
+def _axis_problems(ctx: PlanContext, alloc: Allocation, stretch: float) -> list[AxisProblem]:
     req = ctx.request
     opts = req.options
     knots = req.positions()
@@ -65,7 +65,7 @@ def _axis_problems(ctx: PlanContext, alloc: Allocation, stretch: float, kappa: f
     guaranteed = opts.accel_limit == AccelLimit.GUARANTEED
     probs: list[AxisProblem] = []
     for a in range(3):
-        pcs = axis_pieces(alloc, a, stretch, amax[a] / kappa, ctx.settings)
+        pcs = axis_pieces(alloc, a, stretch, amax[a], ctx.settings)
         if opts.speed_limit == SpeedLimit.ISOTROPIC and a == 1:  # the coupled allocation gives S1 and S2 the same phases
             pcs = dataclasses.replace(probs[0].pieces, accel_sign=pcs.accel_sign) if pcs.n != probs[0].pieces.n else pcs
         probs.append(AxisProblem(pcs, knots[:, a], start_d[:r, a], end_d[:r, a], vmax[a], order=r,
@@ -131,7 +131,7 @@ def _fallback_warning(kind: PieceConstraint, axis: str, infeasible: bool, status
     return f"{axis}: {why}; the box certificate (PSD Gram matrices) was used"
 
 
-def plan_from_allocation(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float, kappa: float,
+def plan_from_allocation(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float,
                          ws: WarmStart | None = None, ws_warnings: tuple[str, ...] | list[str] = ()) -> PlanResult:
     """The certified plan on ``alloc``'s durations, at the first stretch that certifies."""
     req = ctx.request
@@ -154,7 +154,7 @@ def plan_from_allocation(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float,
         ctx.check_deadline()
         stalled: list[str] = []
         try:
-            sol = _solve_stretch(ctx, _axis_problems(ctx, alloc, stretch, kappa), ws, pointer, tally, stalled)
+            sol = _solve_stretch(ctx, _axis_problems(ctx, alloc, stretch), ws, pointer, tally, stalled)
         except (SolverError, InfeasibleError) as exc:
             last_err = exc
             continue
@@ -188,7 +188,7 @@ def plan_from_allocation(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float,
             allocation_iterations=alloc.iterations, sdp_iterations=tuple(tally.iterations),
             timings_ms={"time_allocation": t_alloc_ms, "sdp_build": tally.build_ms, "sdp_solve": tally.solve_ms,
                         "certification": cert_ms, "total": ctx.elapsed_ms()},
-            warnings=tuple(warnings), allocation_accel_scale=kappa,
+            warnings=tuple(warnings),
         )
         warm = WarmStart(
             n_segments=req.n_segments,

@@ -15,12 +15,24 @@ from ._check import check_and_load, check_main, check_robot
 from ._dynamics import FlatModelConstants, ReducedDynamics
 from ._flatmap import evaluate_flat
 from ._inverse import flat_from_state, resolve_start_state
+from ._limits import (
+    CHECK_MARGIN,
+    CHECK_STEP_S,
+    LEAN_MARGIN_RAD,
+    RobotLimitCheck,
+    RobotLimitKind,
+    RobotLimits,
+    check_trajectory,
+)
 from ._model import RobotModel, RobotModelError, WheelSpec, default_model
 from ._report import DerivedFigures, Problem, ProblemCode, RobotReport, Severity
 from ._samples import ModelSamples, RobotTrajectory, TrajectorySummary
 from ._urdf_lines import MESH_SUFFIXES, resolve_mesh_uri
 
 __all__ = [
+    "CHECK_MARGIN",
+    "CHECK_STEP_S",
+    "LEAN_MARGIN_RAD",
     "MESH_SUFFIXES",
     "ROBOTS_ENV",
     "DerivedFigures",
@@ -31,6 +43,9 @@ __all__ = [
     "ReducedDynamics",
     "RobotCatalog",
     "RobotCatalogError",
+    "RobotLimitCheck",
+    "RobotLimitKind",
+    "RobotLimits",
     "RobotModel",
     "RobotModelError",
     "RobotReport",
@@ -41,6 +56,7 @@ __all__ = [
     "check_and_load",
     "check_main",
     "check_robot",
+    "check_trajectory",
     "default_model",
     "evaluate_flat",
     "flat_from_state",

@@ -49,6 +49,8 @@ class WheelSpec:
     """Motor torque limit, URDF ``<limit effort>`` (N m)."""
     friction_Nm_s_per_rad: float
     """Viscous friction on the motor rate relative to the body, URDF damping (N m s/rad)."""
+    velocity_limit_rad_s: float = float("inf")
+    """Wheel joint speed limit, URDF ``<limit velocity>`` (rad/s; inf when the URDF gives none)."""
 
 
 
@@ -83,6 +85,7 @@ def _urdf_facts(urdf_xml: str, urdf_path: pathlib.Path) -> dict[str, Any]:
             "axis": _floats(axis.get("xyz") if axis is not None else None, 3, 0.0)
             if axis is not None else [1.0, 0.0, 0.0],
             "effort": float(lim.get("effort")) if lim is not None and lim.get("effort") else None,
+            "velocity": float(lim.get("velocity")) if lim is not None and lim.get("velocity") else None,
             "damping": float(dyn.get("damping", 0.0)) if dyn is not None else 0.0,
         }
     links = {}
@@ -185,7 +188,8 @@ def build_fields(urdf_path: pathlib.Path, params_path: pathlib.Path, params: dic
         fric = float(params.get("viscous_friction_Nm_s_per_rad", jf["damping"]))
         if abs(jf["damping"] - fric) > 1e-12:
             raise RobotModelError(f"params viscous friction != URDF damping of {w['joint']!r}")
-        wheels.append(WheelSpec(w["name"], w["joint"], lat, s_i, sign, limit, fric))
+        vel = jf["velocity"] if jf["velocity"] is not None and jf["velocity"] > 0 else float("inf")
+        wheels.append(WheelSpec(w["name"], w["joint"], lat, s_i, sign, limit, fric, vel))
     if len(set(on_body_flags)) != 1:
         raise RobotModelError("all wheels must hang from the same link (axle or body)")
     if len(wheels) != 4:

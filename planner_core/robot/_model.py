@@ -154,6 +154,11 @@ class RobotModel:
         return tuple(w.joint_name for w in self.wheels)
 
     @property
+    def wheel_speed_limit_rad_s(self) -> np.ndarray:
+        """(4,) wheel joint speed limits in wheel order, URDF ``<limit velocity>`` (rad/s)."""
+        return np.array([w.velocity_limit_rad_s for w in self.wheels])
+
+    @property
     def torque_limit_Nm(self) -> np.ndarray:
         """(4,) motor torque limits in wheel order (N m)."""
         return np.array([w.torque_limit_Nm for w in self.wheels])
@@ -208,6 +213,7 @@ class RobotModel:
             "wheel_axis_signs": [w.axis_sign for w in self.wheels],
             "roller_angle_rad": self.roller_angle_rad,
             "torque_limit_Nm": self.torque_limit_Nm.tolist(),
+            "wheel_speed_limit_rad_s": [v if math.isfinite(v) else None for v in self.wheel_speed_limit_rad_s.tolist()],
             "viscous_friction_Nm_s_per_rad": [w.friction_Nm_s_per_rad for w in self.wheels],
             "mass_kg": self.mass_kg,
             "body_mass_kg": self.body_mass_kg,

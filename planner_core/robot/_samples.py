@@ -150,7 +150,7 @@ class ModelSamples:
             out.append(
                 f"the plan leans {lean:.3f} rad ({np.degrees(lean):.1f}°), at or beyond the fall limit "
                 f"{lean_limit_rad:.3f} rad: the robot cannot follow it; lower limits.accel (the lean "
-                "follows the acceleration) or set options.accel_limit = \"guaranteed\"")
+                "follows the acceleration) or plan with the default options.accel_limit, \"guaranteed\", which holds them")
         peak = np.max(np.abs(self.torque_Nm), axis=0)
         over = np.nonzero(peak > self.torque_limit_Nm)[0]
         if len(over):
@@ -158,7 +158,7 @@ class ModelSamples:
             out.append(
                 f"the plan needs {peak[w]:.2f} N m on wheel {w}, above its motor limit "
                 f"{self.torque_limit_Nm[w]:.2f} N m ({len(over)} of 4 wheels over): lower limits.accel "
-                "or limits.speed, or set options.accel_limit = \"guaranteed\"")
+                "or limits.speed, or plan with the default options.accel_limit, \"guaranteed\", which holds them")
         return out
 
 

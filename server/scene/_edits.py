@@ -22,7 +22,7 @@ MODES = ("box", "monotone", "sdsos", "dsos", "none")
 
 OPTION_CHOICES = {
     "speed_limit": ("per_axis", "isotropic"),
-    "accel_limit": ("allocation", "guaranteed"),
+    "accel_limit": ("guaranteed", "allocation"),
 }
 """Other options the GUI sets, with their choices (the first is the default)."""
 

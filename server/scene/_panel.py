@@ -66,7 +66,7 @@ class Panel:
                 name: g.add_dropdown(label, OPTION_CHOICES[name], initial_value=OPTION_CHOICES[name][0], hint=hint)
                 for name, label, hint in (
                     ("speed_limit", "Speed limit", "per_axis: |Ṡ1|, |Ṡ2| ≤ speed (the paper); isotropic: ‖(Ṡ1, Ṡ2)‖ ≤ speed"),
-                    ("accel_limit", "Accel limit", "allocation: a time-allocation knob (the paper); guaranteed: |S̈| ≤ accel certified"),
+                    ("accel_limit", "Accel limit", "guaranteed (default): |S̈| ≤ accel certified, lean/torque/wheel speed held; allocation: a time-allocation knob (the paper)"),
                 )
             }
             self.replan_button = g.add_button("Replan", icon=viser.Icon.REFRESH)
