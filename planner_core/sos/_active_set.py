@@ -154,6 +154,7 @@ def solve_axis(
             acc = frozenset()
     rounds = settings.active_set_rounds
     tol = settings.certify_tol
+    n_stalled = len(stalled) if stalled is not None else 0
     for round_ in range(rounds + 2):
         if round_ >= rounds:
             sos = acc = mono = ALL_PIECES  # give up on the active set: certify everything
@@ -199,7 +200,27 @@ def solve_axis(
             sos = acc = ALL_PIECES  # a certified side itself is over (solver accuracy): certify all next
             continue
         sos, acc = grown, a_grown
+    if stalled is not None and len(stalled) > n_stalled and not _within_limits(coeffs, prob, tol):
+        # a stalled solve's last iterate is a candidate only if it keeps the limits: one that
+        # does not is this axis's solver failure (an infeasible program Clarabel could not
+        # prove infeasible, mostly), which the caller's cone fallback can still recover
+        status = stalled[-1]
+        del stalled[n_stalled:]
+        raise SolverError(f"the SDP solver stalled ({backend}: {status}) at an iterate that breaks the limits",
+                          solver=backend, solver_status=status)
     return AxisSolution(coeffs, sol.solver_status, iterations, build_ms, solve_ms, sos)
+
+
+def _within_limits(coeffs, prob: AxisProblem, tol: float) -> bool:
+    """Whether the exact velocity (and, with one, acceleration) peaks keep the limits."""
+    T = prob.pieces.durations_s
+    lo, hi = batch_extrema(coeffs[:, 1:] * np.arange(1, 10), T)
+    if max(hi.max(), -lo.min()) > prob.v_max * (1.0 + tol):
+        return False
+    if prob.a_max is None:
+        return True
+    alo, ahi = batch_extrema(coeffs[:, 2:] * (np.arange(2, 10) * np.arange(1, 9)), T)
+    return bool(max(ahi.max(), -alo.min()) <= prob.a_max * (1.0 + tol))
 
 
 def _monotone_violations(coeffs, prob: AxisProblem, certified: frozenset[int]) -> frozenset[int]:
