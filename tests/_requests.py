@@ -132,7 +132,7 @@ def _options(rng, n_wp: int) -> dict:
         if rng.random() < 0.5:
             opts["isotropic_directions"] = int(rng.integers(4, 65))
     if rng.random() < 0.3:
-        opts["accel_limit"] = "guaranteed"
+        opts["accel_limit"] = "allocation"  # the paper's mode (the default certifies accel)
     if rng.random() < 0.2:
         opts["continuity_order"] = int(rng.integers(1, 5))
     if rng.random() < 0.7:
@@ -184,7 +184,7 @@ def typical_request(rng: np.random.Generator) -> dict:
     if rng.random() < 0.15:
         opts["speed_limit"] = "isotropic"
     if rng.random() < 0.2:
-        opts["accel_limit"] = "guaranteed"
+        opts["accel_limit"] = "allocation"
     opts["sample_rate"] = 20
     req["options"] = opts
     if rng.random() < 0.4:

@@ -48,15 +48,15 @@ def _independent_peaks(res: pc.PlanResult, n_grid: int = 4001) -> tuple[np.ndarr
 
 def _check_plan(req: dict, res: pc.PlanResult) -> None:
     assert res.diagnostics.certified
-    lim = req.get("limits", {})
-    speed, yaw_rate = lim.get("speed", 1.0), lim.get("yaw_rate", 6.0)
+    parsed = pc.PlanRequest.from_dict(req)
+    lim = parsed.limits  # the request's limits with the contract's defaults filled in
     v_peak, a_peak = _independent_peaks(res)
-    assert max(v_peak[0], v_peak[1]) <= speed * (1 + TOL)
-    assert v_peak[2] <= yaw_rate * (1 + TOL)
-    if req.get("options", {}).get("accel_limit") == "guaranteed":
-        assert max(a_peak[0], a_peak[1]) <= lim["accel"] * (1 + 1e-4)  # grid, not exact: a little slack
-        assert a_peak[2] <= lim["yaw_accel"] * (1 + 1e-4)
-    want = pc.PlanRequest.from_dict(req).positions()
+    assert max(v_peak[0], v_peak[1]) <= lim.speed * (1 + TOL)
+    assert v_peak[2] <= lim.yaw_rate * (1 + TOL)
+    if req.get("options", {}).get("accel_limit", "guaranteed") == "guaranteed":  # the default
+        assert max(a_peak[0], a_peak[1]) <= lim.accel * (1 + 1e-4)  # grid, not exact: a little slack
+        assert a_peak[2] <= lim.yaw_accel * (1 + 1e-4)
+    want = parsed.positions()
     got = res.at_time(res.waypoint_times)
     given = ~np.isnan(want)
     np.testing.assert_allclose(got[given], want[given], atol=1e-7)
@@ -86,7 +86,7 @@ def test_schema_maximum_limits_plan_and_simulate(limits):
     req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 1.0, "y": 0.5, "yaw": 1.0}, {"x": 2.0, "y": -0.5}],
            "limits": limits}
     res = pc.plan(req)
-    _check_plan({**req, "limits": {"speed": 1.0, "yaw_rate": 6.0, **limits}}, res)
+    _check_plan(req, res)
     sim = pc.simulate(res)  # the robot may well fall at these limits; it must not raise
     assert isinstance(sim.status, pc.SimulationStatus) and sim.detail  # e.g. not simulated: leans 75 rad
     json.dumps({**res.to_json(), "simulation": sim.to_json()}, allow_nan=False)  # what /v1/simulate sends

@@ -4,6 +4,7 @@ two peers (Ruckig, TOPP-RA) on the same problems and limits.
 
     python tests/bench/bench_limits.py                  # paper scenarios + 100 seeded sets at 4 and 11 waypoints
     python tests/bench/bench_limits.py --n 20           # quicker
+    python tests/bench/bench_limits.py --scenarios-only # the paper scenarios' durations, default vs allocation
     python tests/bench/bench_limits.py --baseline REF   # the commit whose accel_limit=guaranteed is "before"
                                                         # (default 1a77938, the last one with accel / 2.2 + growth)
 
@@ -41,6 +42,7 @@ sys.path.insert(0, str(ROOT))
 
 import planner_core as pc  # noqa: E402
 from tests._scenarios import request as scenario_request  # noqa: E402
+from tests._scenarios import scenario  # noqa: E402
 
 LIMITS = {"speed": 1.0, "yaw_rate": 6.0, "accel": 1.1, "yaw_accel": 5.4}
 SCENARIOS = ("fig4_three_waypoints", "narrow_gap", "two_turns", "square_twice")
@@ -185,13 +187,33 @@ def p95(v) -> float:
     return float(np.percentile(v, 95)) if v else float("nan")
 
 
+def scenario_table(model) -> None:
+    """Each paper scenario's duration in the default (certified) mode and in allocation mode,
+    with the paper's figure (tests/scenarios/*.json) and the robot's peaks in each."""
+    print("| scenario | paper s | allocation s | default s | default ÷ allocation | peak accel/limit alloc → default | "
+          "peak lean rad alloc → default | peak torque/limit alloc → default | default ms |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name in SCENARIOS:
+        doc = scenario(name)
+        a, d = ours(doc["request"], "allocation", model), ours(doc["request"], "guaranteed", model)
+        paper = doc.get("paper", {}).get("duration_s")
+        print(f"| {name} | {'' if paper is None else f'{paper:g}'} | {a['duration']:.3f} | {d['duration']:.3f} | "
+              f"{d['duration'] / a['duration']:.3f} | {a['accel']:.3f} → {d['accel']:.6f} | {a['lean']:.3f} → {d['lean']:.3f} | "
+              f"{a['torque']:.3f} → {d['torque']:.3f} | {d['ms']:.1f} |")
+    print()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, default=100, help="seeded sets per waypoint count")
     ap.add_argument("--seed", type=int, default=13)
     ap.add_argument("--baseline", default="1a77938", help="git ref of the 'before' guaranteed mode ('' to skip)")
+    ap.add_argument("--scenarios-only", action="store_true", help="only the per-scenario duration table")
     args = ap.parse_args()
     model = pc.default_model()
+    scenario_table(model)
+    if args.scenarios_only:
+        return
     groups: dict[str, list[dict]] = {"paper scenarios": [scenario_request(s) for s in SCENARIOS]}
     rng = np.random.default_rng(args.seed)
     for n in (4, 11):
