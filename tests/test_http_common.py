@@ -295,23 +295,30 @@ def attack(port: float, drips: float, pipeliners: float, duration_s: float, requ
 
 
 def start_attack(port: int, drips: int, pipeliners: int, duration_s: float, request: str = "narrow_gap",
-                 cpus: str | None = None) -> subprocess.Popen:
+                 cpus: str | None = None, nice: int = 0) -> subprocess.Popen:
     """:func:`attack` in its own process (its threads must not share the probe's GIL),
-    pinned to ``cpus`` (``taskset -c``) when given."""
+    pinned to ``cpus`` (``taskset -c``) when given, ``nice`` steps below the caller (so
+    that a probe on the same core stands for a client on another machine)."""
     code = ("import json, sys; sys.path.insert(0, sys.argv[1]); from test_http_common import attack; "
             "a = sys.argv[2:]; print(json.dumps(attack(*map(float, a[:4]), a[4])), flush=True)")
     args = [str(port), str(drips), str(pipeliners), str(duration_s), request]
     pin = ["taskset", "-c", cpus] if cpus else []
+    if nice:
+        pin = ["nice", "-n", str(nice), *pin]
     return subprocess.Popen([*pin, sys.executable, "-c", code, str(REPO / "tests"), *args], cwd=REPO,
                             stdout=subprocess.PIPE, text=True)
 
 
-def probe(port: int, body: dict, source: str = "127.0.0.2", timeout: float = 1.0) -> tuple[int | None, float]:
+def probe(port: int, body: dict, source: str = "127.0.0.2", timeout: float = 1.0,
+          request_id: str | None = None) -> tuple[int | None, float]:
     """One POST /v1/plan on a new connection from ``source``: (status or None, seconds)."""
     t0 = time.perf_counter()
+    headers = {"Content-Type": "application/json"}
+    if request_id is not None:
+        headers["X-Request-Id"] = request_id
     try:
         conn = http.client.HTTPConnection("127.0.0.1", port, timeout=timeout, source_address=(source, 0))
-        conn.request("POST", "/v1/plan", body=json.dumps(body).encode(), headers={"Content-Type": "application/json"})
+        conn.request("POST", "/v1/plan", body=json.dumps(body).encode(), headers=headers)
         resp = conn.getresponse()
         resp.read()
         conn.close()

@@ -7,6 +7,7 @@ limit and bearer tokens. The minutes-long versions of the attacks are benchmarks
 
 from __future__ import annotations
 
+import http.client
 import json
 import os
 import random
@@ -249,6 +250,39 @@ def test_slow_drip_and_never_reading_clients_do_not_lock_others_out(server):
           f"slowest {max(dt for _, dt in results) * 1e3:.0f} ms")
     assert json.loads(out)["drip_connects"] > 40  # the attack did reconnect
     assert good >= 19, results
+
+
+def test_a_newcomer_waits_only_for_the_running_job():
+    """One solver process; 127.0.0.1 has a job running and five queued (each sleeps
+    0.6 s in the process); a plan from 127.0.0.2 is served next, not after another of
+    127.0.0.1's (round-robin gave it the place after one more; least attained service
+    gives it the first free process). Checked by order, not by time."""
+    import concurrent.futures as cf
+
+    srv = ServerProcess(env=FAULTS, workers=1).start()
+    body = json.dumps(SIMPLE).encode()
+    done: list[str] = []
+
+    def post(source: str, tag: str, fault: str | None) -> int:
+        extra = {"X-Fault-Inject": fault} if fault else {}
+        conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=60, source_address=(source, 0))
+        conn.request("POST", "/v1/plan", body=body, headers={"Content-Type": "application/json", **extra})
+        resp = conn.getresponse()
+        resp.read()
+        conn.close()
+        done.append(tag)
+        return resp.status
+
+    try:
+        with cf.ThreadPoolExecutor(7) as ex:
+            futs = [ex.submit(post, "127.0.0.1", f"a{i}", "sleep:600") for i in range(6)]
+            time.sleep(0.35)  # a0 runs, a1..a5 wait
+            futs.append(ex.submit(post, "127.0.0.2", "b", None))
+            statuses = [f.result() for f in futs]
+    finally:
+        assert srv.stop() == 0
+    assert statuses == [200] * 7, statuses
+    assert done.index("b") <= 1, done  # only the job that was running when it came
 
 
 def test_never_reading_client_is_dropped_within_seconds(server):

@@ -1,10 +1,11 @@
 """A job, and the fair queue that holds jobs until a solver process is free: one FIFO per
-client (peer address), served round-robin across clients."""
+client (peer address); the client that has used the solver processes least lately goes next."""
 
 from __future__ import annotations
 
 import collections
 import dataclasses
+import itertools
 import threading
 import time
 from typing import Any
@@ -33,6 +34,8 @@ class Job:
     enqueued: float = dataclasses.field(default_factory=time.monotonic)
     started: float | None = None
     finished: float | None = None
+    seq: int = 0
+    """Arrival order in the queue (ties between clients go to the older job)."""
     retried: bool = False
     """Already handed back once after its process was found dead."""
     result: tuple[int, str, bytes, dict] | None = None
@@ -45,14 +48,28 @@ class Job:
 
 
 class FairQueue:
-    """Waiting jobs per client, handed out round-robin across clients."""
+    """Waiting jobs per client; the next job goes to the client that has used the solver
+    processes least lately (least attained service).
 
-    def __init__(self, capacity: int, per_client: int):
+    Round-robin alone let a client with a backlog put one of its jobs in front of every
+    newcomer, and on a loaded host one narrow-gap job is most of a second: a normal client
+    behind an attacker's pipelined jobs missed 1 s on most tries. Here the key is (jobs
+    this client has running now, its solver time decayed with :attr:`half_life_s`), so a
+    client that has not been served lately waits only for a running job to end. Ties go
+    to the client whose oldest job came first; a job handed back after its process was
+    found dead (``front``) goes before all of them.
+    """
+
+    def __init__(self, capacity: int, per_client: int, half_life_s: float = 10.0):
         self.capacity = capacity
         self.per_client = per_client
+        self.half_life_s = half_life_s
         self._cv = threading.Condition()
         self._jobs: dict[str, collections.deque[Job]] = {}
-        self._turn: collections.deque[str] = collections.deque()
+        self._front: collections.deque[Job] = collections.deque()
+        self._running: dict[str, int] = {}
+        self._usage: dict[str, tuple[float, float]] = {}  # client -> (solver s, as of monotonic t)
+        self._seq = itertools.count()
         self._n = 0
         self._closed = False
 
@@ -70,28 +87,30 @@ class FairQueue:
             return "client share full"
         return None
 
+    def usage_s(self, client: str, now: float | None = None) -> float:
+        """``client``'s solver time, decayed by half every :attr:`half_life_s`, s."""
+        used, at = self._usage.get(client, (0.0, 0.0))
+        if not used:
+            return 0.0
+        now = time.monotonic() if now is None else now
+        return used * 0.5 ** ((now - at) / self.half_life_s)
+
     def put(self, job: Job, *, front: bool = False) -> None:
         with self._cv:
-            if not front:
+            if front:
+                self._front.append(job)
+            else:
                 why = self.refusal(job.client)
                 if why is not None:
                     raise QueueFullError(why)
-            q = self._jobs.get(job.client)
-            if q is None:
-                q = self._jobs[job.client] = collections.deque()
-                if front:
-                    self._turn.appendleft(job.client)
-                else:
-                    self._turn.append(job.client)
-            if front:
-                q.appendleft(job)
-            else:
-                q.append(job)
+                job.seq = next(self._seq)
+                self._jobs.setdefault(job.client, collections.deque()).append(job)
             self._n += 1
             self._cv.notify()
 
     def get(self, timeout: float) -> Job | None:
-        """The next job, None after ``timeout`` s; raises EOFError once closed and empty."""
+        """The next job, None after ``timeout`` s; raises EOFError once closed and empty.
+        The caller reports its end with :meth:`release`."""
         with self._cv:
             end = time.monotonic() + timeout
             while self._n == 0:
@@ -101,25 +120,42 @@ class FairQueue:
                 if left <= 0:
                     return None
                 self._cv.wait(left)
-            client = self._turn.popleft()
-            q = self._jobs[client]
-            job = q.popleft()
-            if q:
-                self._turn.append(client)
+            if self._front:
+                job = self._front.popleft()
             else:
-                del self._jobs[client]
+                now = time.monotonic()
+                client = min(self._jobs, key=lambda c: (self._running.get(c, 0), self.usage_s(c, now),
+                                                        self._jobs[c][0].seq))
+                q = self._jobs[client]
+                job = q.popleft()
+                if not q:
+                    del self._jobs[client]
             self._n -= 1
+            self._running[job.client] = self._running.get(job.client, 0) + 1
             return job
+
+    def release(self, job: Job, used_s: float) -> None:
+        """``job`` (from :meth:`get`) left its process after ``used_s`` s of it (0: it was
+        handed back or never ran)."""
+        with self._cv:
+            n = self._running.get(job.client, 1) - 1
+            if n > 0:
+                self._running[job.client] = n
+            else:
+                self._running.pop(job.client, None)
+            if used_s > 0:
+                now = time.monotonic()
+                self._usage[job.client] = (self.usage_s(job.client, now) + used_s, now)
+                if len(self._usage) > 4096:  # forget clients whose use has decayed away
+                    self._usage = {c: u for c, u in self._usage.items() if self.usage_s(c, now) > 1e-3}
 
     def close(self) -> list[Job]:
         """Refuse new jobs, wake every dispatcher, and return the jobs still waiting."""
         with self._cv:
             self._closed = True
-            left = [j for q in self._jobs.values() for j in q]
+            left = list(self._front) + [j for q in self._jobs.values() for j in q]
             self._jobs.clear()
-            self._turn.clear()
+            self._front.clear()
             self._n = 0
             self._cv.notify_all()
             return left
-
-

@@ -86,6 +86,7 @@ class HttpServer(RequestReader):
         self._rid_prefix = os.urandom(8).hex()  # + a 16-digit counter: 32 hex digits, as a uuid4 hex
         self._rid_counter = itertools.count()
         self._reject_log: dict[str, list] = {}
+        self._reject_templates: dict[str, tuple[bytes, bytes, bytes, bytes]] = {}
 
     # -- lifecycle ------------------------------------------------------------------------
     @property
@@ -171,11 +172,21 @@ class HttpServer(RequestReader):
             self._reject(conn, peer, "the server cannot take another connection now", "threads")
 
     def _reject(self, conn: socket.socket, peer: str, why: str, reason: str) -> None:
-        """503 at accept: a few microseconds (no thread, no read, no parse)."""
+        """503 at accept: a few microseconds (no thread, no read, no parse; the response is
+        a pre-built template with the date and a fresh request id put in)."""
         self.on_connection("rejected")
         rid = self.new_request_id()
-        body = problem_bytes(503, "overloaded", why, request_id=rid)
-        data = _head(503, PROBLEM_JSON, len(body), {"Retry-After": "1", "Connection": "close", "X-Request-Id": rid}) + body
+        tpl = self._reject_templates.get(why)
+        if tpl is None:
+            if len(self._reject_templates) > 64:  # the reasons name limits, so few distinct texts
+                self._reject_templates.clear()
+            body = problem_bytes(503, "overloaded", why, request_id=_RID_MARK).split(_RID_MARK.encode())
+            head = _head(503, PROBLEM_JSON, len(rid) + sum(map(len, body)),
+                         {"Retry-After": "1", "Connection": "close", "X-Request-Id": _RID_MARK})
+            pre, _, post = head.partition(b"Date: ")
+            post = post.partition(b"\r\n")[2].split(_RID_MARK.encode())
+            tpl = self._reject_templates[why] = (pre + b"Date: ", b"\r\n" + post[0], post[1] + body[0], body[1])
+        data = b"".join((tpl[0], _date(), tpl[1], rid.encode(), tpl[2], rid.encode(), tpl[3]))
         try:
             conn.setblocking(False)
             conn.send(data)  # fits the empty send buffer; never waits
@@ -299,14 +310,29 @@ class HttpServer(RequestReader):
             return False
 
 
+_RID_MARK = "@@request-id@@"
+"""Where a pre-built rejection gets its request id (the same text in JSON and in a header)."""
+
+_date_cache: list = [0, b""]
+
+
+def _date() -> bytes:
+    """The ``Date`` value, formatted once a second (``formatdate`` is most of a rejection's cost)."""
+    now = int(time.time())
+    if _date_cache[0] != now:
+        _date_cache[1] = email.utils.formatdate(now, usegmt=True).encode("latin-1")
+        _date_cache[0] = now
+    return _date_cache[1]
+
+
 def _head(status: int, ctype: str, length: int, headers: dict) -> bytes:
     try:
-        reason = http.HTTPStatus(status).phrase
-    except ValueError:
-        reason = "Unknown"
+        reason = _REASONS[status]
+    except KeyError:
+        reason = _REASONS[status] = _phrase(status)
     lines = [
         f"HTTP/1.1 {status} {reason}",
-        f"Date: {email.utils.formatdate(usegmt=True)}",
+        f"Date: {_date().decode('latin-1')}",
         "Server: cmd-planner",
         f"Content-Type: {ctype}",
         f"Content-Length: {length}",
@@ -314,6 +340,16 @@ def _head(status: int, ctype: str, length: int, headers: dict) -> bytes:
     ]
     lines += [f"{k}: {v}" for k, v in headers.items()]
     return ("\r\n".join(lines) + "\r\n\r\n").encode("latin-1")
+
+
+_REASONS: dict[int, str] = {}
+
+
+def _phrase(status: int) -> str:
+    try:
+        return http.HTTPStatus(status).phrase
+    except ValueError:
+        return "Unknown"
 
 
 _SLUGS = {

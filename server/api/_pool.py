@@ -8,8 +8,9 @@ process is replaced. An idle process is checked every :data:`HEALTH_CHECK_S` and
 before a job is sent to it; a job whose process is found dead then goes back to the front of
 the queue once, for a healthy process (nothing has been sent to it or back).
 
-The queue serves clients (peer addresses) round-robin, so one client's backlog cannot delay
-another client's job by more than one job per busy client. A full queue, a full per-client
+The queue serves first the client (peer address) that has used the processes least lately
+(:class:`FairQueue`), so one client's backlog cannot delay another client's job by more than
+the jobs already running. A full queue, a full per-client
 share, or an expected wait beyond the job's deadline is refused at once (the HTTP layer
 answers 503 with ``Retry-After``).
 """
@@ -133,24 +134,31 @@ class _Slot:
                 if self.proc is not None and not self._alive() and not self.pool.stopping.is_set():
                     self._replace("died_idle")
                 continue
-            if not self._alive():
-                if not job.retried and self.pool.size > 1:
-                    job.retried = True  # nothing was sent: a healthy process takes it
-                    self.pool._queue.put(job, front=True)
-                    self._replace("died_idle")
-                    continue
-                if self.proc is not None:
-                    self._replace("died_idle")
-                if self.proc is None and not self._start_process():
-                    job.finish(*_problem(503, "unavailable", "no solver process could be started",
-                                         title="service unavailable"))
-                    continue
-            self.busy = True
             try:
-                self._serve(job)
+                self._take(job)
             finally:
-                self.busy = False
-            self.pool._observe(job)
+                used = (job.finished - job.started) if job.started is not None and job.finished is not None else 0.0
+                self.pool._queue.release(job, used)
+
+    def _take(self, job: Job) -> None:
+        if not self._alive():
+            if not job.retried and self.pool.size > 1:
+                job.retried = True  # nothing was sent: a healthy process takes it
+                self.pool._queue.put(job, front=True)
+                self._replace("died_idle")
+                return
+            if self.proc is not None:
+                self._replace("died_idle")
+            if self.proc is None and not self._start_process():
+                job.finish(*_problem(503, "unavailable", "no solver process could be started",
+                                     title="service unavailable"))
+                return
+        self.busy = True
+        try:
+            self._serve(job)
+        finally:
+            self.busy = False
+        self.pool._observe(job)
 
     def _serve(self, job: Job) -> None:
         now = time.monotonic()

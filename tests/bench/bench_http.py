@@ -2,6 +2,7 @@
 ``planner_core.plan()``, measured in the same run on the same machine.
 
     python tests/bench/bench_http.py [--n 30] [--workers 2]          # latency (below)
+    python tests/bench/bench_http.py --n 60 --baseline COMMIT         # overhead A/B (issue 15)
     python tests/bench/bench_http.py --suite attack [--duration 60] [--baseline COMMIT]
     python tests/bench/bench_http.py --suite hostile [--n 60]
     python tests/bench/bench_http.py --suite overload [--duration 20]
@@ -47,7 +48,7 @@ sys.path.insert(0, str(HERE.parents[1]))  # tests/, for test_http_common
 sys.path.insert(0, str(HERE.parents[2]))  # the repository, for tests._scenarios
 
 import numpy as np  # noqa: E402
-from test_http_common import NARROW_GAP, SCENARIOS, ServerProcess  # noqa: E402
+from test_http_common import NARROW_GAP, REPO, SCENARIOS, ServerProcess  # noqa: E402
 
 import planner_core  # noqa: E402
 
@@ -115,18 +116,86 @@ def access(srv: ServerProcess, rids: list[str]) -> dict[str, dict]:
     return recs
 
 
+def overhead_ab(args) -> None:
+    """Issue 15's HTTP + JSON + dispatch overhead, this tree against ``--baseline`` in one
+    interleaved run: each round plans in process (plan() + to_json() + encoding) and posts
+    the same request once to each server on a keep-alive connection. Overhead per request:
+    the client's latency minus the solver process's plan + samples for that very request
+    (from the access log), so the two servers' solve times do not enter the comparison."""
+    from bench_http_attacks import _baseline_checkout
+
+    from server.api._problem import dumps
+
+    narrow = json.loads((SCENARIOS / "narrow_gap.json").read_text())["request"]
+    body = json.dumps(narrow).encode()
+    targets = {"this tree": REPO, f"baseline {args.baseline}": _baseline_checkout(args.baseline)}
+    load0 = os.getloadavg()
+    servers = {k: ServerProcess(workers=args.workers, repo=repo).start() for k, repo in targets.items()}
+    lat: dict[str, list] = {k: [] for k in servers}
+    inproc: list[float] = []
+    try:
+        clients = {k: Client(srv.port) for k, srv in servers.items()}
+        for k in servers:
+            clients[k].post(body, "warm")
+        for i in range(args.n):
+            t0 = time.perf_counter()
+            res = planner_core.plan(narrow)
+            dumps(res.to_json())
+            inproc.append((time.perf_counter() - t0) * 1e3)
+            order = list(servers) if i % 2 == 0 else list(servers)[::-1]
+            for k in order:
+                rid = f"ab-{i}"
+                dt, st = clients[k].post(body, rid)
+                if st == 200:
+                    lat[k].append((rid, dt))
+        for c in clients.values():
+            c.close()
+        rows = []
+        for k, srv in servers.items():
+            recs = access(srv, [r for r, _ in lat[k]])
+            t = [recs[r]["timings_ms"] for r, _ in lat[k] if r in recs]
+            over = [dt - recs[r]["timings_ms"]["solve"] - recs[r]["timings_ms"].get("sample", 0.0)
+                    for r, dt in lat[k] if r in recs]
+            stages = {s: statistics.median([x.get(s, 0.0) for x in t])
+                      for s in ("read", "parse", "validate", "queue", "handoff", "json", "write")}
+            pipe = statistics.median([x["worker"] - x["solve"] - x.get("sample", 0.0) - x.get("json", 0.0) for x in t])
+            rows.append((k, [dt for _, dt in lat[k]], over, stages, pipe))
+    finally:
+        for srv in servers.values():
+            srv.stop()
+    load1 = os.getloadavg()
+    print(f"narrow gap, {args.n} interleaved rounds, --workers {args.workers}; load average "
+          f"{load0[0]:.2f} at the start, {load1[0]:.2f} at the end")
+    print(f"in-process plan()+to_json()+encode: median {statistics.median(inproc):.1f} ms, p95 {pct(inproc, 0.95):.1f} ms")
+    print("| server | HTTP median ms | HTTP p95 ms | overhead median ms | overhead p95 ms | "
+          "read / parse / validate / queue / pipe / handoff / json / write (medians, ms) |")
+    print("|---|---:|---:|---:|---:|---|")
+    for k, http_ms, over, st, pipe in rows:
+        parts = " / ".join(f"{v:.2f}" for v in (st["read"], st["parse"], st["validate"], st["queue"], pipe,
+                                                st["handoff"], st["json"], st["write"]))
+        print(f"| {k} | {statistics.median(http_ms):.1f} | {pct(http_ms, 0.95):.1f} | {statistics.median(over):.2f} | "
+              f"{pct(over, 0.95):.2f} | {parts} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=30, help="rounds (1 client) and requests per client (4 clients)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--suite", choices=["latency", "attack", "hostile", "overload"], default="latency")
     ap.add_argument("--duration", type=float, default=60.0, help="attack / overload: seconds per phase")
-    ap.add_argument("--baseline", default=None, help="attack: also run it against this commit (A/B)")
+    ap.add_argument("--baseline", default=None,
+                    help="attack: also run it against this commit; latency: the overhead A/B against it")
+    ap.add_argument("--pin", action="store_true",
+                    help="attack: the server on the last core, the attackers and the probe on the others")
+    ap.add_argument("--repeat", type=int, default=1, help="attack: rounds (each target once per round)")
     args = ap.parse_args()
     if args.suite != "latency":
         import bench_http_attacks
 
         bench_http_attacks.run(args)
+        return
+    if args.baseline:
+        overhead_ab(args)
         return
     narrow = NARROW_GAP
     p = SCENARIOS / "narrow_gap.json"

@@ -5,7 +5,10 @@ their own processes so they never share the measuring client's GIL.
 - ``attack`` (F1): 200 reconnecting slow-drip clients (1 byte/s) and 64 clients that
   pipeline narrow-gap plans and never read, all from 127.0.0.1; a normal client on
   127.0.0.2 sends a plan on a new connection every 0.25 s. Counted: 200 within 1 s.
-  ``--baseline COMMIT`` runs the same against another commit's server (A/B).
+  ``--baseline COMMIT`` runs the same against another commit's server (A/B), ``--repeat
+  N`` interleaves N rounds; ``--pin`` puts the server (and its solver processes) on the
+  last core and the attackers (nice +5) and the probe on the others. Each row has the
+  probe's server-side stage times and the load average.
 - ``hostile`` (F2): a normal narrow-gap plan's latency, idle and while four senders post
   the 340 000-item 1 MB body in a loop, interleaved; and the server-side parse + check
   time (wall and the handler thread's CPU) of each hostile body, medians of 5, from the
@@ -39,41 +42,76 @@ def _pct(xs: list[float], q: float) -> float:
 
 
 def _baseline_checkout(commit: str) -> pathlib.Path:
-    path = pathlib.Path(tempfile.gettempdir()) / f"cmd-planner-baseline-{commit[:12]}"
-    if not path.exists():
-        subprocess.run(["git", "worktree", "add", "--detach", str(path), commit], cwd=REPO, check=True,
-                       capture_output=True)
+    """The tree of ``commit`` exported to a temporary folder (``git archive``: no worktree,
+    no branch), run with this checkout's virtual environment."""
+    sha = subprocess.run(["git", "rev-parse", commit], cwd=REPO, check=True, capture_output=True,
+                         text=True).stdout.strip()
+    path = pathlib.Path(tempfile.gettempdir()) / f"cmd-planner-baseline-{sha[:12]}"
+    if not (path / "server").exists():
+        path.mkdir(parents=True, exist_ok=True)
+        archive = subprocess.run(["git", "archive", sha], cwd=REPO, check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(path)], input=archive, check=True)
     return path
 
 
 # -- F1 ---------------------------------------------------------------------------------------
 
+def _load() -> str:
+    return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def _pinning() -> tuple[str | None, str | None]:
+    """(server cpus, attacker cpus) for ``taskset -c``: the last core for the server and
+    its solver processes, the others for the attackers and this process; None on one core."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        return None, None
+    return str(cpus[-1]), ",".join(map(str, cpus[:-1]))
+
+
 def attack(args) -> None:
     targets = [("this tree", REPO)]
     if args.baseline:
         targets.append((f"baseline {args.baseline}", _baseline_checkout(args.baseline)))
+    server_cpus, attack_cpus = _pinning() if args.pin else (None, None)
+    if attack_cpus:
+        os.sched_setaffinity(0, {int(c) for c in attack_cpus.split(",")})
     print(f"attack: 200 slow-drip + 64 never-reading pipeliners from 127.0.0.1 for {args.duration:.0f} s; "
-          f"probe from 127.0.0.2 every 0.25 s; --workers {args.workers}; server defaults otherwise")
-    print("| server | tries | 200 within 1 s | p50 ms | p95 ms | max ms | statuses | attack reconnects |")
-    print("|---|---:|---:|---:|---:|---:|---|---|")
-    for label, repo in targets:
-        srv = ServerProcess(workers=args.workers, repo=repo).start()
-        try:
-            attacker = start_attack(srv.port, 200, 64, args.duration + 3, "narrow_gap")
-            time.sleep(3.0)
-            results = []
-            end = time.monotonic() + args.duration
-            while time.monotonic() < end:
-                results.append(probe(srv.port, NARROW_GAP, timeout=5.0))
-                time.sleep(0.25)
-            out, _ = attacker.communicate(timeout=60)
-        finally:
-            srv.stop()
-        good = sum(1 for st, dt in results if st == 200 and dt < 1.0)
-        lat = [dt * 1e3 for _, dt in results]
-        statuses = dict(collections.Counter(str(st) for st, _ in results))
-        print(f"| {label} | {len(results)} | {good} ({100 * good / len(results):.1f} %) | {statistics.median(lat):.0f} | "
-              f"{_pct(lat, 0.95):.0f} | {max(lat):.0f} | {statuses} | {out.strip()} |")
+          f"probe from 127.0.0.2 every 0.25 s; --workers {args.workers}; server defaults otherwise; "
+          f"server on CPU {server_cpus or 'any'}, attackers (nice +5) and probe on CPU {attack_cpus or 'any'}")
+    print("| server | tries | 200 within 1 s | p50 ms | p95 ms | max ms | statuses | attack reconnects | "
+          "probe's server-side median ms (read / validate / queue / worker / write / total) | load |")
+    print("|---|---:|---:|---:|---:|---:|---|---|---|---|")
+    for _ in range(args.repeat):
+        for label, repo in targets:
+            srv = ServerProcess(workers=args.workers, repo=repo, cpus=server_cpus).start()
+            try:
+                attacker = start_attack(srv.port, 200, 64, args.duration + 3, "narrow_gap", cpus=attack_cpus,
+                                        nice=5 if attack_cpus else 0)
+                time.sleep(3.0)
+                results, rids = [], []
+                end = time.monotonic() + args.duration
+                while time.monotonic() < end:
+                    rid = f"probe-{len(results)}"
+                    results.append(probe(srv.port, NARROW_GAP, timeout=5.0, request_id=rid))
+                    rids.append(rid)
+                    time.sleep(0.25)
+                out, _ = attacker.communicate(timeout=60)
+                load = _load()
+                time.sleep(0.3)
+                recs = {r.get("request_id"): r.get("timings_ms", {}) for r in srv.records() if r.get("event") == "access"}
+            finally:
+                srv.stop()
+            good = sum(1 for st, dt in results if st == 200 and dt < 1.0)
+            lat = [dt * 1e3 for _, dt in results]
+            statuses = dict(collections.Counter(str(st) for st, _ in results))
+            parts = []
+            for k in ("read", "validate", "queue", "worker", "write", "total"):
+                xs = [recs[r][k] for r in rids if r in recs and k in recs[r]]
+                parts.append(f"{statistics.median(xs):.0f}" if xs else "-")
+            print(f"| {label} | {len(results)} | {good} ({100 * good / len(results):.1f} %) | {statistics.median(lat):.0f} | "
+                  f"{_pct(lat, 0.95):.0f} | {max(lat):.0f} | {statuses} | {out.strip()} | {' / '.join(parts)} | {load} |",
+                  flush=True)
 
 
 # -- F2 ---------------------------------------------------------------------------------------
