@@ -15,7 +15,7 @@ class QueueFullError(Exception):
     """No room for the job (``str(exc)`` says why: ``draining``, ``queue full``, ...)."""
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(eq=False)  # identity: two equal requests are two jobs
 class Job:
     """One solve, from the HTTP thread to a solver process and back."""
 
@@ -40,6 +40,10 @@ class Job:
     """Already handed back once after its process was found dead."""
     result: tuple[int, str, bytes, dict] | None = None
     done: threading.Event = dataclasses.field(default_factory=threading.Event)
+    granted: threading.Event = dataclasses.field(default_factory=threading.Event)
+    """Set when the queue gives the job a solver process (``slot``) or the pool stopped."""
+    slot: Any = None
+    """The solver process granted to the job (the pool's ``_Slot``), until it takes it."""
 
     def finish(self, status: int, ctype: str, body: bytes, info: dict) -> None:
         self.finished = time.monotonic()
@@ -106,20 +110,12 @@ class FairQueue:
                 job.seq = next(self._seq)
                 self._jobs.setdefault(job.client, collections.deque()).append(job)
             self._n += 1
-            self._cv.notify()
 
-    def get(self, timeout: float) -> Job | None:
-        """The next job, None after ``timeout`` s; raises EOFError once closed and empty.
-        The caller reports its end with :meth:`release`."""
+    def take(self) -> Job | None:
+        """The next job (None when empty). The caller reports its end with :meth:`release`."""
         with self._cv:
-            end = time.monotonic() + timeout
-            while self._n == 0:
-                if self._closed:
-                    raise EOFError
-                left = end - time.monotonic()
-                if left <= 0:
-                    return None
-                self._cv.wait(left)
+            if self._n == 0:
+                return None
             if self._front:
                 job = self._front.popleft()
             else:
@@ -133,6 +129,21 @@ class FairQueue:
             self._n -= 1
             self._running[job.client] = self._running.get(job.client, 0) + 1
             return job
+
+    def remove(self, job: Job) -> bool:
+        """Withdraw a waiting job (its deadline passed); False if it was not waiting."""
+        with self._cv:
+            if job in self._front:
+                self._front.remove(job)
+            else:
+                q = self._jobs.get(job.client)
+                if q is None or job not in q:
+                    return False
+                q.remove(job)
+                if not q:
+                    del self._jobs[job.client]
+            self._n -= 1
+            return True
 
     def release(self, job: Job, used_s: float) -> None:
         """``job`` (from :meth:`get`) left its process after ``used_s`` s of it (0: it was
@@ -150,12 +161,11 @@ class FairQueue:
                     self._usage = {c: u for c, u in self._usage.items() if self.usage_s(c, now) > 1e-3}
 
     def close(self) -> list[Job]:
-        """Refuse new jobs, wake every dispatcher, and return the jobs still waiting."""
+        """Refuse new jobs and return the jobs still waiting."""
         with self._cv:
             self._closed = True
             left = list(self._front) + [j for q in self._jobs.values() for j in q]
             self._jobs.clear()
             self._front.clear()
             self._n = 0
-            self._cv.notify_all()
             return left

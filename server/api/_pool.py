@@ -1,16 +1,20 @@
 """A pool of pre-started solver processes behind a fair, bounded queue.
 
-Each solver process is owned by one dispatcher thread in the server. A dispatcher takes a
-job from the queue, sends it to its process and waits for the answer until the job's
-deadline. If the deadline passes, the process is killed (SIGKILL) and replaced, and the job
-gets a 504. If the process dies while solving, the job gets a 500 ``solver_crashed`` and the
-process is replaced. An idle process is checked every :data:`HEALTH_CHECK_S` and again just
-before a job is sent to it; a job whose process is found dead then goes back to the front of
-the queue once, for a healthy process (nothing has been sent to it or back).
+A job runs in the thread of the request that brought it: :meth:`WorkerPool.run` queues it,
+waits until the queue grants it a free process, sends it, waits for the answer until the
+job's deadline, and hands the process back. (Earlier, one dispatcher thread per process
+relayed each job: two more thread wake-ups per request, most of the pool's share of the
+HTTP overhead.) If the deadline passes, the process is killed (SIGKILL) and replaced, and
+the job gets a 504. If the process dies while solving, the job gets a 500
+``solver_crashed`` and the process is replaced. Replacements run in a thread of their own,
+so the answer goes out at once. A monitor thread checks idle processes every
+:data:`HEALTH_CHECK_S`, and a job checks its process again just before sending; a job
+whose process is found dead goes back to the front of the queue once, for a healthy one
+(nothing has been sent to it or back).
 
-The queue serves first the client (peer address) that has used the processes least lately
-(:class:`FairQueue`), so one client's backlog cannot delay another client's job by more than
-the jobs already running. A full queue, a full per-client
+The queue grants a free process first to the client (peer address) that has used the
+processes least lately (:class:`FairQueue`), so one client's backlog cannot delay another
+client's job by more than the jobs already running. A full queue, a full per-client
 share, or an expected wait beyond the job's deadline is refused at once (the HTTP layer
 answers 503 with ``Retry-After``).
 """
@@ -38,7 +42,7 @@ KILL_GRACE_S = 0.25
 DeadlineError arrive first)."""
 
 HEALTH_CHECK_S = 0.5
-"""How often an idle dispatcher checks that its process is still alive, s."""
+"""How often the monitor checks that each idle process is still alive, s."""
 
 
 def _problem(status: int, kind: str, detail: str, **extra) -> tuple[int, str, bytes, dict]:
@@ -46,7 +50,7 @@ def _problem(status: int, kind: str, detail: str, **extra) -> tuple[int, str, by
 
 
 class _Slot:
-    """One solver process and the dispatcher thread that feeds it."""
+    """One solver process; held by one job (or one restart) at a time."""
 
     def __init__(self, pool: WorkerPool, index: int):
         self.pool = pool
@@ -54,10 +58,11 @@ class _Slot:
         self.proc: Any = None
         self.conn: Any = None
         self.ready = False
-        self.busy = False
+        self.held = False
+        """A job or a (re)start has it (guarded by the pool's lock)."""
+        self.solving = False
         self.info: dict = {}
         self._job_ids = itertools.count()
-        self.thread = threading.Thread(target=self._run, name=f"solver-dispatch-{index}", daemon=True)
 
     # -- process lifetime ---------------------------------------------------------------
     def _start_process(self) -> bool:
@@ -87,6 +92,13 @@ class _Slot:
         self._kill()
         return False
 
+    def start_until_ready(self) -> None:
+        """Start the process, retrying with a backoff until it is ready or the pool stops."""
+        backoff = 0.5
+        while not self.pool.stopping.is_set() and not self._start_process():
+            time.sleep(backoff)
+            backoff = min(backoff * 2, 10)
+
     def _alive(self) -> bool:
         return self.proc is not None and self.proc.is_alive()
 
@@ -102,13 +114,13 @@ class _Slot:
             with contextlib.suppress(OSError):
                 conn.close()
 
-    def _replace(self, reason: str) -> None:
+    def replace(self, reason: str) -> None:
         pid = self.proc.pid if self.proc is not None else None
         self._kill()
         self.pool._count_restart(reason)
         self.pool.log({"event": "worker_replaced", "slot": self.index, "pid": pid, "reason": reason})
         if not self.pool.stopping.is_set():
-            self._start_process()
+            self.start_until_ready()
 
     def stop(self) -> None:
         conn = self.conn
@@ -119,48 +131,11 @@ class _Slot:
             self.proc.join(2)
         self._kill()
 
-    # -- dispatch -------------------------------------------------------------------------
-    def _run(self) -> None:
-        backoff = 0.5
-        while not self.pool.stopping.is_set() and not self._start_process():
-            time.sleep(backoff)
-            backoff = min(backoff * 2, 10)
-        while True:
-            try:
-                job = self.pool._queue.get(HEALTH_CHECK_S)
-            except EOFError:
-                return
-            if job is None:  # idle: is the process still there?
-                if self.proc is not None and not self._alive() and not self.pool.stopping.is_set():
-                    self._replace("died_idle")
-                continue
-            try:
-                self._take(job)
-            finally:
-                used = (job.finished - job.started) if job.started is not None and job.finished is not None else 0.0
-                self.pool._queue.release(job, used)
-
-    def _take(self, job: Job) -> None:
-        if not self._alive():
-            if not job.retried and self.pool.size > 1:
-                job.retried = True  # nothing was sent: a healthy process takes it
-                self.pool._queue.put(job, front=True)
-                self._replace("died_idle")
-                return
-            if self.proc is not None:
-                self._replace("died_idle")
-            if self.proc is None and not self._start_process():
-                job.finish(*_problem(503, "unavailable", "no solver process could be started",
-                                     title="service unavailable"))
-                return
-        self.busy = True
-        try:
-            self._serve(job)
-        finally:
-            self.busy = False
-        self.pool._observe(job)
-
-    def _serve(self, job: Job) -> None:
+    # -- one job ------------------------------------------------------------------------------
+    def serve(self, job: Job) -> str | None:
+        """Run ``job`` on this process, in the caller's thread. Returns why the process must
+        be replaced (``crash``, ``deadline``), or None; ``job`` is finished either way,
+        unless it was handed back to the queue."""
         now = time.monotonic()
         job.started = now
         # Under contention, a job with less than a quarter of a mean solve left would most
@@ -172,19 +147,19 @@ class _Slot:
                                  f"the request waited {1e3 * (now - job.enqueued):.0f} ms in the queue and had "
                                  f"{max(0.0, 1e3 * (job.deadline - now)):.0f} ms of its {job.timeout_ms:.0f} ms deadline left",
                                  title="deadline exceeded"))
-            return
+            return None
         job_id = next(self._job_ids)
         try:
             self.conn.send(tuple(JobMessage(job_id, job.kind, job.payload, job.deadline, job.fault)))
-        except (OSError, ValueError):
+        except (OSError, ValueError, AttributeError):
             if not job.retried and self.pool.size > 1:
                 job.retried = True
+                job.started = None
                 self.pool._queue.put(job, front=True)
             else:
                 job.finish(*_problem(500, "solver_crashed", "the solver process was gone; it has been replaced",
                                      title="solver crashed"))
-            self._replace("crash")
-            return
+            return "crash"
         kill_at = job.deadline + KILL_GRACE_S
         while True:
             wait = kill_at - time.monotonic()
@@ -197,7 +172,7 @@ class _Slot:
                     _, status, ctype, info = msg
                     info["worker_slot"] = self.index
                     job.finish(status, ctype, body, info)
-                    return
+                    return None
             except (EOFError, OSError):
                 exitcode = None
                 if self.proc is not None:
@@ -206,14 +181,12 @@ class _Slot:
                 job.finish(*_problem(500, "solver_crashed",
                                      f"the solver process died (exit code {exitcode}) while planning; it has been replaced",
                                      title="solver crashed"))
-                self._replace("crash")
-                return
+                return "crash"
             if time.monotonic() >= kill_at:
                 job.finish(*_problem(504, "deadline",
                                      f"the plan did not finish within {job.timeout_ms:.0f} ms; the solver process was stopped and replaced",
                                      title="deadline exceeded"))
-                self._replace("deadline")
-                return
+                return "deadline"
 
 
 class WorkerPool:
@@ -248,6 +221,11 @@ class WorkerPool:
         self.queue_size = queue_size
         self._queue = FairQueue(queue_size, queue_per_client if queue_per_client > 0 else queue_size)
         self._slots = [_Slot(self, i) for i in range(workers)]
+        for s in self._slots:
+            s.held = True  # until its process is ready
+        self._idle: list[_Slot] = []
+        self._grant_lock = threading.Condition()
+        self._threads: list[threading.Thread] = []
         self._lock = threading.Lock()
         self.restarts: dict[str, int] = {}
         self.robot: Any = None
@@ -265,7 +243,35 @@ class WorkerPool:
         # that skips stop() would hang there. This hook, registered later, runs first.
         atexit.register(self._kill_at_exit)
         for s in self._slots:
-            s.thread.start()
+            self._in_background(s, None)
+        t = threading.Thread(target=self._monitor, name="solver-monitor", daemon=True)
+        t.start()
+        self._threads.append(t)
+
+    def _in_background(self, slot: _Slot, reason: str | None) -> None:
+        """(Re)start ``slot``'s process in a thread of its own, then hand the slot out."""
+        def run() -> None:
+            try:
+                if reason is None:
+                    slot.start_until_ready()
+                else:
+                    slot.replace(reason)
+            finally:
+                self._free(slot)
+
+        t = threading.Thread(target=run, name=f"solver-start-{slot.index}", daemon=True)
+        t.start()
+        self._threads = [x for x in self._threads if x.is_alive()] + [t]
+
+    def _monitor(self) -> None:
+        while not self.stopping.wait(HEALTH_CHECK_S):
+            with self._grant_lock:
+                dead = [s for s in self._idle if s.proc is not None and not s._alive()]
+                for s in dead:
+                    self._idle.remove(s)
+                    s.held = True
+            for s in dead:
+                self._in_background(s, "died_idle")
 
     def _kill_at_exit(self) -> None:
         self.stopping.set()
@@ -285,6 +291,80 @@ class WorkerPool:
         with self._lock:
             self.restarts[reason] = self.restarts.get(reason, 0) + 1
 
+    # -- granting processes to jobs -------------------------------------------------------------
+    def _grant_locked(self) -> None:
+        while self._idle and len(self._queue):
+            job = self._queue.take()
+            slot = self._idle.pop()
+            slot.held = True
+            job.slot = slot
+            job.granted.set()
+
+    def _free(self, slot: _Slot) -> None:
+        with self._grant_lock:
+            slot.held = False
+            if slot.ready and not self.stopping.is_set():
+                self._idle.append(slot)
+                self._grant_locked()
+            self._grant_lock.notify_all()
+
+    def run(self, job: Job) -> None:
+        """Queue ``job``, wait for a process, run it there from this thread and hand the
+        process back; ``job.result`` is set on return. Raises :class:`QueueFullError` at
+        once when there is no room."""
+        if self.stopping.is_set():
+            raise QueueFullError("draining")
+        with self._grant_lock:
+            self._queue.put(job)
+            self._grant_locked()
+        while True:
+            if not job.granted.wait(max(0.0, job.deadline - time.monotonic())):
+                with self._grant_lock:
+                    if not job.granted.is_set():  # still queued at its deadline: withdraw it
+                        self._queue.remove(job)
+                        now = time.monotonic()
+                        job.started = now
+                        job.finish(*_problem(504, "deadline",
+                                             f"the request waited {1e3 * (now - job.enqueued):.0f} ms in the queue "
+                                             f"and its {job.timeout_ms:.0f} ms deadline passed",
+                                             title="deadline exceeded"))
+                        return
+            if job.result is not None:  # answered while waiting (the pool stopped)
+                return
+            slot, job.slot = job.slot, None
+            job.granted.clear()
+            reason = self._on_slot(slot, job)
+            self._queue.release(job, (job.finished - job.started) if job.finished and job.started else 0.0)
+            if reason is not None:
+                self._in_background(slot, reason)
+            else:
+                self._free(slot)
+            if job.result is not None:
+                self._observe(job)
+                return
+            # handed back (its process was found dead): wait for another one
+
+    def _on_slot(self, slot: _Slot, job: Job) -> str | None:
+        if not slot._alive():
+            if not job.retried and self.size > 1:
+                job.retried = True  # nothing was sent: a healthy process takes it
+                self._queue.put(job, front=True)
+                return "died_idle"
+            if slot.proc is not None:
+                slot.replace("died_idle")
+            elif not self.stopping.is_set():
+                slot.start_until_ready()
+            if not slot._alive():
+                job.finish(*_problem(503, "unavailable", "no solver process could be started",
+                                     title="service unavailable"))
+                return None
+        slot.solving = True
+        try:
+            return slot.serve(job)
+        finally:
+            slot.solving = False
+
+    # -- state ------------------------------------------------------------------------------
     @property
     def size(self) -> int:
         return len(self._slots)
@@ -295,7 +375,7 @@ class WorkerPool:
 
     @property
     def busy_count(self) -> int:
-        return sum(1 for s in self._slots if s.busy)
+        return sum(1 for s in self._slots if s.solving)
 
     @property
     def queue_depth(self) -> int:
@@ -322,25 +402,24 @@ class WorkerPool:
                 why = f"the expected wait, {wait * 1e3:.0f} ms, leaves no time before the deadline"
         return why
 
-    def submit(self, job: Job) -> Job:
-        """Queue a job; raises :class:`QueueFullError` at once when there is no room."""
-        if self.stopping.is_set():
-            raise QueueFullError("draining")
-        self._queue.put(job)
-        return job
-
     def _observe(self, job: Job) -> None:
         if job.started is not None and job.finished is not None:
             self._service_s += 0.1 * ((job.finished - job.started) - self._service_s)
 
     def stop(self, timeout_s: float = 5.0) -> None:
-        """Stop every process (jobs still queued get 503)."""
+        """Stop every process (jobs still queued get 503; running ones may finish within
+        ``timeout_s``)."""
         self.stopping.set()
-        for job in self._queue.close():
-            job.finish(*_problem(503, "unavailable", "the server is shutting down", title="service unavailable"))
-        end = time.monotonic() + timeout_s
-        for s in self._slots:
-            s.thread.join(max(0.1, end - time.monotonic()))
+        with self._grant_lock:
+            for job in self._queue.close():
+                job.finish(*_problem(503, "unavailable", "the server is shutting down", title="service unavailable"))
+                job.granted.set()
+            end = time.monotonic() + timeout_s
+            while any(s.solving for s in self._slots) and time.monotonic() < end:
+                self._grant_lock.wait(0.05)
+            self._idle.clear()
+        for t in list(self._threads):
+            t.join(max(0.1, end - time.monotonic()))
         for s in self._slots:
             s.stop()
         atexit.unregister(self._kill_at_exit)

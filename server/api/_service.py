@@ -286,7 +286,7 @@ class ApiServer:
         cpu0 = time.thread_time()
         try:
             return self._checked_solve(req, kind, t0)
-        finally:  # the CPU this thread spent parsing and checking (and waiting, which is ~0)
+        finally:  # the CPU this thread spent parsing and checking (not relaying the job)
             req.timings["check_cpu"] = (time.thread_time() - cpu0) * 1e3 - req.timings.pop("_wait_cpu", 0.0)
 
     def _checked_solve(self, req: Request, kind: str, t0: float) -> Response:
@@ -331,16 +331,13 @@ class ApiServer:
         if why is not None:
             return self._overloaded(req, why)
         job = Job(kind, _compact_previous(data), deadline, timeout_ms, fault=fault, client=req.client[0])
+        cpu_run = time.thread_time()
         try:
-            self.pool.submit(job)
+            self.pool.run(job)  # in this thread: queued, then sent to a process and answered
         except QueueFullError as exc:
             return self._overloaded(req, str(exc))
-        cpu_wait = time.thread_time()
-        answered = job.done.wait(max(0.0, deadline - time.monotonic()) + 30.0)
-        req.timings["_wait_cpu"] = (time.thread_time() - cpu_wait) * 1e3
-        if not answered:
-            self.metrics.outcome("deadline")
-            return _problem(req, 504, "deadline", f"no answer within {timeout_ms:.0f} ms")
+        finally:
+            req.timings["_wait_cpu"] = (time.thread_time() - cpu_run) * 1e3
         req.timings["handoff"] = max(0.0, (time.monotonic() - job.finished) * 1e3)
         status, ctype, body, info = job.result
         late_s = time.monotonic() - deadline
