@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import re
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from test_http_common import NARROW_GAP, ServerProcess, scenario_requests
 
 import planner_core
 from server.api import OpenApi
+from server.api._problem import dumps
 
 pytestmark = pytest.mark.skipif(not hasattr(planner_core, "plan"), reason="planner_core.plan not available yet")
 
@@ -144,6 +146,21 @@ def test_paper_scenarios_over_http(server, openapi, name):
         pytest.fail(f"{name}: HTTP {st} {resp.get('detail')}")
     _conforms(openapi, "PlanResponse", resp)
     _check_plan(resp, request)
+
+
+_TIMINGS = re.compile(rb'"timings_ms":\{[^{}]*\}')
+
+
+@pytest.mark.parametrize("name", sorted(scenario_requests()))
+def test_http_body_is_the_planners_json_byte_for_byte(server, name):
+    """The transport (solver process, answer frame, HTTP) changes no byte of a plan: the
+    body equals the in-process plan's encoding, timing fields aside."""
+    request = scenario_requests()[name]
+    st, _, body = server.request("POST", "/v1/plan", request)
+    assert st == 200, body[:300]
+    local = dumps(planner_core.plan(request).to_json())
+    assert _TIMINGS.search(body) is not None  # the masking below does mask something
+    assert _TIMINGS.sub(b"", body) == _TIMINGS.sub(b"", local)
 
 
 def test_generated_request_id_and_keepalive(server):

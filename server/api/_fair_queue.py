@@ -99,6 +99,18 @@ class FairQueue:
         now = time.monotonic() if now is None else now
         return used * 0.5 ** ((now - at) / self.half_life_s)
 
+    def ahead(self, client: str) -> int:
+        """Waiting jobs that a new job from ``client`` would wait for: those of clients
+        that go first (a lower or equal key) and its own."""
+        with self._cv:
+            now = time.monotonic()
+            mine = (self._running.get(client, 0), self.usage_s(client, now))
+            n = len(self._front)
+            for c, q in self._jobs.items():
+                if c == client or (self._running.get(c, 0), self.usage_s(c, now)) <= mine:
+                    n += len(q)
+            return n
+
     def put(self, job: Job, *, front: bool = False) -> None:
         with self._cv:
             if front:

@@ -27,6 +27,7 @@ import itertools
 import json
 import multiprocessing as mp
 import os
+import socket
 import sys
 import threading
 import time
@@ -35,7 +36,7 @@ from typing import Any
 
 from ._fair_queue import FairQueue, Job, QueueFullError
 from ._problem import PROBLEM_JSON, problem_bytes
-from ._solver_process import JobMessage, solver_process_main
+from ._solver_process import JobMessage, decode_answer, solver_process_main
 
 KILL_GRACE_S = 0.25
 """Time past the deadline before a silent process is killed (lets the planner's own
@@ -43,6 +44,22 @@ DeadlineError arrive first)."""
 
 HEALTH_CHECK_S = 0.5
 """How often the monitor checks that each idle process is still alive, s."""
+
+
+PIPE_BUFFER_BYTES = 4 << 20
+"""Socket buffers of the parent-process pipe: a whole answer (600 KiB for 11 waypoints)
+moves in one write instead of a ping-pong of 200 KiB chunks (capped by net.core.wmem_max)."""
+
+
+def _widen(end: Any) -> None:
+    """Give one end of a :func:`multiprocessing.Pipe` (a socketpair) :data:`PIPE_BUFFER_BYTES`."""
+    with contextlib.suppress(OSError, ValueError):
+        s = socket.socket(fileno=os.dup(end.fileno()))
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, PIPE_BUFFER_BYTES)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, PIPE_BUFFER_BYTES)
+        finally:
+            s.close()
 
 
 def _problem(status: int, kind: str, detail: str, **extra) -> tuple[int, str, bytes, dict]:
@@ -68,6 +85,8 @@ class _Slot:
     def _start_process(self) -> bool:
         ctx = self.pool.ctx
         parent, child = ctx.Pipe(duplex=True)
+        for end in (parent, child):
+            _widen(end)
         proc = ctx.Process(target=solver_process_main, daemon=True,
                            args=(child, self.pool.warm, self.pool.robots, self.pool.default_robot),
                            name=f"cmd-planner-solver-{self.index}")
@@ -165,11 +184,9 @@ class _Slot:
             wait = kill_at - time.monotonic()
             try:
                 if wait > 0 and self.conn.poll(min(wait, 1.0)):
-                    msg = self.conn.recv()
-                    body = self.conn.recv_bytes()
-                    if msg[0] != job_id:
+                    answer_id, status, ctype, info, body = decode_answer(self.conn.recv_bytes())
+                    if answer_id != job_id:
                         continue  # a stale answer from an earlier job; cannot happen, but be safe
-                    _, status, ctype, info = msg
                     info["worker_slot"] = self.index
                     job.finish(status, ctype, body, info)
                     return None
@@ -381,9 +398,10 @@ class WorkerPool:
     def queue_depth(self) -> int:
         return len(self._queue)
 
-    def expected_wait_s(self) -> float:
-        """Rough wait of a job queued now: jobs waiting ahead × mean service time / processes, s."""
-        return len(self._queue) * self._service_s / self.size
+    def expected_wait_s(self, client: str) -> float:
+        """Rough wait of a job from ``client`` queued now: the jobs that would go before it
+        (:meth:`FairQueue.ahead`) × mean service time / processes, s."""
+        return self._queue.ahead(client) * self._service_s / self.size
 
     @property
     def mean_service_s(self) -> float:
@@ -397,7 +415,7 @@ class WorkerPool:
             return "draining"
         why = self._queue.refusal(client)
         if why is None and budget_s is not None and len(self._queue) > 0:
-            wait = self.expected_wait_s()
+            wait = self.expected_wait_s(client)
             if wait + self._service_s > budget_s:  # it must also have time to be solved
                 why = f"the expected wait, {wait * 1e3:.0f} ms, leaves no time before the deadline"
         return why

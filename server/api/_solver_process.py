@@ -8,8 +8,9 @@ Protocol over a :func:`multiprocessing.Pipe`:
 - child → parent, once after warm-up: ``("ready", info)`` with ``info`` a dict
   (``pid``, ``warm_ms``, ``warm_ok``, ``robot``).
 - parent → child: a :class:`JobMessage` tuple; ``None`` asks the child to exit.
-- child → parent: ``(job_id, http_status, content_type, info)`` (pickled, small), then the
-  response body with ``send_bytes`` (never pickled).
+- child → parent: one frame per answer with ``send_bytes`` (:func:`encode_answer`): the
+  length of a msgpack header ``[job_id, http_status, content_type, info]``, the header,
+  then the response body as it goes on the wire (never pickled, one write and one read).
 
 Nothing here imports HTTP code; a solver process never sees a socket.
 """
@@ -25,6 +26,8 @@ import sys
 import time
 import traceback
 from typing import Any, NamedTuple
+
+import msgspec
 
 import planner_core as pc
 from planner_core.robot import RobotCatalog, load_catalog
@@ -69,6 +72,22 @@ class JobMessage(NamedTuple):
     answer, samples and encoding included, must be ready, s."""
     fault: str | None
     """Test-only fault; None unless fault injection was enabled at server start."""
+
+
+_HEAD_ENCODER = msgspec.msgpack.Encoder(enc_hook=str)  # an odd value in ``info`` must not kill the process
+
+
+def encode_answer(job_id: int, status: int, ctype: str, info: dict, body: bytes) -> bytes:
+    """One answer frame: 4-byte big-endian header length, msgpack header, body."""
+    head = _HEAD_ENCODER.encode([job_id, status, ctype, info])
+    return b"".join((len(head).to_bytes(4, "big"), head, body))
+
+
+def decode_answer(frame: bytes) -> tuple[int, int, str, dict, bytes]:
+    """:func:`encode_answer` undone: (job_id, status, content_type, info, body)."""
+    n = int.from_bytes(frame[:4], "big")
+    job_id, status, ctype, info = msgspec.msgpack.decode(frame[4 : 4 + n])
+    return job_id, status, ctype, info, frame[4 + n :]
 
 
 def _robot_description() -> Any:
@@ -229,7 +248,6 @@ def solver_process_main(conn, warm: bool = True, robots: tuple[str, ...] = (),
         job = JobMessage(*msg)
         status, ctype, body, info = run_job(job.kind, job.payload, job.deadline, job.fault, catalog)
         try:
-            conn.send((job.job_id, status, ctype, info))
-            conn.send_bytes(body)
+            conn.send_bytes(encode_answer(job.job_id, status, ctype, info, body))
         except (BrokenPipeError, OSError):
             return
