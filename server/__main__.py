@@ -91,7 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _start_scene(host: str, port: int, autosave: str | None = None, no_autosave: bool = False):
+def _start_scene(host: str, port: int, autosave: str | None = None, no_autosave: bool = False,
+                 robots=None):
     """Start ``server.scene`` if it exists; a missing or failing scene never stops the API."""
     if port == 0:
         return None
@@ -103,7 +104,7 @@ def _start_scene(host: str, port: int, autosave: str | None = None, no_autosave:
         if start is None:
             return None
         path = None if no_autosave else (autosave or scene.default_autosave_path())
-        return start(host, port, autosave_path=path)
+        return start(host, port, autosave_path=path, robots=robots)  # the robots the API checked
     except Exception as exc:
         print(json.dumps({"ts": round(time.time(), 3), "event": "scene_failed", "error": repr(exc)[:300]}),
               file=sys.stderr, flush=True)
@@ -165,7 +166,7 @@ def serve(args: argparse.Namespace) -> int:
             print(report.format(), file=sys.stderr, flush=True)
         return 2
     api.start()
-    scene = _start_scene(args.host, args.viser_port, args.autosave, args.no_autosave)
+    scene = _start_scene(args.host, args.viser_port, args.autosave, args.no_autosave, api.robots)
     if scene is not None:
         api.log({"event": "scene_started", "port": args.viser_port})
     while not stop.wait(0.5):

@@ -378,9 +378,9 @@ def test_newer_edits_supersede_older_ones(scene_factory):
     assert s.wait_idle(60)
     assert s.last_error is None, s.last_error
     assert s.view.request["waypoints"][1]["y"] == pytest.approx(0.12)
-    assert s.view.request == s.state.to_request(
-        sample_rate_hz=s.view.request["options"]["sample_rate"]
-    )
+    assert s.view.request == {**s.state.to_request(
+            sample_rate_hz=s.view.request["options"]["sample_rate"]
+        ), "robot": s.robot_name}
 
 
 def test_infeasible_edit_notifies_and_keeps_the_last_good_plan(scene_factory):

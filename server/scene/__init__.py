@@ -26,13 +26,13 @@ from ._edits import (
 from ._ghost import GhostView
 from ._playback import PlaybackClock
 from ._replanner import PlanOutcome, Replanner
-from ._robot import DEFAULT_URDF, RobotGeometry, WheelGeometry, load_geometry
+from ._robot import RobotGeometry, WheelGeometry, load_geometry, load_urdf
+from ._robots import SceneRobots
 from ._scene import PlannerScene
 from ._server import SceneHandle, start_scene
 from ._view import PlanView, RobotPose, speed_colours
 
 __all__ = [
-    "DEFAULT_URDF",
     "NARROW_GAP",
     "AutosaveRead",
     "EditHistory",
@@ -49,6 +49,7 @@ __all__ = [
     "RobotPose",
     "SceneController",
     "SceneHandle",
+    "SceneRobots",
     "WarmPlanner",
     "WheelGeometry",
     "atomic_write_json",
@@ -56,6 +57,7 @@ __all__ = [
     "ground_hit",
     "load_autosave",
     "load_geometry",
+    "load_urdf",
     "read_autosave",
     "speed_colours",
     "start_scene",

@@ -9,6 +9,8 @@ import sys
 import threading
 from pathlib import Path
 
+from planner_core.robot import load_catalog
+
 from . import default_autosave_path, start_scene
 
 
@@ -24,17 +26,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--no-autosave", action="store_true", help="do not autosave or restore")
     p.add_argument(
-        "--urdf",
-        type=Path,
-        default=None,
-        help="robot URDF (default robot_description/cmd_robot.urdf)",
+        "--robot",
+        action="append",
+        default=[],
+        metavar="PARAMS.json",
+        help="offer this robot too (repeatable; the built-in one is always offered)",
     )
+    p.add_argument("--default-robot", metavar="NAME", help="the robot shown first")
     args = p.parse_args(argv)
     handle = start_scene(
         args.host,
         args.port,
         autosave_path=None if args.no_autosave else args.autosave,
-        urdf_path=args.urdf,
+        robots=load_catalog(args.robot, default=args.default_robot),
     )
     print(f"scene: {handle.url}", flush=True)
     done = threading.Event()

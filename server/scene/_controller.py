@@ -1,5 +1,5 @@
-"""(About 470 lines: the state, its one lock, the render hooks and the planning outcomes
-stay together; editing, drags, playback and the ghost are already split out.)
+"""(About 510 lines: the state, its one lock, the render hooks, the robot shown and the planning
+outcomes stay together; editing, drags, playback and the ghost are already split out.)
 
 The scene's controller (editing, drags, playback and the ghost are mixed in from :mod:`._editing`,
 :mod:`._dragging`, :mod:`._playback` and :mod:`._ghost`):
@@ -48,7 +48,7 @@ from ._limits import LimitCheck, RobotLimits, check_limits
 from ._playback import PlaybackClock, PlaybackMixin
 from ._preview import Previewer
 from ._replanner import PlanOutcome, Replanner
-from ._robot import RobotGeometry
+from ._robots import SceneRobots
 from ._view import PlanView, RobotPose
 
 COALESCE_S = 1.0
@@ -93,16 +93,20 @@ class Notice:
     """The one tab it was shown to (None: every tab)."""
 
 class WarmPlanner:
-    """``planner_core.plan`` warm-started from the previous good plan when the edit kept
-    the waypoint count and mode (the time allocation then starts from its durations)."""
+    """``planner_core.plan`` for the robot the request names, warm-started from the
+    previous good plan when the edit kept the robot, the waypoint count and the mode (the
+    time allocation then starts from its durations)."""
 
-    def __init__(self) -> None:
-        self._last: tuple[int, str, Any] | None = None
+    def __init__(self, robots: SceneRobots | None = None) -> None:
+        self._robots = robots if robots is not None else SceneRobots()
+        self._last: tuple[str, int, str, Any] | None = None
 
     def __call__(self, request: dict) -> Any:
-        key = (len(request["waypoints"]), request.get("options", {}).get("velocity_constraint"))
-        warm = self._last[2] if self._last is not None and self._last[:2] == key else None
-        result = pc.plan(request, warm_start=warm)
+        model = self._robots.model_for(request)
+        key = (model.name, len(request["waypoints"]),
+               request.get("options", {}).get("velocity_constraint"))
+        warm = self._last[3] if self._last is not None and self._last[:3] == key else None
+        result = pc.plan(request, model=model, warm_start=warm)
         self._last = (*key, result)
         return result
 
@@ -130,16 +134,15 @@ class SceneController(EditingMixin, DragMixin, PlaybackMixin, GhostMixin):
 
     def __init__(
         self,
-        geometry: RobotGeometry,
+        robots: SceneRobots | None = None,
         *,
         autosave_path: Path | None = None,
         initial_state: EditState | None = None,
         plan_fn: Callable[[dict], Any] | None = None,
         debounce_s: float = 0.05,
     ) -> None:
-        self.geometry = geometry
-        self.robot_limits = RobotLimits.from_model()
-        """The robot's own limits (fall lean, motor torque, yaw-rate cap)."""
+        self.robots = robots if robots is not None else SceneRobots()
+        """The robots the scene can show and plan for (a selector switches)."""
         self.limit_checks: tuple[LimitCheck, ...] = ()
         """The plan on screen against every limit (empty until the first plan)."""
         self.autosave_path = Path(autosave_path) if autosave_path is not None else None
@@ -152,7 +155,19 @@ class SceneController(EditingMixin, DragMixin, PlaybackMixin, GhostMixin):
         """When this scene started (a tab that reconnects after a restart is told)."""
         self.start_note: str | None = _start_note(self.autosave_path, read)
         """What the start restored (or could not), shown to every tab until the first edit."""
-        self._history = EditHistory(initial_state or restored or NARROW_GAP)
+        start = initial_state or restored or NARROW_GAP
+        if start.robot is not None and start.robot not in self.robots.models:
+            self.start_note = (self.start_note or "") + (
+                f" It was for robot {start.robot!r}, which this server does not load: "
+                f"shown as {self.robots.default_name}.")
+            start = start.replace(robot=None)
+        self._history = EditHistory(start)
+        self.robot_name = self.robots.resolve(start.robot)
+        """The robot shown and planned for (the current state's, else the default)."""
+        self.geometry = self.robots.geometry(self.robot_name)
+        """How that robot's URDF is posed (its own wheel map)."""
+        self.robot_limits = RobotLimits.from_model(self.robots.model(self.robot_name))
+        """That robot's own limits (fall lean, motor torque, yaw-rate cap)."""
         self._generation = 0
         self.view: PlanView | None = None
         """The last good plan on screen (None until the first plan arrives)."""
@@ -185,18 +200,23 @@ class SceneController(EditingMixin, DragMixin, PlaybackMixin, GhostMixin):
         self._pose_dirty = True
         self.last_pose: RobotPose | None = None
         self.last_cfg: np.ndarray | None = None
-        self._joint_names = tuple(mj.name for mj in geometry.moving_joints)
+        self._joint_names = tuple(mj.name for mj in self.geometry.moving_joints)
         self._ghost_sim = GhostSimulator(
-            self._on_ghost_done, self._render_ghost_message, lambda v: self.view is v
+            self._on_ghost_done, self._render_ghost_message, lambda v: self.view is v,
+            simulate_fn=lambda result, options=None: pc.simulate(result, options, model=result.model),
         )
-        self._replanner = Replanner(plan_fn or WarmPlanner(), self._on_outcome, debounce_s=debounce_s)
+        self._replanner = Replanner(
+            plan_fn or WarmPlanner(self.robots), self._on_outcome, debounce_s=debounce_s
+        )
         self._actor = threading.local()
         self._last_control: tuple[tuple[str | None, int | None], float] | None = None
         self._good_state: EditState | None = None
         self.drags = DragLocks()
         self._drag_yaw: dict[tuple[int, int], float] = {}
         """Which tab holds which waypoint (under ``self._lock``)."""
-        self._previewer = Previewer(self._on_preview)
+        self._previewer = Previewer(
+            self._on_preview, lambda req: pc.plan(req, model=self.robots.model_for(req))
+        )
 
     # ------------------------------------------------------------------ hooks
 
@@ -214,9 +234,10 @@ class SceneController(EditingMixin, DragMixin, PlaybackMixin, GhostMixin):
 
     def _render_pose(
         self, pose: RobotPose, cfg: np.ndarray, ghost_pose: np.ndarray | None, *,
-        update_slider: bool, update_cursor: bool,
+        update_slider: bool, update_cursor: bool, joint_names: tuple[str, ...] = (),
     ) -> None:
-        """Draw the robot (and the ghost) at one instant."""
+        """Draw the robot (and the ghost) at one instant; ``cfg`` is in ``joint_names``
+        order (the robot's whose pose it is)."""
 
     def _render_playing(self) -> None:
         """The play button shows whether playback runs."""
@@ -235,6 +256,9 @@ class SceneController(EditingMixin, DragMixin, PlaybackMixin, GhostMixin):
 
     def _render_gizmo(self, index: int, xy: tuple[float, float]) -> None:
         """Put waypoint ``index``'s gizmo back at ``xy`` (after a refused drag)."""
+
+    def _render_robot(self) -> None:
+        """Draw :attr:`robot_name`'s URDF (after a robot switch, or undoing one)."""
 
     # ------------------------------------------------------------------ properties
 
@@ -314,6 +338,7 @@ class SceneController(EditingMixin, DragMixin, PlaybackMixin, GhostMixin):
 
     def _after_state_change(self, *, replan: bool = True, debounce_s: float | None = None) -> None:
         self.start_note = None
+        self._sync_robot()
         self._autosave()
         self._render_edit()
         if replan:
@@ -322,6 +347,19 @@ class SceneController(EditingMixin, DragMixin, PlaybackMixin, GhostMixin):
 
 
 
+
+    def _sync_robot(self) -> None:
+        """Show the robot the current state names, if it is not the one shown."""
+        with self._lock:
+            name = self.robots.resolve(self._history.current.robot)
+            if name == self.robot_name:
+                return
+            self.robot_name = name
+            self.geometry = self.robots.geometry(name)
+            self.robot_limits = RobotLimits.from_model(self.robots.model(name))
+            self.ghost = None
+            self._pose_dirty = True
+        self._render_robot()
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -335,6 +373,7 @@ class SceneController(EditingMixin, DragMixin, PlaybackMixin, GhostMixin):
             self._generation += 1
             gen = self._generation
             req = self._history.current.to_request(sample_rate_hz=SCENE_SAMPLE_RATE_HZ)
+            req["robot"] = self.robot_name  # the response then says which robot it is for
             self.planning = True
         self._replanner.submit(gen, req, debounce=debounce, debounce_s=debounce_s)
         self._render_status()
@@ -348,11 +387,12 @@ class SceneController(EditingMixin, DragMixin, PlaybackMixin, GhostMixin):
         if outcome.ok:
             try:
                 response = outcome.result.to_json()
-                view = PlanView.from_response(response, outcome.request, self.geometry)
+                name = self.robots.resolve(outcome.request.get("robot"))
+                view = PlanView.from_response(response, outcome.request, self.robots.geometry(name))
             except Exception as exc:
                 outcome = dataclasses.replace(outcome, result=None, error=exc)
             else:
-                checks = check_limits(view, self.robot_limits)
+                checks = check_limits(view, RobotLimits.from_model(self.robots.model(name)))
                 with self._lock:
                     self.view = view
                     if self._replanner.is_latest(outcome.generation):

@@ -300,6 +300,34 @@ class EditingMixin:
             self._after_state_change()
         return ok
 
+    def set_robot(self, name: str) -> bool:
+        """Show and plan for robot ``name`` (one of :attr:`robots`): an undoable edit. A
+        yaw-rate limit at or above that robot's cap is lowered below it, and the tab is told."""
+        if name not in self.robots.models:
+            self._notify("Unknown robot", f"{name!r} is not loaded; this scene has: "
+                         f"{', '.join(self.robots.names)}.", "error", client_id=self.actor)
+            self._render_edit()
+            return False
+        cap = float(self.robots.model(name).max_yaw_rate_rad_s)
+        with self._lock:
+            st = self._history.current
+            if self.robots.resolve(st.robot) == name:
+                return False
+            lim = st.limits_dict
+            lowered = None
+            if math.isfinite(cap) and lim["yaw_rate"] >= cap:
+                lowered = lim["yaw_rate"]
+                lim["yaw_rate"] = math.floor(cap * 0.999 * 10) / 10  # one decimal, below the cap
+            new = st.replace(robot=name, limits=tuple((k, lim[k]) for k in LIMIT_NAMES))
+            ok = self._commit(new, what=f"robot {name}")
+        if ok and lowered is not None:
+            self._notify(
+                "Yaw rate lowered",
+                f"{name}'s yaw-rate cap is {cap:.2f} rad/s (below its flatness singularity): "
+                f"the limit went from {lowered:g} to {lim['yaw_rate']:g} rad/s.", "warning",
+            )
+        return ok
+
     def replan(self) -> int:
         """Plan the current state now (the Replan button). Returns the generation."""
         return self._schedule_replan(debounce=False)
@@ -310,6 +338,10 @@ class EditingMixin:
             data = json.loads(text)
             new = EditState.from_json(data)
             pc.PlanRequest.from_dict(new.to_request())  # the contract's own checks, first
+            if new.robot is not None and new.robot not in self.robots.models:
+                raise pc.RequestError("unknown robot", [pc.FieldError(
+                    "/robot", f"unknown robot {new.robot!r}; this scene has: "
+                              f"{', '.join(self.robots.names)}")])
         except pc.RequestError as exc:
             fields = "; ".join(f"{e.pointer}: {e.message}" for e in exc.errors) or str(exc)
             self._notify("Import refused", f"{fields}. Nothing was changed.", "error",
@@ -323,13 +355,18 @@ class EditingMixin:
             return False
         with self._lock:
             self.selected = None
+            if new.robot is None:  # a file that names no robot is for the robot on screen
+                new = new.replace(robot=self._history.current.robot)
         self._commit(new, what=f"import {len(new.waypoints)} waypoints")
-        self._notify("Imported", f"{len(new.waypoints)} waypoints, mode {new.mode}.", "info")
+        self._notify("Imported", f"{len(new.waypoints)} waypoints, mode {new.mode}, robot "
+                     f"{self.robots.resolve(new.robot)}.", "info")
         return True
 
     def export_waypoints(self) -> dict:
-        """The current waypoint set, limits and mode as a request in the contract format."""
-        return self.state.to_request()
+        """The current waypoint set, limits, mode and robot as a request in the contract
+        format."""
+        st = self.state
+        return st.replace(robot=self.robots.resolve(st.robot)).to_request()
 
     def export_plan(self) -> dict:
         """The plan on screen as the contract's response, with its ``request`` added.

@@ -60,6 +60,8 @@ class EditState:
     """The velocity-constraint mode, one of :data:`MODES`."""
     extra_options: tuple[tuple[str, Any], ...] = ()
     """Other ``options`` of an imported request, passed through unchanged (JSON values)."""
+    robot: str | None = None
+    """The robot the work is planned for and shown as, by name (None: the default robot)."""
 
     @property
     def limits_dict(self) -> dict[str, float]:
@@ -71,11 +73,14 @@ class EditState:
         options["velocity_constraint"] = self.mode
         if sample_rate_hz is not None:
             options["sample_rate"] = sample_rate_hz
-        return {
+        out: dict[str, Any] = {
             "waypoints": [w.to_json() for w in self.waypoints],
             "limits": self.limits_dict,
             "options": options,
         }
+        if self.robot is not None:
+            out["robot"] = self.robot
+        return out
 
     @classmethod
     def from_json(cls, data: Any) -> EditState:
@@ -137,7 +142,10 @@ class EditState:
                 (k, v) for k, v in oraw.items() if k not in ("velocity_constraint", "sample_rate")
             )
         )
-        return cls(tuple(wps), tuple((k, limits[k]) for k in LIMIT_NAMES), mode, extra)
+        robot = data.get("robot")
+        if robot is not None and not (isinstance(robot, str) and 0 < len(robot) <= 128):
+            raise ValueError("/robot: must be a robot's name (a string of 1 to 128 characters)")
+        return cls(tuple(wps), tuple((k, limits[k]) for k in LIMIT_NAMES), mode, extra, robot)
 
     def replace(self, **kw: Any) -> EditState:
         return dataclasses.replace(self, **kw)

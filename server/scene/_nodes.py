@@ -8,7 +8,7 @@ import concurrent.futures
 import math
 import threading
 import time
-from pathlib import Path
+import warnings
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -17,7 +17,7 @@ from viser.extras import ViserUrdf
 
 from ._edits import DEFAULT_LIMITS, EditWaypoint
 from ._limits import LimitCheck
-from ._robot import RobotGeometry
+from ._robot import RobotGeometry, load_urdf
 from ._view import PlanView, RobotPose
 
 if TYPE_CHECKING:
@@ -68,9 +68,11 @@ class SceneNodes:
         self, server: viser.ViserServer, geometry: RobotGeometry, controller: SceneController
     ) -> None:
         self.server = server
-        self.geometry = geometry
         self.controller = controller
         self._draw_lock = threading.Lock()
+        self._robot_lock = threading.Lock()
+        """Held while the robot's nodes are built or posed (a leaf lock: nothing else is
+        taken inside it)."""
         self._node_click_at: dict[int, float] = {}
         self.pick_radius_m = lambda client, hit: 0.0
         """(client, ground point) → the pick radius in metres (set by the scene)."""
@@ -80,23 +82,11 @@ class SceneNodes:
         s.set_up_direction("+z")
         s.add_grid("/ground", width=12.0, height=12.0, plane="xy", cell_size=0.25, section_size=1.0)
         self.robot_root = s.add_frame("/robot", show_axes=False)
-        self._urdf = ViserUrdf(server, Path(geometry.urdf_path), root_node_name="/robot")
         # The simulated (TVLQR) robot: a translucent copy, hidden until asked for.
         self.ghost_root = s.add_frame("/ghost", show_axes=False, visible=False)
-        # Its meshes are sent when first shown: half the first render's payload otherwise.
+        self._urdf: ViserUrdf | None = None
         self._ghost_urdf: ViserUrdf | None = None
-        self._ghost_lean: Any = None
-        self._lean_mj = next(mj for mj in geometry.moving_joints if mj.name == geometry.lean_joint)
-        self.joint_names = tuple(self._urdf.get_actuated_joint_names())
-        # Pose the lean and wheel frames directly (5 rotations) instead of running the
-        # URDF's forward kinematics every frame; fixed joints never move.
-        self._joint_frames: list[tuple[int, Any, Any]] | None = []
-        for mj in geometry.moving_joints:
-            handle = s.get_handle_by_name(f"/robot/visual/{mj.child_path}")
-            if handle is None:
-                self._joint_frames = None
-                break
-            self._joint_frames.append((self.joint_names.index(mj.name), mj, handle))
+        self.set_robot(geometry)
         server.initial_camera.position = (0.9, -3.3, 2.5)
         server.initial_camera.look_at = (1.6, 0.2, 0.4)
 
@@ -107,6 +97,35 @@ class SceneNodes:
         @s.on_click(modifier="shift")
         async def _(event: viser.SceneClickEvent) -> None:
             await self._on_scene_click(event, insert=True)
+
+    def set_robot(self, geometry: RobotGeometry) -> None:
+        """Draw ``geometry``'s robot from its own URDF (mesh visuals included), replacing
+        the one drawn; the ghost follows when next shown."""
+        with self._robot_lock:
+            self.geometry = geometry
+            self.robot_urdf = load_urdf(geometry.urdf_path)
+            """The drawn robot's URDF, meshes loaded (``package://``/relative URIs resolved)."""
+            for old in (self._urdf, self._ghost_urdf):
+                if old is not None:
+                    with warnings.catch_warnings():  # it removes children its parents took along
+                        warnings.simplefilter("ignore")
+                        old.remove()
+            self._urdf = ViserUrdf(self.server, self.robot_urdf, root_node_name="/robot")
+            # The ghost's meshes are sent when first shown: half the first render's payload.
+            self._ghost_urdf = None
+            self._ghost_lean: Any = None
+            self._lean_mj = next(mj for mj in geometry.moving_joints if mj.name == geometry.lean_joint)
+            self.joint_names = tuple(self._urdf.get_actuated_joint_names())
+            # Pose the lean and wheel frames directly (5 rotations) instead of running the
+            # URDF's forward kinematics every frame; fixed joints never move.
+            frames: list[tuple[int, Any, Any]] | None = []
+            for mj in geometry.moving_joints:
+                handle = self.server.scene.get_handle_by_name(f"/robot/visual/{mj.child_path}")
+                if handle is None:
+                    frames = None
+                    break
+                frames.append((self.joint_names.index(mj.name), mj, handle))
+            self._joint_frames = frames
 
     async def _on_scene_click(self, event: viser.SceneClickEvent, *, insert: bool | None) -> None:
         # Async so that it runs in order after a waypoint sphere's click (also async):
@@ -250,17 +269,18 @@ class SceneNodes:
 
     def show_ghost(self, visible: bool) -> None:
         """Show or hide the ghost robot, loading its meshes the first time."""
-        if visible and self._ghost_urdf is None:
-            self._ghost_urdf = ViserUrdf(
-                self.server,
-                Path(self.geometry.urdf_path),
-                root_node_name="/ghost",
-                mesh_color_override=(0.55, 0.85, 0.55, 0.35),
-            )
-            self._ghost_lean = self.server.scene.get_handle_by_name(
-                f"/ghost/visual/{self._lean_mj.child_path}"
-            )
-        self.ghost_root.visible = visible
+        with self._robot_lock:
+            if visible and self._ghost_urdf is None:
+                self._ghost_urdf = ViserUrdf(
+                    self.server,
+                    self.robot_urdf,
+                    root_node_name="/ghost",
+                    mesh_color_override=(0.55, 0.85, 0.55, 0.35),
+                )
+                self._ghost_lean = self.server.scene.get_handle_by_name(
+                    f"/ghost/visual/{self._lean_mj.child_path}"
+                )
+            self.ghost_root.visible = visible
 
     def draw_ghost_trail(self, xy: np.ndarray | None) -> None:
         """The simulated base path, or remove it."""
@@ -330,9 +350,15 @@ class SceneNodes:
 
     # ---- the robot
 
-    def set_pose(self, pose: RobotPose, cfg: np.ndarray, ghost_pose: np.ndarray | None) -> None:
-        """The robot (and the ghost, if given) at one instant, in one atomic batch."""
-        with self.server.atomic():
+    def set_pose(
+        self, pose: RobotPose, cfg: np.ndarray, ghost_pose: np.ndarray | None,
+        joint_names: tuple[str, ...] | None = None,
+    ) -> None:
+        """The robot (and the ghost, if given) at one instant, in one atomic batch. A pose
+        computed for another robot's ``joint_names`` (a switch in between) is dropped."""
+        with self._robot_lock, self.server.atomic():
+            if joint_names is not None and tuple(joint_names) != self.joint_names:
+                return
             self.robot_root.position = (pose.x_m, pose.y_m, self.geometry.ground_offset_m)
             self.robot_root.wxyz = pose.wxyz()
             if self._joint_frames is not None:

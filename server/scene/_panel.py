@@ -44,6 +44,13 @@ class Panel:
         self.status_md = g.add_markdown("**CMD planner** — starting…")
         # Status and playback above the tabs: visible whatever tab is open, no scrolling
         # at 1280×720.
+        names = controller.robots.names
+        self.robot_dropdown = g.add_dropdown(
+            "Robot", names, initial_value=controller.robot_name,
+            hint="The robots this server loaded (cmd-planner serve --robot PARAMS.json): "
+                 "switching shows that robot from its own URDF and replans for it",
+            visible=len(names) > 1,
+        )
         self.play_button = g.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
         self.time_slider = g.add_slider("Time (s)", min=0.0, max=1.0, step=0.01, initial_value=0.0)
         tabs = g.add_tab_group()
@@ -160,6 +167,11 @@ class Panel:
         @self._on(self.play_button, "on_click")
         def _(_: Any) -> None:
             ctl.toggle_play()
+
+        @self._on(self.robot_dropdown, "on_update")
+        def _(_: Any) -> None:
+            if not self.is_programmatic():
+                ctl.set_robot(str(self.robot_dropdown.value))
 
         @self._on(self.time_slider, "on_update")
         def _(_: Any) -> None:
@@ -305,6 +317,14 @@ class Panel:
             if duration_s is not None and self.time_slider.max != slider_max(duration_s):
                 self.time_slider.max = slider_max(duration_s)
             self.time_slider.value = min(t_s, self.time_slider.max)
+
+    def show_robot(self, name: str) -> None:
+        """The selector and the yaw-rate box's range show robot ``name``."""
+        with self.programmatic():
+            if self.robot_dropdown.value != name:
+                self.robot_dropdown.value = name
+            lo, hi, why = self.controller.limit_bounds("yaw_rate")
+            self.limit_numbers["yaw_rate"].hint = f"> {lo:g} and ≤ {hi:.3g} ({why})"
 
     def show_state(self, st: EditState, sel: int | None) -> None:
         """Make the GUI show the current state (after an edit, undo, import or selection)."""

@@ -165,16 +165,18 @@ class PlaybackMixin:
             view, t = self.view, self.clock.t_s
             self._pose_dirty = False
             ghost, show_ghost = self.ghost, self.show_ghost
+            geometry, names = self.geometry, self.joint_names  # one robot's, even mid-switch
         if view is None:
             w0 = self.state.waypoints[0]
             pose = RobotPose(0.0, w0.x_m, w0.y_m, w0.yaw_rad or 0.0, 0.0, np.zeros(4))
         else:
             pose = view.pose_at(t)
-        cfg = self.geometry.joint_config(pose.lean_rad, pose.wheel_angle_rad, self.joint_names)
+        cfg = geometry.joint_config(pose.lean_rad, pose.wheel_angle_rad, names)
         ghost_pose = (
             ghost.pose_at(t) if ghost is not None and show_ghost and ghost.plan is view else None
         )
         self._render_pose(
-            pose, cfg, ghost_pose, update_slider=update_slider, update_cursor=update_cursor
+            pose, cfg, ghost_pose, update_slider=update_slider, update_cursor=update_cursor,
+            joint_names=names,
         )
         self.last_pose, self.last_cfg = pose, cfg

@@ -21,8 +21,11 @@ PREVIEW_RATE_HZ = 30.0
 class Previewer:
     """One thread; the newest request wins. ``on_path(xy)`` gets the flat path (K, 2)."""
 
-    def __init__(self, on_path: Callable[[np.ndarray], None]) -> None:
+    def __init__(
+        self, on_path: Callable[[np.ndarray], None], plan_fn: Callable[[dict], object] = pc.plan
+    ) -> None:
         self._on_path = on_path
+        self._plan = plan_fn
         self._cv = threading.Condition()
         self._pending: dict | None = None
         self._stopped = False
@@ -59,7 +62,7 @@ class Previewer:
                 req, self._pending = self._pending, None
             t0 = time.perf_counter()
             try:
-                result = pc.plan(req)
+                result = self._plan(req)
                 ts = np.linspace(0.0, float(result.duration), 200)
                 xy = np.asarray(result.trajectory.at_time(ts, 0))[:, :2]
                 self._on_path(xy)

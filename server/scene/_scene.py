@@ -24,7 +24,7 @@ from ._limits import plot_series
 from ._nodes import SceneNodes
 from ._panel import Panel
 from ._playback import PlaybackLoop
-from ._robot import load_geometry
+from ._robots import SceneRobots
 from ._status import status_markdown
 from ._view import PlanView, RobotPose
 
@@ -38,7 +38,8 @@ class PlannerScene(SceneController):
         self,
         server: viser.ViserServer,
         *,
-        urdf_path: Path | None = None,
+        robots: Any = None,
+        default_robot: str | None = None,
         autosave_path: Path | None = None,
         initial_state: EditState | None = None,
         plan_fn: Callable[[dict], Any] | None = None,
@@ -48,7 +49,7 @@ class PlannerScene(SceneController):
         self.server = server
         self._ready = False
         super().__init__(
-            load_geometry(urdf_path),
+            SceneRobots.coerce(robots, default_robot),
             autosave_path=autosave_path,
             initial_state=initial_state,
             plan_fn=plan_fn,
@@ -162,21 +163,33 @@ class PlannerScene(SceneController):
                 error=self.last_error,
                 planning=self.planning,
                 extra=self.status_extra(),
+                robot=self.robot_name,
             )
         self.panel.status_md.content = text
 
     def _render_pose(
         self, pose: RobotPose, cfg: np.ndarray, ghost_pose: np.ndarray | None, *,
-        update_slider: bool, update_cursor: bool,
+        update_slider: bool, update_cursor: bool, joint_names: tuple[str, ...] = (),
     ) -> None:
         if not self._ready:
             return
-        self.nodes.set_pose(pose, cfg, ghost_pose)
+        self.nodes.set_pose(pose, cfg, ghost_pose, joint_names or None)
         view = self.view
         if update_slider:
             self.panel.show_time(pose.t_s, view.duration_s if view is not None else None)
         if update_cursor and view is not None:
             self.plots.set_cursor(pose.t_s)
+
+    def _render_robot(self) -> None:
+        if not self._ready:
+            return
+        self.nodes.set_robot(self.geometry)
+        with self._lock:
+            self._joint_names = self.nodes.joint_names
+        self.nodes.show_ghost(False)
+        self.nodes.draw_ghost_trail(None)
+        self.panel.show_robot(self.robot_name)
+        self._apply_pose_now()
 
     def _render_playing(self) -> None:
         self.panel.show_playing(self.clock.playing)

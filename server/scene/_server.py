@@ -42,7 +42,8 @@ def start_scene(
     port: int = 8080,
     *,
     autosave_path: str | Path | None = None,
-    urdf_path: str | Path | None = None,
+    robots: Any = None,
+    default_robot: str | None = None,
     verbose: bool = False,
     **scene_kwargs: Any,
 ) -> SceneHandle:
@@ -52,12 +53,17 @@ def start_scene(
 
     Planning runs in the background: the first plan appears shortly after this returns
     (``handle.scene.wait_idle()`` waits for it).
+
+    ``robots``: the robots to offer (``RobotModel`` objects, params files, or a
+    ``planner_core.robot.RobotCatalog``; default: the built-in robot), ``default_robot``
+    the one shown first (default: the catalog's default, else the first).
     """
     server = viser.ViserServer(host=host, port=port, label="CMD planner", verbose=verbose)
     try:
         scene = PlannerScene(
             server,
-            urdf_path=Path(urdf_path) if urdf_path is not None else None,
+            robots=robots,
+            default_robot=default_robot,
             autosave_path=Path(autosave_path) if autosave_path is not None else None,
             **scene_kwargs,
         )

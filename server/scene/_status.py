@@ -43,9 +43,11 @@ def status_markdown(
     error: str | None,
     planning: bool,
     extra: tuple[str, ...] = (),
+    robot: str | None = None,
 ) -> str:
     """The status as markdown lines."""
-    lines = [f"**CMD planner** · {n_waypoints} waypoints · mode `{mode}`"]
+    on = f" · robot `{robot}`" if robot else ""
+    lines = [f"**CMD planner**{on} · {n_waypoints} waypoints · mode `{mode}`"]
     if planning:
         lines.append("⏳ **replanning…**")
     if view is not None:
