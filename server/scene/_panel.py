@@ -16,6 +16,7 @@ from ._edits import DEFAULT_LIMITS, LIMIT_NAMES, MODES, OPTION_CHOICES, EditStat
 from ._limits import placeholder_series
 from ._playback import slider_max
 from ._plots import Plots
+from ._watchdog import watchdog_html
 
 if TYPE_CHECKING:
     from ._controller import SceneController
@@ -41,6 +42,8 @@ class Panel:
         self._quiet = threading.local()
         g = server.gui
         g.configure_theme(control_width="large")
+        # A dead server cannot say so: the page watches for it itself (D13).
+        self.watchdog_html = g.add_html(watchdog_html())
         self.status_md = g.add_markdown("**CMD planner** — starting…")
         # Status and playback above the tabs: visible whatever tab is open, no scrolling
         # at 1280×720.
