@@ -84,3 +84,34 @@ def test_errors_stay_until_dismissed_and_a_dead_server_is_shown_plainly(browser,
         page.close()
     finally:
         h.stop()
+
+
+def test_typing_1e9_into_the_yaw_box_is_refused_with_a_reason(browser, tmp_path):
+    """D6: the yaw box turned a typed "1e9" into 19° without a word (viser's number box
+    drops the "e"); now it is refused, the box shows the old yaw, the tab says why."""
+    import math
+
+    h = start_scene("127.0.0.1", 0, autosave_path=tmp_path / "autosave.json")
+    try:
+        s = h.scene
+        assert s.wait_idle(120)
+        page = _open(browser, h.url)
+        page.get_by_role("tab", name="Waypoints").click()
+        s.select(1)
+        # viser's text box is not tied to its label: the input nearest the label.
+        box = page.locator("xpath=//*[normalize-space(text())='Yaw (deg)']/ancestor::*[.//input][1]//input")
+        _until(lambda: box.input_value() == "90", 30, "W1's yaw in the box")
+        box.click(force=True)
+        box.press("Control+a")
+        box.press_sequentially("1e9", delay=80)
+        page.get_by_text("Yaw refused").first.wait_for(timeout=30_000)
+        assert page.get_by_text("beyond ±3600°", exact=False).first.is_visible()
+        _until(lambda: box.input_value() == "90", 30, "the box to show the yaw again")
+        assert s.waypoints[1].yaw_rad == pytest.approx(math.pi / 2), "the yaw changed"
+        # A yaw within range typed the same way is taken.
+        box.press("Control+a")
+        box.press_sequentially("-30", delay=80)
+        _until(lambda: s.waypoints[1].yaw_rad == pytest.approx(math.radians(-30)), 30, "yaw -30°")
+        page.close()
+    finally:
+        h.stop()

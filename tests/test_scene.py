@@ -69,6 +69,13 @@ def _quat_axis_angle(wxyz, axis):
     return 2.0 * math.atan2(along, w)
 
 
+def _wait_for(pred, what: str, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.02)
+
+
 def _wrap(a):
     return (a + math.pi) % (2 * math.pi) - math.pi
 
@@ -492,13 +499,40 @@ def test_click_on_ground_adds_and_inserts(scene_factory):
     assert len(s.view.request["waypoints"]) == n + 2
 
 
+def test_the_yaw_box_refuses_what_is_not_a_yaw_and_says_why(scene_factory):
+    """D6: "1e9" (the number box showed it as 19°) and other non-yaws are refused: the
+    yaw stays, the box shows it again, the tab is told why. Keys in a burst are one edit."""
+    h = scene_factory()
+    s = h.scene
+    s.panel.sel_dropdown.value = "W1"
+    box = s.panel.yaw_text
+    assert box.value == "90"
+    for typed, why in (("1e9", "beyond ±3600°"), ("-3700", "beyond ±3600°"), ("abc", "not a number"),
+                       ("nan", "not a finite number"), ("", "empty")):
+        n = len(s.notices)
+        box.value = typed
+        _wait_for(lambda n=n: len(s.notices) > n, f"the refusal of {typed!r}")
+        assert s.notices[-1].title == "Yaw refused" and why in s.notices[-1].body, s.notices[-1]
+        assert "stays 90°" in s.notices[-1].body
+        assert s.waypoints[1].yaw_rad == pytest.approx(math.pi / 2)
+        assert box.value == "90", "the box shows the yaw again"
+    # A burst of keys ("1", "1e", "1e2") is one edit of what was typed last: 100°.
+    undo_before = s._history.undo_label
+    for typed in ("1", "1e", "1e2"):
+        box.value = typed
+        time.sleep(0.05)
+    _wait_for(lambda: s.waypoints[1].yaw_rad == pytest.approx(math.radians(100.0)), "yaw 100°")
+    assert s._history.undo_label != undo_before
+    assert s.undo() and s.waypoints[1].yaw_rad == pytest.approx(math.pi / 2), "one undo step"
+
+
 def test_yaw_field_free_yaw_checkbox_delete_and_mode(scene_factory):
     h = scene_factory()
     s = h.scene
     s.panel.sel_dropdown.value = "W1"
-    assert s.selected == 1 and s.panel.yaw_number.value == pytest.approx(90.0)
-    s.panel.yaw_number.value = 45.0
-    assert s.waypoints[1].yaw_rad == pytest.approx(math.pi / 4)
+    assert s.selected == 1 and s.panel.yaw_text.value == "90"
+    s.panel.yaw_text.value = "45"
+    _wait_for(lambda: s.waypoints[1].yaw_rad == pytest.approx(math.pi / 4), "the typed yaw")
     s.panel.free_yaw_box.value = True
     assert s.waypoints[1].yaw_rad is None
     assert h.server.scene.get_handle_by_name("/waypoints/wp_1/label").text.startswith("W1 · free yaw")

@@ -19,6 +19,12 @@ MAX_YAW_RAD = 20 * math.pi
 """The yaw box accepts at most ten turns either way (a typo, not a plan)."""
 
 
+def format_degrees(deg: float) -> str:
+    """Degrees as the yaw box shows them: at most six decimals, no trailing zeros."""
+    out = f"{deg:.6f}".rstrip("0").rstrip(".")
+    return "0" if out in ("-0", "") else out
+
+
 def ground_hit(
     origin: tuple[float, float, float], direction: tuple[float, float, float]
 ) -> tuple[float, float] | None:
@@ -80,6 +86,33 @@ class EditingMixin:
                 what=what,
                 control=None if yaw_rad is None else f"yaw:{index}",
             )
+
+    def set_yaw_text(self, index: int, text: str) -> bool:
+        """Fix waypoint ``index``'s yaw to what was typed, in degrees (the yaw box: a text
+        box, because viser's number box drops an "e" in the browser, so "1e9" arrived as 19).
+        Anything but a finite number within ±3600° (ten turns) is refused: the box reverts
+        and the tab is told why."""
+        typed = str(text).strip().removesuffix("°").strip()
+        reason = None
+        try:
+            deg = float(typed)
+        except ValueError:
+            reason = "is not a number of degrees" if typed else "is empty"
+        else:
+            if not math.isfinite(deg):
+                reason = "is not a finite number"
+            elif abs(math.radians(deg)) > MAX_YAW_RAD:
+                reason = f"is {deg:g}°, beyond ±{math.degrees(MAX_YAW_RAD):.0f}° (ten turns)"
+        if reason is None:
+            return self.set_yaw(index, math.radians(deg))
+        with self._lock:
+            wps = self._history.current.waypoints
+            old = wps[index].yaw_rad if 0 <= index < len(wps) else None
+        kept = "free" if old is None else f"{format_degrees(math.degrees(old))}°"
+        self._notify("Yaw refused", f"“{str(text)[:40]}” {reason}; the yaw stays {kept}.", "error",
+                     client_id=self.actor)
+        self._render_edit()
+        return False
 
     def add_waypoint(self, x_m: float, y_m: float, *, insert: bool | None = None) -> int:
         """Add a waypoint at (x, y): at the end, or (``insert``, default: the GUI toggle)

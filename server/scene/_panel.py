@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import viser
 
+from ._editing import format_degrees
 from ._edits import DEFAULT_LIMITS, LIMIT_NAMES, MODES, OPTION_CHOICES, EditState
 from ._limits import placeholder_series
 from ._playback import slider_max
@@ -29,6 +30,42 @@ LIMIT_LABELS = {
 }
 LIMIT_STEPS = {"speed": 0.05, "yaw_rate": 0.1, "accel": 0.05, "yaw_accel": 0.1}
 """The limit boxes' labels and stepper increments (their ranges come from the planner)."""
+
+
+YAW_SETTLE_S = 0.5
+"""The yaw box applies what was typed this long after the last key, seconds."""
+
+
+class _Settle:
+    """Runs the newest submitted callable once nothing new came for ``delay_s`` seconds."""
+
+    def __init__(self, delay_s: float) -> None:
+        self.delay_s = delay_s
+        self._lock = threading.Lock()
+        self._timer: threading.Timer | None = None
+        self._generation = 0
+
+    def submit(self, fn: Any) -> None:
+        with self._lock:
+            if self._timer is not None:
+                self._timer.cancel()
+            self._generation += 1
+            self._timer = threading.Timer(self.delay_s, self._run, (fn, self._generation))
+            self._timer.daemon = True
+            self._timer.start()
+
+    def _run(self, fn: Any, generation: int) -> None:
+        with self._lock:
+            if generation != self._generation:  # cancelled too late: a newer one waits
+                return
+            self._timer = None
+        fn()
+
+    @property
+    def pending(self) -> bool:
+        """True while a submitted callable waits."""
+        with self._lock:
+            return self._timer is not None
 
 
 class Panel:
@@ -83,7 +120,13 @@ class Panel:
 
         with tabs.add_tab("Waypoints", viser.Icon.MAP_PIN):
             self.sel_dropdown = g.add_dropdown("Selected", ["none"], initial_value="none")
-            self.yaw_number = g.add_number("Yaw (deg)", 0.0, step=1.0)
+            # A text box: viser's number box drops an "e" in the browser ("1e9" arrived as
+            # 19), so what was typed is parsed here and refused with a reason (D6).
+            self.yaw_text = g.add_text(
+                "Yaw (deg)", "0",
+                hint=f"Degrees, within ±3600 (ten turns); applied {YAW_SETTLE_S:g} s after the last key",
+            )
+            self._yaw_typing = _Settle(YAW_SETTLE_S)
             self.free_yaw_box = g.add_checkbox("Free yaw", initial_value=False)
             self.delete_button = g.add_button("Delete selected", icon=viser.Icon.TRASH)
             self.undo_redo = g.add_button_group("Edit", ("Undo", "Redo"))
@@ -196,11 +239,19 @@ class Panel:
             v = self.sel_dropdown.value
             ctl.select(None if v == "none" else int(v.split()[0][1:]))
 
-        @self._on(self.yaw_number, "on_update")
-        def _(_: Any) -> None:
+        @self._on(self.yaw_text, "on_update")
+        def _(event: Any) -> None:
             if self.is_programmatic() or ctl.selected is None:
                 return
-            ctl.set_yaw(ctl.selected, math.radians(float(self.yaw_number.value)))
+            index, text, client = ctl.selected, str(self.yaw_text.value), getattr(event, "client_id", None)
+
+            def apply() -> None:
+                with ctl.acting_as(client):
+                    if ctl.selected == index:
+                        ctl.set_yaw_text(index, text)
+
+            # Each key sends the text: "1e9" is "1", "1e", "1e9"; the last one counts.
+            self._yaw_typing.submit(apply)
 
         @self._on(self.free_yaw_box, "on_update")
         def _(_: Any) -> None:
@@ -339,7 +390,7 @@ class Panel:
             if self.sel_dropdown.value != want:
                 self.sel_dropdown.value = want
             has_sel = sel is not None
-            self.yaw_number.disabled = not has_sel
+            self.yaw_text.disabled = not has_sel
             self.free_yaw_box.disabled = not has_sel or sel == 0
             self.delete_button.disabled = not has_sel
             if has_sel:
@@ -347,11 +398,11 @@ class Panel:
                 free = w.yaw_rad is None
                 if self.free_yaw_box.value != free:
                     self.free_yaw_box.value = free
-                self.yaw_number.disabled = free
-                if not free:
-                    deg = round(math.degrees(w.yaw_rad), 6)
-                    if self.yaw_number.value != deg:
-                        self.yaw_number.value = deg
+                self.yaw_text.disabled = free
+                if not free and not self._yaw_typing.pending:  # never under the typist's keys
+                    shown = format_degrees(math.degrees(w.yaw_rad))
+                    if self.yaw_text.value != shown:
+                        self.yaw_text.value = shown
             if self.labels_box.value != self.controller.show_labels:
                 self.labels_box.value = self.controller.show_labels
             if self.mode_dropdown.value != st.mode and st.mode in MODES:
