@@ -1,8 +1,9 @@
 """Request validation against ``web_assets/openapi.json``, the single source of truth.
 
 The OpenAPI 3.1 document's ``components/schemas`` are JSON Schema 2020-12; they are
-compiled once with :mod:`jsonschema` and every request body is checked against them.
-Errors come back as :class:`planner_core.FieldError` with RFC 6901 pointers.
+compiled once with :mod:`jsonschema` and every request body is checked against them
+(a compiled yes/no check, :mod:`._schema_fast`, goes first; jsonschema runs only for a
+body it rejects, to name the errors). Errors come back as :class:`planner_core.FieldError` with RFC 6901 pointers.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from referencing.jsonschema import DRAFT202012
 import web_assets
 from planner_core import FieldError
 
+from ._schema_fast import Check, UnsupportedSchemaError, compile_check
 from ._strict_json import pointer_of
 
 WEB_ASSETS = web_assets.directory()
@@ -38,11 +40,16 @@ class OpenApi:
         resource = Resource.from_contents(self.document, default_specification=DRAFT202012)
         self._registry = Registry().with_resource(_DOC_URI, resource)
         self._validators: dict[str, jsonschema.Draft202012Validator] = {}
+        self._checks: dict[str, Check | None] = {}
         for name in self.document["components"]["schemas"]:
             schema = {"$ref": f"{_DOC_URI}#/components/schemas/{name}"}
             self._validators[name] = jsonschema.Draft202012Validator(
                 schema, registry=self._registry, format_checker=None
             )
+            try:
+                self._checks[name] = compile_check(self.document, {"$ref": f"#/components/schemas/{name}"})
+            except UnsupportedSchemaError:  # jsonschema alone, as before
+                self._checks[name] = None
 
     @cached_property
     def limits(self) -> dict:
@@ -52,8 +59,15 @@ class OpenApi:
     def validator(self, schema_name: str) -> jsonschema.Draft202012Validator:
         return self._validators[schema_name]
 
+    def fast_check(self, schema_name: str) -> Check | None:
+        """The compiled yes/no check of ``schema_name`` (None: the schema needs jsonschema)."""
+        return self._checks[schema_name]
+
     def errors(self, schema_name: str, instance: Any, *, limit: int = 20) -> list[FieldError]:
         """Every schema violation of ``instance`` (up to ``limit``), most specific first."""
+        check = self._checks[schema_name]
+        if check is not None and check(instance):  # ~30 us instead of jsonschema's ~700 us
+            return []
         out: list[FieldError] = []
         seen: set[tuple[str, str]] = set()
         errors = sorted(
