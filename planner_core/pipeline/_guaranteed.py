@@ -181,6 +181,9 @@ def plan_guaranteed(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float, ws: 
         res, chk, rep = fit_durations(solve, shapes, ctx.settings,
                                       None if limits is None else check, broken_limit_errors)
         scale, rounds = rep.scale, rep.limit_rounds
+        if rep.warnings:
+            res = dataclasses.replace(res, diagnostics=dataclasses.replace(
+                res.diagnostics, warnings=(*res.diagnostics.warnings, *rep.warnings)))
     return with_limit_report(ctx, res, chk, limits, held=True, extra_ms=check_ms[0],
                              duration_scale=scale, robot_limit_rounds=rounds)
 

@@ -192,10 +192,31 @@ def _plan_constrained(ctx: PlanContext, warm_start: Any) -> PlanResult:
             # out of time before the fallback could run: a deadline, not a solver failure
             raise DeadlineError(f"no certified plan within options.timeout_ms = {opts.timeout_ms:g} ms "
                                 f"(last: {exc})") from exc
-        if other is None or guaranteed:
-            raise  # (the guaranteed mode has its own rescue: the scale search)
-        alt = dataclasses.replace(req, options=dataclasses.replace(opts, velocity_constraint=other))
-        note = [*ws_warnings, f"the {opts.velocity_constraint.value} program failed at every stretch ({exc}); "
-                              f"planned with the {other.value} certificate instead"]
-        res = plan_from_allocation(dataclasses.replace(ctx, request=alt), alloc, t_alloc, None, note)
-        return report_robot_limits(ctx, dataclasses.replace(res, request=req))
+        if other is not None and not guaranteed:  # (the guaranteed mode's rescue is its scale search)
+            alt = dataclasses.replace(req, options=dataclasses.replace(opts, velocity_constraint=other))
+            note = [*ws_warnings, f"the {opts.velocity_constraint.value} program failed at every stretch ({exc}); "
+                                  f"planned with the {other.value} certificate instead"]
+            try:
+                res = plan_from_allocation(dataclasses.replace(ctx, request=alt), alloc, t_alloc, None, note)
+                return report_robot_limits(ctx, dataclasses.replace(res, request=req))
+            except SolverError as exc2:
+                exc = exc2
+        return _plan_coarse(ctx, alloc, t_alloc, ws_warnings, exc)
+
+
+def _plan_coarse(ctx: PlanContext, alloc, t_alloc: float, ws_warnings, exc: SolverError) -> PlanResult:
+    """The last rung: the same plan with a coarser piece structure, every piece shorter than
+    ``min_piece_fraction`` of its segment merged away whatever its length (a 0.2 s ramp
+    beside an hour-long cruise is a conditioning no solver step survives)."""
+    settings = ctx.settings
+    if not np.isfinite(settings.min_piece_cap_s) or ctx.request.options.durations is not None:
+        raise exc
+    if ctx.deadline is not None and time.perf_counter() > ctx.deadline:
+        raise DeadlineError(f"no certified plan within options.timeout_ms = {ctx.request.options.timeout_ms:g} ms "
+                            f"(last: {exc})") from exc
+    coarse = dataclasses.replace(ctx, settings=dataclasses.replace(settings, min_piece_cap_s=float("inf")))
+    note = [*ws_warnings, f"every stretch failed ({exc}); planned again with pieces under "
+                          f"{settings.min_piece_fraction:g} of their segment merged away, whatever their length"]
+    if ctx.request.options.accel_limit == AccelLimit.GUARANTEED:
+        return plan_guaranteed(coarse, alloc, t_alloc, None, note)
+    return report_robot_limits(ctx, plan_from_allocation(coarse, alloc, t_alloc, None, note))

@@ -49,6 +49,8 @@ class TimingReport:
     """Robot-limit rounds that grew segments."""
     durations_s: np.ndarray
     """(n_seg,) final segment durations, s."""
+    warnings: tuple[str, ...] = ()
+    """The rescues the search needed (for ``diagnostics.warnings``)."""
 
 
 def fit_durations(
@@ -70,6 +72,7 @@ def fit_durations(
     last_err: Exception | None = None
     res = None
     solves = 0
+    notes: list[str] = []
     for durations_at in shapes:
         scale = settings.certified_first_scale
         for _ in range(settings.certified_scale_rounds):
@@ -81,6 +84,22 @@ def fit_durations(
                 last_err = exc
                 scale *= settings.certified_scale_step
         if res is not None:
+            break
+    if res is None:
+        # the rescue scales: where a tight axis makes every segment two nonics, a long cruise
+        # at the limit needs far more room than a few 8 % steps give (the rest-to-rest nonic
+        # peaks at 2.46× its mean speed), and near that boundary the solver stalls
+        searched = scale / settings.certified_scale_step
+        for factor in settings.rescue_stretches:
+            scale = searched * factor
+            solves += 1
+            try:
+                res = solve(durations_at(scale), None)
+            except (InfeasibleError, SolverError) as exc:
+                last_err = exc
+                continue
+            notes.append(f"durations scaled ×{scale:.4g} over the time allocation: no certified plan at "
+                         f"×{searched:.4g} or less ({last_err})")
             break
     if res is None:
         assert last_err is not None
@@ -111,10 +130,25 @@ def fit_durations(
         boost = np.where(chk.offending_segments(), 2.0 * boost, 1.0)
         worst_prev = worst
         T = T * g
-        try:
-            res = solve(T, res)
-        except (InfeasibleError, SolverError):
-            T = T * settings.certified_scale_step  # longer everywhere gives the program room
-            res = solve(T, res)
+        res, T, note = _resolve_longer(solve, T, res, settings)
+        if note:
+            notes.append(note)
         chk = check(res)
-    return res, chk, TimingReport(float(scale), solves, rounds, T)
+    return res, chk, TimingReport(float(scale), solves, rounds, T, tuple(notes))
+
+
+def _resolve_longer(solve, T: np.ndarray, previous, settings: PlannerSettings) -> tuple[Any, np.ndarray, str]:
+    """Solve at ``T``, else longer everywhere (which gives the program room): one certified
+    scale step, then the rescue stretches on top. Returns (plan, durations, warning or "")."""
+    last_err: Exception | None = None
+    for k, factor in enumerate((1.0, settings.certified_scale_step, *settings.rescue_stretches)):
+        try:
+            out = solve(T * factor, previous)
+        except (InfeasibleError, SolverError) as exc:
+            last_err = exc
+            continue
+        note = "" if k < 2 else (f"robot limits: the re-solve at the grown durations failed ({last_err}); "
+                                 f"every segment was lengthened ×{factor:g} more")
+        return out, T * factor, note
+    assert last_err is not None
+    raise last_err

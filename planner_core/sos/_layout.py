@@ -46,6 +46,24 @@ def axis_scale(prob: AxisProblem) -> tuple[float, float]:
     return p0, L
 
 
+KNOT_UNIT_SPAN = 30.0
+"""A knot's time unit stays the global t_ref unless that is more than this factor from the
+geometric mean of the knot's two pieces (then it moves to within the factor)."""
+
+
+def knot_time_units(T: np.ndarray, t_ref: float) -> np.ndarray:
+    """(n + 1,) time unit of each knot's derivative unknowns, s: t_ref, clipped to within
+    ``KNOT_UNIT_SPAN`` of the geometric mean of the knot's two pieces (an end knot: its
+    piece). With t_ref alone, (T_i / t_ref)^k reached 1e17 in the maps of a 300 s cruise
+    beside 0.01 s pieces, and Clarabel "solved" plans 33 % over the limit; plans whose
+    pieces are within the span of t_ref (nearly all) keep t_ref, so the same program."""
+    T = np.asarray(T, float)
+    g = np.empty(len(T) + 1)
+    g[0], g[-1] = T[0], T[-1]
+    g[1:-1] = np.sqrt(T[:-1] * T[1:])
+    return np.clip(t_ref, g / KNOT_UNIT_SPAN, g * KNOT_UNIT_SPAN)
+
+
 def _hermite_layout(prob: AxisProblem, t_ref: float):
     """Knot-derivative unknowns v, per-piece maps q_i = G_i v[cols_i], cost P, equalities E v = e."""
     pcs = prob.pieces
@@ -56,14 +74,16 @@ def _hermite_layout(prob: AxisProblem, t_ref: float):
     nv = (n + 1) * (r + 1)
     knot = np.arange(nv).reshape(n + 1, r + 1)
     extra = nv
+    tau = knot_time_units(T, t_ref)
     pieces = []
     E_rows: list[tuple[np.ndarray, np.ndarray, float]] = []
     P_blocks = []
     for i, deg in enumerate(pcs.degrees):
         m = (deg - 1) // 2
-        rho = T[i] / t_ref
+        rhos = (T[i] / tau[i], T[i] / tau[i + 1])  # the piece's length in each end knot's time unit
         entries = []
         for side, kn in ((0, knot[i]), (1, knot[i + 1])):
+            rho = rhos[side]
             for k in range(m + 1):
                 row = side * (m + 1) + k
                 if k <= r:
@@ -80,12 +100,12 @@ def _hermite_layout(prob: AxisProblem, t_ref: float):
         pieces.append((cols, G))
         if deg >= 5:
             P_blocks.append((cols, (t_ref / T[i]) ** 9 * (G.T @ crackle_gram(deg) @ G)))
-        for kn, tau in ((knot[i], 0.0), (knot[i + 1], 1.0)):
+        for kn, at, rho in ((knot[i], 0.0, rhos[0]), (knot[i + 1], 1.0, rhos[1])):
             for k in range(m + 1, r + 1):  # a cubic's higher knot derivatives must agree with it
-                E_rows.append((np.append(cols, kn[k]), np.append(deriv_rows(deg, k, tau) @ G, -(rho**k)), 0.0))
+                E_rows.append((np.append(cols, kn[k]), np.append(deriv_rows(deg, k, at) @ G, -(rho**k)), 0.0))
     for k in range(1, r + 1):
-        E_rows.append((np.array([knot[0, k]]), np.ones(1), prob.start[k - 1] * t_ref**k / L))
-        E_rows.append((np.array([knot[n, k]]), np.ones(1), prob.end[k - 1] * t_ref**k / L))
+        E_rows.append((np.array([knot[0, k]]), np.ones(1), prob.start[k - 1] * tau[0] ** k / L))
+        E_rows.append((np.array([knot[n, k]]), np.ones(1), prob.end[k - 1] * tau[n] ** k / L))
     for j, val in enumerate(prob.knot_values):
         if np.isfinite(val):
             k = n if j == len(prob.knot_values) - 1 else int(np.searchsorted(pcs.segment, j, side="left"))
