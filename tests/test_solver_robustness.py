@@ -130,9 +130,6 @@ def test_wide_sweep_slice_is_mostly_answered_with_plans(slice_counts):
     assert sum(v for k, v in slice_counts.items() if k.startswith("plan")) > CI_SLICE // 10, slice_counts
 
 
-# Open (issue 14): on an idle machine a few slice requests that were deadlines under load run
-# to the end and fail certification (speed ratios 0.13-3.3 after every fallback).
-@pytest.mark.xfail(reason="issue 14 open: certification failures remain in the wide slice", strict=False)
 def test_wide_sweep_slice_has_no_solver_failures(slice_counts):
     failures = {k: v for k, v in slice_counts.items() if k.startswith("FAIL")}
     assert not failures, (failures, slice_counts)
