@@ -109,6 +109,24 @@ def test_a_stalled_time_allocation_falls_back_and_says_so():
     assert any("time allocation: IPOPT" in w for w in res.diagnostics.warnings), res.diagnostics.warnings
 
 
+@pytest.mark.parametrize(
+    "index, rescue",
+    [
+        # x moves 3.7 mm at 1.45 mm/s with rest at both ends, each segment two nonics: no
+        # certified program up to the search's ×1.97 (infeasible, then stalls); ×3.5 plans
+        (227, "durations scaled ×"),
+        # 1 mm segments of 0.02-0.04 s before a 310 s yaw turn: with one global time unit the
+        # solver returned "Solved" at 1.33× the yaw-rate limit; per-knot units plan it
+        (142, "durations stretched ×"),
+    ],
+)
+def test_wide_slice_requests_that_failed_get_a_certified_plan(index, rescue):
+    req = wide_request(np.random.default_rng([14, index]), max_waypoints=CI_MAX_WAYPOINTS)
+    res = pc.plan(req)
+    _check_plan(req, res)
+    assert any(w.startswith(rescue) for w in res.diagnostics.warnings), res.diagnostics.warnings
+
+
 CI_SLICE = 300
 CI_MAX_WAYPOINTS = 4
 """Requests of the CI slice: indices 0..299 of the sweep's seed-14 sequence (the same draws,

@@ -81,7 +81,9 @@ MODE_FALLBACK = {
 plan is made once more with this certificate family (reported in the warnings). The
 fallback order as a whole: a stalled solve's last iterate, certified exactly
 (``sos._active_set.STALLED_STATUSES``); the next stretch (``time_stretches``, then
-``rescue_stretches``); per axis, sdsos/dsos → box's PSD cones; last, this mode."""
+``rescue_stretches``; ``accel_limit=guaranteed``: its scale search, then the rescue scales);
+per axis, sdsos/dsos → box's PSD cones; this mode (not with ``accel_limit=guaranteed``);
+last, a coarser piece structure (:func:`_plan_coarse`)."""
 
 
 def _refuse_fallen_start(req: PlanRequest, model: RobotModel) -> None:
