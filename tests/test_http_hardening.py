@@ -285,6 +285,56 @@ def test_a_newcomer_waits_only_for_the_running_job():
     assert done.index("b") <= 1, done  # only the job that was running when it came
 
 
+def test_a_retry_that_ignores_retry_after_waits_it_out():
+    """F11: one solver process busy and the one queue place taken; a client that retries at
+    once on the same connection gets its second 503 only after the first one's Retry-After
+    (1 s; the access log says how long it was held). A new connection's first 503 is not held."""
+    import concurrent.futures as cf
+
+    srv = ServerProcess("--queue", "1", env=FAULTS, workers=1).start()
+    body = json.dumps(SIMPLE).encode()
+    try:
+        with cf.ThreadPoolExecutor(2) as ex:
+            busy = [ex.submit(srv.request, "POST", "/v1/plan", body,
+                              {"Content-Type": "application/json", "X-Fault-Inject": "sleep:4000"}) for _ in range(2)]
+            end = time.monotonic() + 10
+            while time.monotonic() < end:  # until one job runs and one is queued
+                text = srv.request("GET", "/metrics")[2].decode()
+                if "cmd_planner_queue_depth 1\n" in text and "cmd_planner_workers_busy 1\n" in text:
+                    break
+                time.sleep(0.05)
+            conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=30)
+            seen = []
+            for i in range(3):
+                conn.request("POST", "/v1/plan", body=body,
+                             headers={"Content-Type": "application/json", "X-Request-Id": f"retry-{i}"})
+                resp = conn.getresponse()
+                resp.read()
+                seen.append((resp.status, resp.getheader("Retry-After"), time.monotonic()))
+            conn.close()
+            assert [f.result()[0] for f in busy] == [200, 200]
+        assert [(st, ra) for st, ra, _ in seen] == [(503, "1")] * 3, seen
+        assert seen[1][2] - seen[0][2] >= 0.9 and seen[2][2] - seen[1][2] >= 0.9, seen
+        held = [srv.access_record(f"retry-{i}")["timings_ms"].get("held") for i in range(3)]
+        assert held[0] is None and held[1] > 800 and held[2] > 800, held
+    finally:
+        assert srv.stop() == 0
+
+
+def test_the_last_request_a_connection_may_carry_says_close(server):
+    """After 1000 requests a keep-alive connection is closed, and the 1000th response says
+    so (``Connection: close``) instead of the client finding out from a reset."""
+    conn = http.client.HTTPConnection("127.0.0.1", server.port, timeout=30)
+    headers = []
+    for _ in range(1000):
+        conn.request("GET", "/healthz")
+        resp = conn.getresponse()
+        resp.read()
+        headers.append(resp.getheader("Connection"))
+    conn.close()
+    assert headers[:-1] == ["keep-alive"] * 999 and headers[-1] == "close"
+
+
 def test_never_reading_client_is_dropped_within_seconds(server):
     """Pipelined GETs of a 31 kB document, never read: the server's sends stall and the
     connection is dropped once no byte moves for --write-stall (1 s here)."""

@@ -10,7 +10,10 @@ framing checks. This module keeps the same thread-per-connection model and adds:
   deadline per request (slow-drip clients get 408 and their thread back);
 - a write-stall limit: a client that stops reading is dropped once a send makes no
   progress for ``write_stall_s``;
-- a keep-alive idle limit, and a cap on requests per connection;
+- a keep-alive idle limit, and a cap on requests per connection (the last response says
+  ``Connection: close``);
+- a retry that ignores ``Retry-After`` on the same connection gets its next 503 only once
+  the previous one's ``Retry-After`` has passed (a sleep, not CPU);
 - caps on the request line (414), header count and size (431) and body (413);
 - ``Content-Length`` required for bodies and digits only (411 missing, 400 malformed),
   ``Transfer-Encoding`` refused (411), bare LF, obsolete folding, two ``Host`` fields and
@@ -217,6 +220,7 @@ class HttpServer(RequestReader):
     def _serve_connection(self, conn: socket.socket, addr) -> None:
         buf = bytearray()
         served = 0
+        state = _ConnectionState()
         try:
             with contextlib.suppress(OSError):
                 conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -228,8 +232,9 @@ class HttpServer(RequestReader):
                     return
                 with self._lock:
                     self._busy += 1
+                state.last = served + 1 >= self.limits.max_requests_per_connection
                 try:
-                    keep = self._serve_one(conn, addr, buf)
+                    keep = self._serve_one(conn, addr, buf, state)
                 finally:
                     with self._lock:
                         self._busy -= 1
@@ -244,7 +249,8 @@ class HttpServer(RequestReader):
                 conn.close()
             self._release(addr[0])
 
-    def _serve_one(self, conn: socket.socket, addr, buf: bytearray) -> bool:
+    def _serve_one(self, conn: socket.socket, addr, buf: bytearray, state: _ConnectionState | None = None) -> bool:
+        state = state or _ConnectionState()
         t_first = time.perf_counter()
         t_mono = time.monotonic()
         rid = self.new_request_id()
@@ -274,7 +280,14 @@ class HttpServer(RequestReader):
                 body = problem_bytes(500, "internal_error", "unexpected server error; it has been logged",
                                      request_id=req.request_id)
                 resp = Response(500, body, PROBLEM_JSON, log={"outcome": "internal_error"})
-        keep = keep and not resp.close and not self._stopping.is_set()
+        retry_s = _retry_after_s(resp.headers) if resp.status == 503 else None
+        if retry_s is not None and state.refused_at is not None and self.limits.hold_retried_503:
+            hold = state.refused_at + retry_s - time.monotonic()
+            if hold > 0:  # the client did not wait its Retry-After: it waits here, asleep
+                self._stopping.wait(min(hold, retry_s))
+                timings["held"] = hold * 1e3
+        state.refused_at = time.monotonic() if retry_s is not None else None
+        keep = keep and not resp.close and not state.last and not self._stopping.is_set()
         headers = {"X-Request-Id": req.request_id, **resp.headers}
         headers["Connection"] = "keep-alive" if keep else "close"
         if keep and req.version == (1, 0):
@@ -308,6 +321,24 @@ class HttpServer(RequestReader):
             return True
         except OSError:
             return False
+
+
+class _ConnectionState:
+    """What one connection's thread remembers between its requests."""
+
+    __slots__ = ("last", "refused_at")
+
+    def __init__(self) -> None:
+        self.last = False
+        """The request being served is the last this connection may carry."""
+        self.refused_at: float | None = None
+        """``time.monotonic()`` when the previous response, a 503 with Retry-After, was sent."""
+
+
+def _retry_after_s(headers: dict) -> float | None:
+    """A response's ``Retry-After`` in seconds (delay-seconds form only), or None."""
+    value = headers.get("Retry-After")
+    return float(value) if value is not None and value.isdigit() else None
 
 
 _RID_MARK = "@@request-id@@"

@@ -36,6 +36,10 @@ class HttpLimits:
     """A response send that makes no progress for this long drops the connection, s."""
     write_timeout_s: float = 30.0
     """Total time allowed to send one response, s."""
+    hold_retried_503: bool = True
+    """A 503 answering a retry sent on the same connection before the previous 503's
+    ``Retry-After`` had passed is sent only once it has (the thread sleeps: a client that
+    retries at once costs one refusal per connection per ``Retry-After``, not thousands)."""
 
 
 @dataclasses.dataclass

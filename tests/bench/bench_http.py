@@ -5,7 +5,7 @@
     python tests/bench/bench_http.py --n 60 --baseline COMMIT         # overhead A/B (issue 15)
     python tests/bench/bench_http.py --suite attack [--duration 60] [--baseline COMMIT]
     python tests/bench/bench_http.py --suite hostile [--n 60]
-    python tests/bench/bench_http.py --suite overload [--duration 20]
+    python tests/bench/bench_http.py --suite overload [--duration 20] [--baseline COMMIT]
 
 The three hostile-client suites (issue 14; figures in docs/service.md) are in
 ``bench_http_attacks.py``: fair sharing under 200 slow-drip + 64 never-reading clients,
@@ -184,7 +184,7 @@ def main() -> None:
     ap.add_argument("--suite", choices=["latency", "attack", "hostile", "overload"], default="latency")
     ap.add_argument("--duration", type=float, default=60.0, help="attack / overload: seconds per phase")
     ap.add_argument("--baseline", default=None,
-                    help="attack: also run it against this commit; latency: the overhead A/B against it")
+                    help="attack, overload: also run against this commit; latency: the overhead A/B against it")
     ap.add_argument("--pin", action="store_true",
                     help="attack: the server on the last core, the attackers and the probe on the others")
     ap.add_argument("--repeat", type=int, default=1, help="attack: rounds (each target once per round)")

@@ -192,67 +192,87 @@ def hostile(args) -> None:
 
 # -- F11 --------------------------------------------------------------------------------------
 
+def _overload_phase(port: int, clients: int, duration_s: float, body: bytes) -> tuple[float, dict]:
+    """``clients`` keep-alive clients on 32 loopback addresses posting ``body`` and retrying
+    at once on 503, for ``duration_s`` after a 3 s ramp: (200s per second, status counts)."""
+    stop = threading.Event()
+    counts: collections.Counter = collections.Counter()
+    lock = threading.Lock()
+
+    def client(i: int) -> None:
+        src = f"127.0.0.{10 + i % 32}"
+        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=120, source_address=(src, 0))
+        while not stop.is_set():
+            try:
+                conn.request("POST", "/v1/plan", body=body, headers={"Content-Type": "application/json"})
+                r = conn.getresponse()
+                r.read()
+                key = str(r.status) if r.status != 503 or r.getheader("Retry-After") else "503 without Retry-After"
+                if r.getheader("Connection") == "close":
+                    conn.close()
+                    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=120, source_address=(src, 0))
+            except (OSError, http.client.HTTPException):
+                key = "error"
+                conn.close()
+                conn = http.client.HTTPConnection("127.0.0.1", port, timeout=120, source_address=(src, 0))
+            with lock:
+                counts[key] += 1
+        conn.close()
+
+    with cf.ThreadPoolExecutor(clients) as ex:
+        futs = [ex.submit(client, i) for i in range(clients)]
+        time.sleep(3.0)  # ramp up, not counted
+        with lock:
+            counts.clear()
+        t0 = time.monotonic()
+        time.sleep(duration_s)
+        with lock:
+            snap = dict(counts)
+        wall = time.monotonic() - t0
+        stop.set()
+        for fu in futs:
+            fu.result()
+    return snap.get("200", 0) / wall, snap
+
+
 def overload(args) -> None:
+    """F11: goodput at 8 and 128 clients, this tree (and ``--baseline``, both servers up
+    for the whole run, phases interleaved: 8, 128, 8, 128 clients, each target in turn)."""
     cpus = sorted(os.sched_getaffinity(0))
     if len(cpus) < 2:
         print("overload needs two cores")
         return
     server_cpu, client_cpu = str(cpus[-1]), cpus[0]
     os.sched_setaffinity(0, {client_cpu})
-    srv = ServerProcess(workers=args.workers, cpus=server_cpu).start()
+    targets = [("this tree", REPO)]
+    if args.baseline:
+        targets.append((f"baseline {args.baseline}", _baseline_checkout(args.baseline)))
     body = json.dumps(NARROW_GAP).encode()
     rows = []
+    servers = {}
+    load0 = _load()
     try:
+        for label, repo in targets:
+            servers[label] = ServerProcess(workers=args.workers, repo=repo, cpus=server_cpu).start()
         for clients in (8, 128, 8, 128):
-            stop = threading.Event()
-            counts: collections.Counter = collections.Counter()
-            lock = threading.Lock()
-
-            def client(i: int, stop=stop, lock=lock, counts=counts) -> None:
-                src = f"127.0.0.{10 + i % 32}"
-                conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=120, source_address=(src, 0))
-                while not stop.is_set():
-                    try:
-                        conn.request("POST", "/v1/plan", body=body, headers={"Content-Type": "application/json"})
-                        r = conn.getresponse()
-                        r.read()
-                        key = str(r.status) if r.status != 503 or r.getheader("Retry-After") else "503 without Retry-After"
-                        if r.getheader("Connection") == "close":
-                            conn.close()
-                            conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=120, source_address=(src, 0))
-                    except (OSError, http.client.HTTPException):
-                        key = "error"
-                        conn.close()
-                        conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=120, source_address=(src, 0))
-                    with lock:
-                        counts[key] += 1
-                conn.close()
-
-            with cf.ThreadPoolExecutor(clients) as ex:
-                futs = [ex.submit(client, i) for i in range(clients)]
-                time.sleep(3.0)  # ramp up, not counted
-                with lock:
-                    counts.clear()
-                t0 = time.monotonic()
-                time.sleep(args.duration)
-                with lock:
-                    snap = dict(counts)
-                wall = time.monotonic() - t0
-                stop.set()
-                for fu in futs:
-                    fu.result()
-            rows.append((clients, snap.get("200", 0) / wall, snap))
+            for label, srv in servers.items():
+                rate, snap = _overload_phase(srv.port, clients, args.duration, body)
+                rows.append((label, clients, rate, snap))
+                print(f"  {label}, {clients} clients: {rate:.1f} 200s/s {snap}", flush=True)
     finally:
-        srv.stop()
-    print(f"overload: server + {args.workers} solver processes on CPU {server_cpu}, load generator on CPU {client_cpu}; "
-          f"narrow-gap plans, retry at once on 503; {args.duration:.0f} s per phase after a 3 s ramp")
-    print("| clients | 200s per second | statuses |")
-    print("|---:|---:|---|")
-    for clients, rate, snap in rows:
-        print(f"| {clients} | {rate:.1f} | {snap} |")
-    r8 = statistics.mean(r for c, r, _ in rows if c == 8)
-    r128 = statistics.mean(r for c, r, _ in rows if c == 128)
-    print(f"128-client goodput / 8-client goodput: {r128 / r8:.2f}")
+        for srv in servers.values():
+            srv.stop()
+    print(f"overload: each server + {args.workers} solver processes on CPU {server_cpu}, load generator on CPU "
+          f"{client_cpu}; narrow-gap plans, retry at once on 503; {args.duration:.0f} s per phase after a 3 s ramp; "
+          f"{load0} at the start, {_load()} at the end")
+    print("| server | clients | 200s per second | statuses |")
+    print("|---|---:|---:|---|")
+    for label, clients, rate, snap in rows:
+        print(f"| {label} | {clients} | {rate:.1f} | {snap} |")
+    for label in servers:
+        r8 = statistics.mean(r for lb, c, r, _ in rows if lb == label and c == 8)
+        r128 = statistics.mean(r for lb, c, r, _ in rows if lb == label and c == 128)
+        print(f"{label}: 128-client goodput / 8-client goodput: {r128 / r8:.2f}")
 
 
 def run(args) -> None:
