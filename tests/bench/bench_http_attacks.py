@@ -43,7 +43,10 @@ def _pct(xs: list[float], q: float) -> float:
 
 def _baseline_checkout(commit: str) -> pathlib.Path:
     """The tree of ``commit`` exported to a temporary folder (``git archive``: no worktree,
-    no branch), run with this checkout's virtual environment."""
+    no branch), run with this checkout's virtual environment. An existing folder is used as
+    it is (e.g. this tree with another commit's ``server/api``, to A/B the server alone)."""
+    if pathlib.Path(commit).is_dir():
+        return pathlib.Path(commit).resolve()
     sha = subprocess.run(["git", "rev-parse", commit], cwd=REPO, check=True, capture_output=True,
                          text=True).stdout.strip()
     path = pathlib.Path(tempfile.gettempdir()) / f"cmd-planner-baseline-{sha[:12]}"
