@@ -23,6 +23,8 @@ from ._errors import (
 from ._settings import DEFAULT_SETTINGS, PlannerSettings
 from .contract import (
     AXES,
+    MAX_SAMPLES,
+    MAX_WAYPOINTS,
     AccelLimit,
     BoundaryState,
     Diagnostics,
@@ -36,6 +38,8 @@ from .contract import (
     VelocityConstraint,
     WarmStart,
     Waypoint,
+    contract_schema,
+    schema_errors,
 )
 from .pipeline import evaluate, plan, respond
 from .robot import (
@@ -70,6 +74,8 @@ __all__ = [
     "AXES",
     "DEFAULT_Q_DIAG",
     "DEFAULT_SETTINGS",
+    "MAX_SAMPLES",
+    "MAX_WAYPOINTS",
     "PAPER_Q_DIAG",
     "STATE_NAMES",
     "AccelLimit",
@@ -105,10 +111,12 @@ __all__ = [
     "WarmStart",
     "Waypoint",
     "WheelSpec",
+    "contract_schema",
     "default_model",
     "evaluate",
     "plan",
     "respond",
     "robot_singularity_rad_s",
+    "schema_errors",
     "simulate",
 ]

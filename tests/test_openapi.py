@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_http_common import NARROW_GAP, SIMPLE, scenario_requests
 
-import planner_core
+import planner_core as pc
 from server.api import ApiServer, OpenApi
 from server.api._strict_json import escape_pointer_token
 
@@ -83,15 +83,13 @@ def test_examples_and_scenarios_validate(api):
 
 
 def test_limits_agree_with_the_planner(api):
-    from planner_core.contract import MAX_WAYPOINTS
-
     wp = api.document["components"]["schemas"]["PlanRequest"]["properties"]["waypoints"]
-    assert wp["maxItems"] == MAX_WAYPOINTS == api.limits["max_waypoints"]
+    assert wp["maxItems"] == pc.MAX_WAYPOINTS == api.limits["max_waypoints"]
     from server.api import MAX_SAMPLES
 
     assert api.limits["max_samples"] == MAX_SAMPLES
     enum = api.document["components"]["schemas"]["PlanOptions"]["properties"]["velocity_constraint"]["enum"]
-    assert set(enum) == {v.value for v in planner_core.VelocityConstraint}
+    assert set(enum) == {v.value for v in pc.VelocityConstraint}
 
 
 def _exists(instance, pointer: str) -> bool:
@@ -154,8 +152,8 @@ def test_validation_pointers_name_real_places(req):
     errors = api.errors("PlanRequest", req)
     if not errors:
         try:
-            planner_core.PlanRequest.from_dict(req)
-        except planner_core.RequestError as err:
+            pc.PlanRequest.from_dict(req)
+        except pc.RequestError as err:
             errors = list(err.errors)
     for e in errors:
         assert e.message

@@ -12,13 +12,10 @@ import sys
 import pytest
 from test_http_common import ServerProcess
 
-import planner_core
-
 SCHEMATHESIS = shutil.which("schemathesis") or str(pathlib.Path(sys.executable).parent / "schemathesis")
 
 pytestmark = [
     pytest.mark.skipif(not pathlib.Path(SCHEMATHESIS).exists(), reason="schemathesis not installed"),
-    pytest.mark.skipif(not hasattr(planner_core, "plan"), reason="planner_core.plan not available yet"),
 ]
 
 CHECKS = ",".join([
@@ -40,8 +37,8 @@ def server():
     assert srv.stop() == 0
 
 
-# 503 (overload) and 504 (the request's own timeout_ms too short) are documented outcomes,
-# and 501 is /v1/simulate before the simulator lands; a 500 is always a failure.
+# 503 (overload) and 504 (the request's own timeout_ms too short) are documented outcomes;
+# a 500 is always a failure.
 CONFIG = """
 [[operations]]
 include-name = "POST /v1/plan"
@@ -49,7 +46,7 @@ checks.not_a_server_error.expected-statuses = ["2xx", "4xx", "503", "504"]
 
 [[operations]]
 include-name = "POST /v1/simulate"
-checks.not_a_server_error.expected-statuses = ["2xx", "4xx", "501", "503", "504"]
+checks.not_a_server_error.expected-statuses = ["2xx", "4xx", "503", "504"]
 """
 
 

@@ -378,7 +378,7 @@ def test_previous_in_the_request_warm_starts_and_is_validated():
     with pytest.raises(pc.RequestError) as exc:
         pc.PlanRequest.from_dict({**nudged, "previous": bad})
     pointers = {e.pointer for e in exc.value.errors}
-    assert pointers == {"/previous/certified_sides/1", "/previous/allocation/lam_g"}, pointers
+    assert pointers == {"/previous/certified_sides/1/0/1", "/previous/allocation/lam_g/0"}, pointers
 
 
 def test_replanning_where_the_trapezoid_cannot_keep_the_accel_knob():

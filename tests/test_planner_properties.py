@@ -64,7 +64,7 @@ def _check_plan(req: dict, res: pc.PlanResult, order: int = 4):
                 right = c[i, 0]
                 scale = 1 + np.abs(c).max() * 1e-3
                 assert left == pytest.approx(right, abs=1e-6 * scale), (i, k)
-    s = res.sample(50)
+    s = res.sample(min(50.0, (pc.MAX_SAMPLES - 1) / res.duration))  # within the contract's sample cap
     assert np.all(np.isfinite(s.derivatives))
 
 

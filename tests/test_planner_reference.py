@@ -11,6 +11,7 @@ from planner_core.sos import (
     BACKENDS,
     AxisProblem,
     ConicBuilder,
+    ConicStatus,
     PieceConstraint,
     build_axis,
     extract_axis,
@@ -130,7 +131,28 @@ def test_fig3_flat_output_monotone():
     assert res.duration == pytest.approx(1.5)
 
 
-def test_backends_agree():
+@pytest.mark.parametrize("kind", [PieceConstraint.BOX, PieceConstraint.SDSOS, PieceConstraint.DSOS],
+                         ids=["psd cones", "second-order cones", "linear cones"])
+def test_cvxpy_backend_translates_one_assembled_program(kind):
+    """One assembled conic program (an axis whose every piece is certified: zero, nonnegative
+    and PSD, SOC or linear cones), solved by Clarabel directly and by cvxpy's rebuild of the
+    same matrices: the same solution checks the translation (cone order, the √2 scaling of
+    the PSD triangle), independently of the planner."""
+    pcs = AxisPieces(np.array([1.0, 0.8, 1.2]), (9, 3, 9), np.zeros(3, dtype=int), np.zeros(3, dtype=int))
+    prob = AxisProblem(pcs, np.array([0.0, 1.5]), np.zeros(4), np.zeros(4), 0.9)  # unconstrained peak 1.10
+    b = ConicBuilder()
+    av = build_axis(b, prob, kind, 1.0)
+    direct, rebuilt = BACKENDS["clarabel"].solve(b), BACKENDS["cvxpy"].solve(b)
+    assert direct.status == rebuilt.status == ConicStatus.OPTIMAL
+    breaks = np.concatenate([[0.0], np.cumsum(pcs.durations_s)])
+    p_direct, p_rebuilt = (PiecewisePolynomial(breaks, extract_axis(sol.x, av, pcs), pcs.degrees) for sol in (direct, rebuilt))
+    t = np.linspace(0.0, breaks[-1], 301)
+    for k in (0, 1, 2):  # to the solvers' tolerances (the coefficients of τ⁹ amplify them)
+        np.testing.assert_allclose(p_rebuilt.at_time(t, k), p_direct.at_time(t, k), atol=2e-5 * 10**k)
+    assert 0.85 < p_direct.max_abs(1)[0] <= 0.9  # the limit is active: the cones matter
+
+
+def test_the_cvxpy_backend_gives_the_same_fig4_plan():
     req = {**request("fig4_three_waypoints"), "options": {"velocity_constraint": "box"}}
     a = pc.plan(req)
     b = pc.plan({**req, "options": {"velocity_constraint": "box", "solver": "cvxpy"}})

@@ -5,14 +5,11 @@ from __future__ import annotations
 
 import json
 import math
-import pathlib
-import sys
 
 import numpy as np
 import pytest
 
-import planner_core
-from planner_core import RequestError, default_model
+import planner_core as pc
 from planner_core.simulation import (
     SimulationOptions,
     SimulationStatus,
@@ -20,10 +17,8 @@ from planner_core.simulation import (
     kinetic_energy,
     simulate,
 )
-
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from _scenarios import request
-from test_model import sines, wander
+from tests._scenarios import request
+from tests.test_model import sines, wander
 
 SCENARIOS = ("narrow_gap", "two_turns", "square_twice")
 
@@ -40,7 +35,7 @@ class Analytic:
 
 @pytest.fixture(scope="module")
 def plans():
-    return {name: planner_core.plan(request(name)) for name in SCENARIOS}
+    return {name: pc.plan(request(name)) for name in SCENARIOS}
 
 
 def _mm(v):
@@ -86,7 +81,7 @@ def test_tracking_error_vanishes_with_the_flatness_residual():
 def test_planned_accelerations_follow_from_planned_torques(plans):
     """At every sample, the full model under the planned torques accelerates as planned,
     up to the part the flat map reports as residual: ζ̈_sim − ζ̈_plan = −M⁻¹ w r / |w|²."""
-    model = default_model()
+    model = pc.default_model()
     dyn = model.dynamics
     w = dyn.internal_row
     for name, res in plans.items():
@@ -152,7 +147,7 @@ def test_push_recovery_and_fall():
 
 
 def test_energy_is_conserved_without_torque_friction_gravity():
-    dyn = default_model().dynamics
+    dyn = pc.default_model().dynamics
     x0 = np.array([0.0, 0.0, 0.0, 0.2, 0.5, -0.3, 1.5, 0.8])
     steps = 5000
     states = integrate(dyn, x0, np.zeros((steps, 4)), 1e-3, 1, gravity=False, friction=False)
@@ -167,7 +162,7 @@ def test_energy_is_conserved_without_torque_friction_gravity():
 
 
 def test_near_singularity_is_not_simulated():
-    model = default_model()
+    model = pc.default_model()
     rate = 0.95 * model.singularity_yaw_rate_rad_s
 
     def spin(t, s):
@@ -213,7 +208,7 @@ def test_lean_and_torque_beyond_limits_are_reported():
     ({"preset": "wild"}, "/simulation/preset"),
 ])
 def test_bad_options_name_the_field(data, pointer):
-    with pytest.raises(RequestError) as info:
+    with pytest.raises(pc.RequestError) as info:
         SimulationOptions.from_dict(data)
     assert pointer in [e.pointer for e in info.value.errors]
 

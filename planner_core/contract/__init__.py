@@ -1,7 +1,7 @@
 """The request/response contract (docs/conventions.md §9): typed, frozen request objects,
 the plan result and its JSON form."""
 
-from ._result import Diagnostics, FlatSamples, PlanResult
+from ._result import MAX_SAMPLES, Diagnostics, FlatSamples, PlanResult
 from ._types import (
     AXES,
     MAX_WAYPOINTS,
@@ -16,9 +16,12 @@ from ._types import (
     WarmStart,
     Waypoint,
 )
+from ._validate import MAX_ERRORS, contract_limits, contract_schema, schema_errors
 
 __all__ = [
     "AXES",
+    "MAX_ERRORS",
+    "MAX_SAMPLES",
     "MAX_WAYPOINTS",
     "AccelLimit",
     "BoundaryState",
@@ -33,4 +36,7 @@ __all__ = [
     "VelocityConstraint",
     "WarmStart",
     "Waypoint",
+    "contract_limits",
+    "contract_schema",
+    "schema_errors",
 ]

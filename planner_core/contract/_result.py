@@ -11,9 +11,10 @@ import numpy as np
 from .._errors import FieldError, RequestError
 from ..trajectory._polynomial import Trajectory
 from ._types import PlanRequest
+from ._validate import contract_limits
 
-MAX_SAMPLES = 200_000
-"""Most samples one plan returns (duration × sample_rate); more is a request error."""
+MAX_SAMPLES: int = contract_limits()["max_samples"]
+"""Most samples one plan returns (duration × sample_rate + 1); more is a request error."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,10 +120,10 @@ class PlanResult:
     def sample(self, rate: float | None = None) -> FlatSamples:
         """Uniform samples at ``rate`` Hz (default: the request's sample_rate)."""
         rate = self.request.options.sample_rate if rate is None else float(rate)
-        if self.duration * rate > MAX_SAMPLES:
+        if self.duration * rate + 1 > MAX_SAMPLES:
             raise RequestError(
                 f"{self.duration:.1f} s at {rate:g} Hz would be more than {MAX_SAMPLES} samples",
-                [FieldError("/options/sample_rate", f"must be at most {MAX_SAMPLES / self.duration:.3g} Hz for this plan")],
+                [FieldError("/options/sample_rate", f"must be at most {(MAX_SAMPLES - 1) / self.duration:.3g} Hz for this plan")],
             )
         t = self.trajectory.sample_times(rate)
         return FlatSamples(t, self.trajectory.derivatives(t))

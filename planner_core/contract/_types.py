@@ -11,17 +11,19 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from .._errors import FieldError, RequestError
+from ._validate import contract_errors, contract_limits
+from ._warm_start import WarmStart, _build_warm_start, _summary, _unwrap_response
 
 AXES = ("S1", "S2", "S3")
 """Names of the three flat outputs, in array order."""
 
-MAX_WAYPOINTS = 64
+MAX_WAYPOINTS: int = contract_limits()["max_waypoints"]
 """Largest accepted waypoint count (the planner is tuned and benchmarked up to this)."""
 
 
@@ -175,74 +177,6 @@ class PlanOptions:
     """Time budget of the whole plan, ms (``None``: no budget)."""
 
 
-WARM_START_VERSION = 1
-MAX_WARM_START_VALUES = 20_000
-"""Longest array a ``previous`` warm start may carry (the allocation for 64 waypoints has
-about 1 600 unknowns)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class WarmStart:
-    """What one plan hands the next: JSON ``previous`` in a request, ``warm_start`` in a
-    response (send the previous response, or just its ``warm_start``, back as ``previous``).
-
-    A warm start is a hint, never a constraint: one from a plan with another segment count
-    or speed-limit kind is ignored (with a warning), and a stale one costs iterations only.
-    """
-
-    n_segments: int
-    """Waypoint segments of the plan it came from."""
-    speed_limit: str
-    """``options.speed_limit`` it was allocated with (``per_axis`` or ``isotropic``)."""
-    allocation_x: np.ndarray
-    """IPOPT's primal solution of the time allocation (layout of ``planner_core.allocation``)."""
-    allocation_lam_x: np.ndarray
-    """Bound multipliers."""
-    allocation_lam_g: np.ndarray
-    """Constraint multipliers."""
-    pieces_per_axis: tuple[int, int, int]
-    """Polynomial pieces per flat axis."""
-    certified_sides: tuple[tuple[tuple[int, int], ...], ...]
-    """Per flat axis, the (piece, side) pairs that carried a velocity certificate (side +1:
-    v ≤ limit, −1: v ≥ −limit): the next plan's first active set."""
-
-    # duck-typed as an Allocation warm start
-    @property
-    def x(self) -> np.ndarray:
-        return self.allocation_x
-
-    @property
-    def lam_x(self) -> np.ndarray:
-        return self.allocation_lam_x
-
-    @property
-    def lam_g(self) -> np.ndarray:
-        return self.allocation_lam_g
-
-    def to_json(self) -> dict:
-        return {
-            "version": WARM_START_VERSION,
-            "n_segments": self.n_segments,
-            "speed_limit": self.speed_limit,
-            "allocation": {
-                "x": self.allocation_x.tolist(),
-                "lam_x": self.allocation_lam_x.tolist(),
-                "lam_g": self.allocation_lam_g.tolist(),
-            },
-            "pieces_per_axis": list(self.pieces_per_axis),
-            "certified_sides": [[list(p) for p in ax] for ax in self.certified_sides],
-        }
-
-    @classmethod
-    def from_json(cls, data: Any, pointer: str = "/previous") -> WarmStart:
-        """Parse a ``warm_start`` object (or a whole response that carries one)."""
-        c = _Collector()
-        out = _parse_warm_start(c, data, pointer)
-        if c.errors or out is None:
-            raise RequestError(_summary(c.errors), c.errors)
-        return out
-
-
 @dataclasses.dataclass(frozen=True)
 class PlanRequest:
     """Everything :func:`planner_core.plan` needs. Build it directly or with :meth:`from_dict`."""
@@ -282,12 +216,13 @@ class PlanRequest:
         )
 
     @classmethod
-    def from_dict(cls, data: Any) -> PlanRequest:
-        """Parse the JSON contract (docs/conventions.md §9). Accepts a scenario file's ``request``.
-
-        Raises :class:`RequestError` listing every bad field by JSON pointer.
+    def from_dict(cls, data: Any, *, accept_scenario: bool = True) -> PlanRequest:
+        """Parse the JSON contract (docs/conventions.md §9): validated against the contract's
+        JSON Schema (``PlanRequest``), then checked semantically. With ``accept_scenario``, a
+        scenario file (``{"request": {...}, ...}``) gives its request. Raises
+        :class:`RequestError` naming every bad field by JSON pointer.
         """
-        return _parse_request(data)
+        return _parse_request(_unwrap_scenario(data) if accept_scenario else data)
 
     def to_dict(self) -> dict:
         """This request in the JSON contract's form."""
@@ -301,316 +236,89 @@ class PlanRequest:
                 opts[k] = v.value
             elif isinstance(v, tuple):
                 opts[k] = list(v)
-        return {
+        out = {
             "waypoints": [
                 {"x": w.x, "y": w.y, **({"yaw": w.yaw} if w.yaw is not None else {})}
                 for w in self.waypoints
             ],
             "limits": dataclasses.asdict(self.limits),
-            "start": bs(self.start),
+            "start": {"state": dataclasses.asdict(self.start_state)} if self.start_state is not None else bs(self.start),
             "end": bs(self.end),
             "options": {k: v for k, v in opts.items() if v is not None},
             **({"robot": self.robot} if self.robot is not None else {}),
         }
+        if self.previous is not None:
+            out["previous"] = self.previous.to_json()
+        return out
 
 
 # ---------------------------------------------------------------------------------------
-# Parsing and checking
+# Building the request from the validated contract
+
+_ENUM_OPTIONS = {"velocity_constraint": VelocityConstraint, "speed_limit": SpeedLimit, "accel_limit": AccelLimit}
 
 
-class _Collector:
-    def __init__(self) -> None:
-        self.errors: list[FieldError] = []
-
-    def add(self, pointer: str, message: str) -> None:
-        self.errors.append(FieldError(pointer, message))
-
-    def number(
-        self,
-        obj: Mapping,
-        key: str,
-        ptr: str,
-        *,
-        default: Any = dataclasses.MISSING,
-        positive: bool = False,
-        nullable: bool = False,
-    ) -> Any:
-        p = f"{ptr}/{key}"
-        if key not in obj or (obj[key] is None and not nullable and default is not dataclasses.MISSING):
-            if default is dataclasses.MISSING:
-                self.add(p, "is required")
-                return None
-            return default
-        v = obj[key]
-        if v is None:
-            if nullable:
-                return None
-            self.add(p, "must be a number, not null")
-            return None
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            self.add(p, f"must be a number, got {type(v).__name__}")
-            return None
-        fv = float(v)
-        if not math.isfinite(fv):
-            self.add(p, "must be finite")
-            return None
-        if positive and fv <= 0:
-            self.add(p, f"must be positive, got {fv:g}")
-            return None
-        return fv
-
-    def vector3(self, obj: Mapping, key: str, ptr: str) -> tuple[float, float, float] | None:
-        p = f"{ptr}/{key}"
-        if key not in obj or obj[key] is None:
-            return (0.0, 0.0, 0.0)
-        v = obj[key]
-        if not isinstance(v, (list, tuple)) or len(v) != 3:
-            self.add(p, "must be an array of 3 numbers [S1, S2, S3]")
-            return None
-        out = []
-        for i, x in enumerate(v):
-            if isinstance(x, bool) or not isinstance(x, (int, float)):
-                self.add(f"{p}/{i}", f"must be a number, got {type(x).__name__}")
-                return None
-            if not math.isfinite(float(x)):
-                self.add(f"{p}/{i}", "must be finite")
-                return None
-            out.append(float(x))
-        return (out[0], out[1], out[2])
-
-    def unknown(self, obj: Mapping, allowed: set[str], ptr: str) -> None:
-        for k in obj:
-            if k not in allowed:
-                self.add(f"{ptr}/{k}", f"unknown field (expected one of {sorted(allowed)})")
+def _unwrap_scenario(data: Any) -> Any:
+    if isinstance(data, Mapping) and "request" in data and "waypoints" not in data:
+        return data["request"]  # a scenario file
+    return data
 
 
-def _enum(c: _Collector, obj: Mapping, key: str, ptr: str, enum_cls: type[enum.Enum], default):
-    if key not in obj or obj[key] is None:
-        return default
-    v = obj[key]
-    try:
-        return enum_cls(v)
-    except ValueError:
-        c.add(f"{ptr}/{key}", f"must be one of {[e.value for e in enum_cls]}, got {v!r}")
-        return default
+def _vector3(v: Any) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
 
 
-def _parse_boundary(c: _Collector, data: Any, ptr: str) -> BoundaryState:
+def _boundary(data: Mapping | None) -> BoundaryState:
     if data is None:
         return BoundaryState()
-    if not isinstance(data, Mapping):
-        c.add(ptr, "must be an object or null")
-        return BoundaryState()
-    c.unknown(data, set(BoundaryState.FIELDS), ptr)
-    vals = {f: c.vector3(data, f, ptr) for f in BoundaryState.FIELDS}
-    if any(v is None for v in vals.values()):
-        return BoundaryState()
-    return BoundaryState(**vals)
+    return BoundaryState(**{f: _vector3(data[f]) for f in BoundaryState.FIELDS if data.get(f) is not None})
+
+
+def _options(data: Mapping | None) -> PlanOptions:
+    if data is None:
+        return PlanOptions()
+    kw: dict[str, Any] = {}
+    for key, value in data.items():
+        if value is None:
+            continue  # null: the default
+        if key in _ENUM_OPTIONS:
+            kw[key] = _ENUM_OPTIONS[key](value)
+        elif key == "durations":
+            kw[key] = tuple(float(v) for v in value)
+        elif key in ("continuity_order", "isotropic_directions"):
+            kw[key] = int(value)
+        elif key == "solver":
+            kw[key] = str(value)
+        else:
+            kw[key] = float(value)
+    return PlanOptions(**kw)
 
 
 def _parse_request(data: Any) -> PlanRequest:
-    c = _Collector()
-    if isinstance(data, Mapping) and "request" in data and "waypoints" not in data:
-        data = data["request"]  # a scenario file
     if not isinstance(data, Mapping):
         raise RequestError("the request must be a JSON object", [FieldError("", "must be an object")])
-    c.unknown(data, {"waypoints", "limits", "start", "end", "options", "previous", "timeout_ms", "robot"}, "")
-    robot = data.get("robot")
-    if robot is not None and not (isinstance(robot, str) and 0 < len(robot) <= 128):
-        c.add("/robot", "must be a robot's name (a string of 1 to 128 characters)")
-        robot = None
-
-    # waypoints
-    wps: list[Waypoint] = []
-    raw = data.get("waypoints")
-    if not isinstance(raw, list):
-        c.add("/waypoints", "is required: an array of at least 2 waypoints")
-    elif len(raw) < 2:
-        c.add("/waypoints", f"needs at least 2 waypoints, got {len(raw)}")
-    elif len(raw) > MAX_WAYPOINTS:
-        c.add("/waypoints", f"accepts at most {MAX_WAYPOINTS} waypoints, got {len(raw)}")
-    else:
-        for i, w in enumerate(raw):
-            p = f"/waypoints/{i}"
-            if not isinstance(w, Mapping):
-                c.add(p, "must be an object {x, y, yaw?}")
-                continue
-            c.unknown(w, {"x", "y", "yaw"}, p)
-            x = c.number(w, "x", p)
-            y = c.number(w, "y", p)
-            yaw = c.number(w, "yaw", p, nullable=True, default=None)
-            if i == 0 and yaw is None and "yaw" not in c_fields(c, p):
-                c.add(f"{p}/yaw", "is required at the first waypoint (the start pose)")
-            if x is not None and y is not None:
-                wps.append(Waypoint(x, y, yaw))
-
-    # limits
-    limits = Limits()
-    lraw = data.get("limits")
-    if lraw is not None:
-        if not isinstance(lraw, Mapping):
-            c.add("/limits", "must be an object")
-        else:
-            c.unknown(lraw, {"speed", "yaw_rate", "accel", "yaw_accel"}, "/limits")
-            d = Limits()
-            vals = {
-                f.name: c.number(lraw, f.name, "/limits", default=getattr(d, f.name), positive=True)
-                for f in dataclasses.fields(Limits)
-            }
-            if all(v is not None for v in vals.values()):
-                limits = Limits(**vals)
-
-    start_state = None
-    sraw = data.get("start")
-    if isinstance(sraw, Mapping) and "state" in sraw:
-        st = sraw.get("state")
-        others = [k for k in sraw if k != "state"]
-        if others:
-            c.add(f"/start/{others[0]}", "cannot be combined with /start/state")
-        if not isinstance(st, Mapping):
-            c.add("/start/state", "must be an object {x, y, yaw, lean, vx, vy, yaw_rate, lean_rate}")
-        else:
-            c.unknown(st, set(RobotState.FIELDS), "/start/state")
-            vals = {
-                k: c.number(st, k, "/start/state", **({} if k in ("x", "y", "yaw", "lean") else {"default": 0.0}))
-                for k in RobotState.FIELDS
-            }
-            if all(v is not None for v in vals.values()):
-                start_state = RobotState(**vals)
-        sraw = None
-    start = _parse_boundary(c, sraw, "/start")
-    end = _parse_boundary(c, data.get("end"), "/end")
-
-    # options
-    options = PlanOptions()
-    oraw = data.get("options")
-    if oraw is not None:
-        if not isinstance(oraw, Mapping):
-            c.add("/options", "must be an object")
-        else:
-            allowed = {f.name for f in dataclasses.fields(PlanOptions)}
-            c.unknown(oraw, allowed, "/options")
-            d = PlanOptions()
-            kw: dict[str, Any] = {}
-            kw["velocity_constraint"] = _enum(
-                c, oraw, "velocity_constraint", "/options", VelocityConstraint, d.velocity_constraint
-            )
-            kw["speed_limit"] = _enum(c, oraw, "speed_limit", "/options", SpeedLimit, d.speed_limit)
-            kw["accel_limit"] = _enum(c, oraw, "accel_limit", "/options", AccelLimit, d.accel_limit)
-            kw["sample_rate"] = c.number(oraw, "sample_rate", "/options", default=d.sample_rate, positive=True)
-            kw["time_weight"] = c.number(oraw, "time_weight", "/options", default=None, positive=True, nullable=True)
-            kw["accel_weight"] = c.number(oraw, "accel_weight", "/options", default=d.accel_weight, positive=True)
-            kw["timeout_ms"] = c.number(oraw, "timeout_ms", "/options", default=None, positive=True, nullable=True)
-            for key in ("continuity_order", "isotropic_directions"):
-                v = oraw.get(key, getattr(d, key))
-                if isinstance(v, bool) or not isinstance(v, int):
-                    c.add(f"/options/{key}", "must be an integer")
-                    v = getattr(d, key)
-                kw[key] = v
-            solver = oraw.get("solver", d.solver)
-            if solver not in ("clarabel", "cvxpy"):
-                c.add("/options/solver", f"must be 'clarabel' or 'cvxpy', got {solver!r}")
-                solver = d.solver
-            kw["solver"] = solver
-            dur = oraw.get("durations")
-            if dur is not None:
-                if not isinstance(dur, list):
-                    c.add("/options/durations", "must be an array of segment durations (s)")
-                else:
-                    ok = []
-                    for i, v in enumerate(dur):
-                        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                            c.add(f"/options/durations/{i}", "must be a positive finite number of seconds")
-                        else:
-                            ok.append(float(v))
-                    if len(ok) == len(dur):
-                        kw["durations"] = tuple(ok)
-            if any(v is None for k, v in kw.items() if k in ("sample_rate", "accel_weight")):
-                kw = {k: v for k, v in kw.items() if v is not None}
-            options = PlanOptions(**kw)
+    start = data.get("start")
+    if isinstance(start, Mapping) and "state" in start and len(start) > 1:
+        other = next(k for k in start if k != "state")
+        raise RequestError("start.state cannot be combined with start derivatives",
+                           [FieldError(f"/start/{other}", "cannot be combined with /start/state")])
+    errors = contract_errors("PlanRequest", data)
+    if errors:
+        raise RequestError(_summary(errors), errors)
+    wps = tuple(
+        Waypoint(float(w["x"]), float(w["y"]), None if w.get("yaw") is None else float(w["yaw"]))
+        for w in data["waypoints"]
+    )
+    limits = Limits(**{k: float(v) for k, v in (data.get("limits") or {}).items()})
+    start, start_state = data.get("start"), None
+    if isinstance(start, Mapping) and "state" in start:
+        start_state = RobotState(**{k: float(v) for k, v in start["state"].items()})
+        start = None
     previous = None
     if data.get("previous") is not None:
-        previous = _parse_warm_start(c, data["previous"], "/previous")
-    if c.errors:
-        raise RequestError(_summary(c.errors), c.errors)
-    return PlanRequest(tuple(wps), limits, start, end, options, start_state, previous, robot)
-
-
-def _parse_warm_start(c: _Collector, data: Any, ptr: str) -> WarmStart | None:
-    if isinstance(data, Mapping) and "warm_start" in data and "allocation" not in data:
-        data, ptr = data["warm_start"], f"{ptr}/warm_start"  # a whole previous response
-    if not isinstance(data, Mapping):
-        c.add(ptr, "must be an object: a previous response's warm_start (or the response)")
-        return None
-    c.unknown(data, {"version", "n_segments", "speed_limit", "allocation", "pieces_per_axis", "certified_sides"}, ptr)
-    n0 = len(c.errors)
-    if data.get("version") != WARM_START_VERSION:
-        c.add(f"{ptr}/version", f"must be {WARM_START_VERSION}")
-    n_seg = data.get("n_segments")
-    if isinstance(n_seg, bool) or not isinstance(n_seg, int) or not 1 <= n_seg < MAX_WAYPOINTS:
-        c.add(f"{ptr}/n_segments", f"must be an integer from 1 to {MAX_WAYPOINTS - 1}")
-    sl = data.get("speed_limit")
-    if sl not in [m.value for m in SpeedLimit]:
-        c.add(f"{ptr}/speed_limit", "must be one of " + ", ".join(repr(m.value) for m in SpeedLimit))
-    arrays = {}
-    alloc = data.get("allocation")
-    if not isinstance(alloc, Mapping):
-        c.add(f"{ptr}/allocation", "must be an object {x, lam_x, lam_g}")
-    else:
-        c.unknown(alloc, {"x", "lam_x", "lam_g"}, f"{ptr}/allocation")
-        for key in ("x", "lam_x", "lam_g"):
-            p = f"{ptr}/allocation/{key}"
-            v = alloc.get(key)
-            if not isinstance(v, list) or len(v) > MAX_WARM_START_VALUES:
-                c.add(p, f"must be an array of at most {MAX_WARM_START_VALUES} numbers")
-                continue
-            if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
-                c.add(p, "must hold numbers only")
-                continue
-            arr = np.asarray(v, float)
-            if not np.all(np.isfinite(arr)):
-                c.add(p, "must be finite")
-                continue
-            arrays[key] = arr
-    ppa = data.get("pieces_per_axis")
-    if (not isinstance(ppa, list) or len(ppa) != 3
-            or any(isinstance(k, bool) or not isinstance(k, int) or k < 0 or k > 10_000 for k in ppa)):
-        c.add(f"{ptr}/pieces_per_axis", "must be 3 non-negative integers")
-    sides = data.get("certified_sides")
-    parsed_sides: list[tuple[tuple[int, int], ...]] = []
-    if not isinstance(sides, list) or len(sides) != 3:
-        c.add(f"{ptr}/certified_sides", "must be 3 arrays (one per flat axis) of [piece, side] pairs")
-    else:
-        for a, ax in enumerate(sides):
-            p = f"{ptr}/certified_sides/{a}"
-            ok = isinstance(ax, list) and len(ax) <= 20_000 and all(
-                isinstance(q, list) and len(q) == 2
-                and all(isinstance(k, int) and not isinstance(k, bool) for k in q)
-                and q[0] >= 0 and q[1] in (1, -1)
-                for q in ax
-            )
-            if not ok:
-                c.add(p, "must be an array of [piece ≥ 0, side ±1] pairs")
-                continue
-            parsed_sides.append(tuple((int(q[0]), int(q[1])) for q in ax))
-    if len(c.errors) > n0:
-        return None
-    return WarmStart(
-        int(n_seg), str(sl), arrays["x"], arrays["lam_x"], arrays["lam_g"],
-        (int(ppa[0]), int(ppa[1]), int(ppa[2])), tuple(parsed_sides),
-    )
-
-
-def c_fields(c: _Collector, prefix: str) -> set[str]:
-    """Keys already reported under ``prefix`` (so one field gets one message)."""
-    return {e.pointer[len(prefix) + 1 :] for e in c.errors if e.pointer.startswith(prefix + "/")}
-
-
-def _summary(errors: Sequence[FieldError]) -> str:
-    first = errors[0]
-    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-    where = first.pointer or "the request"
-    return f"{where} {first.message}{more}"
+        previous = _build_warm_start(_unwrap_response(data["previous"])[0])
+    return PlanRequest(wps, limits, _boundary(start), _boundary(data.get("end")), _options(data.get("options")),
+                       start_state, previous, data.get("robot"))
 
 
 def _check_request(r: PlanRequest) -> None:

@@ -8,6 +8,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from .._errors import FieldError, RequestError
+from ..contract._validate import contract_errors
 from ._tvlqr import DEFAULT_Q_DIAG, PAPER_Q_DIAG, PAPER_R_DIAG
 
 
@@ -61,38 +62,28 @@ class SimulationOptions:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None, pointer: str = "/simulation"
                   ) -> SimulationOptions:
-        """Parse JSON options; unknown or bad fields raise RequestError naming them."""
+        """Parse JSON options (validated against the contract's ``SimulationOptions``);
+        unknown or bad fields raise RequestError naming them."""
         if data is None:
             return cls()
-        if not isinstance(data, Mapping):
-            raise RequestError("simulation options must be an object",
-                               [FieldError(pointer, "expected an object")])
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        errors: list[FieldError] = []
-        kwargs: dict[str, Any] = {}
-        preset = data.get("preset")
-        for key, value in data.items():
-            p = f"{pointer}/{key}"
-            if key == "preset":
-                if value not in ("nominal", "realistic"):
-                    errors.append(FieldError(p, "expected 'nominal' or 'realistic'"))
-                continue
-            if key == "paper_gains":
-                if not isinstance(value, bool):
-                    errors.append(FieldError(p, "expected true or false"))
-                elif value:
-                    kwargs["q_diag"] = PAPER_Q_DIAG
-                continue
-            if key not in fields:
-                errors.append(FieldError(p, "unknown field"))
-                continue
-            try:
-                kwargs[key] = _coerce(key, value)
-            except (TypeError, ValueError) as exc:
-                errors.append(FieldError(p, str(exc)))
+        errors = contract_errors("SimulationOptions", data, pointer=pointer)
         if errors:
             raise RequestError("invalid simulation options", errors)
-        opts = cls.realistic(**kwargs) if preset == "realistic" else cls(**kwargs)
+        kwargs: dict[str, Any] = {}
+        for key, value in data.items():
+            if key in ("preset", "paper_gains"):
+                continue
+            if isinstance(value, (list, tuple)):
+                kwargs[key] = tuple(float(v) for v in value)
+            elif value is None or isinstance(value, (bool, str)):
+                kwargs[key] = value
+            elif key == "seed":
+                kwargs[key] = int(value)
+            else:
+                kwargs[key] = float(value)
+        if data.get("paper_gains"):
+            kwargs.setdefault("q_diag", PAPER_Q_DIAG)
+        opts = cls.realistic(**kwargs) if data.get("preset") == "realistic" else cls(**kwargs)
         opts.validate(pointer)
         return opts
 
@@ -140,30 +131,3 @@ class SimulationOptions:
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
         return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
-
-
-def _coerce(key: str, value: Any) -> Any:
-    tuple_fields = {"q_diag", "r_diag", "initial_offset", "sensor_noise_std",
-                    "push_impulse_N_s"}
-    if key in tuple_fields:
-        if not isinstance(value, (list, tuple)) or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            raise TypeError("expected a list of numbers")
-        return tuple(float(v) for v in value)
-    if key in ("feedback", "saturate_torque"):
-        if not isinstance(value, bool):
-            raise TypeError("expected true or false")
-        return value
-    if key == "linearization":
-        if not isinstance(value, str):
-            raise TypeError("expected a string")
-        return value
-    if key == "seed":
-        if not isinstance(value, int) or isinstance(value, bool):
-            raise TypeError("expected an integer")
-        return value
-    if value is None and key in ("push_time_s", "push_height_m"):
-        return None
-    if not isinstance(value, (int, float)) or isinstance(value, bool):
-        raise TypeError("expected a number")
-    return float(value)

@@ -163,7 +163,8 @@ def simulate(plan: FlatTrajectory, options: SimulationOptions | Mapping | None =
     """Track ``plan`` (a ``PlanResult`` or anything with ``duration`` and
     ``at_time(t, derivative)``) in closed loop on the simulated robot.
 
-    ``model`` is the planner's RobotModel (default: the project's robot); the plant is
+    ``model`` is the planner's RobotModel (default: the one the plan was made for, else the
+    project's robot); the plant is
     ``model.perturbed(...)`` when the options ask for a mismatch."""
     t_start = time.perf_counter()
     if options is None:
@@ -172,8 +173,8 @@ def simulate(plan: FlatTrajectory, options: SimulationOptions | Mapping | None =
         options = SimulationOptions.from_dict(options)
     else:
         options.validate()
-    if model is None:
-        model = default_model()
+    if model is None:  # the robot the plan was made for, else the default one
+        model = getattr(plan, "model", None) or default_model()
     opts = options
     dt = 1.0 / opts.control_rate_hz
     substeps = round(opts.sim_rate_hz / opts.control_rate_hz)

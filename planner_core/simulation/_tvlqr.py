@@ -90,19 +90,15 @@ def linearize(dyn: ReducedDynamics, x_lin: np.ndarray, u_lin: np.ndarray
     return a, b
 
 
-def discretize_zoh(a: np.ndarray, b: np.ndarray, dt: float, terms: int = 8
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Exact ZOH discretisation by the series of exp([[A, B], [0, 0]] dt), vectorised
-    over N (‖A dt‖ ≪ 1 at controller rates, so a few terms reach machine precision)."""
-    n = a.shape[0]
-    ad = np.broadcast_to(np.eye(8), (n, 8, 8)).copy()
-    gamma = np.broadcast_to(np.eye(8) * dt, (n, 8, 8)).copy()  # ∫ exp(As) ds
-    term = np.broadcast_to(np.eye(8), (n, 8, 8)).copy()
-    for k in range(1, terms + 1):
-        term = term @ a * (dt / k)
-        ad += term
-        gamma += term * (dt / (k + 1))
-    return ad, gamma @ b
+def discretize_zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ZOH discretisation, batched over N: exp([[A, B], [0, 0]] dt) = [[A_d, B_d], [0, I]]
+    by scipy's Padé expm (A (N, 8, 8), B (N, 8, 4))."""
+    n, nx, nu = b.shape
+    m = np.zeros((n, nx + nu, nx + nu))
+    m[:, :nx, :nx] = a * dt
+    m[:, :nx, nx:] = b * dt
+    e = scipy.linalg.expm(m)
+    return e[:, :nx, :nx], e[:, :nx, nx:]
 
 
 def riccati_gains(ad: np.ndarray, bd: np.ndarray, q: np.ndarray, r: np.ndarray

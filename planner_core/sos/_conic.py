@@ -3,7 +3,7 @@
 The SOS planner assembles ``min ½ xᵀPx + qᵀx  s.t.  A x + s = b,  s ∈ K`` once, as sparse
 triplets, with K a product of zero, nonnegative, second-order and PSD (triangle) cones.
 Backends consume that one description, in the manner of cvxpy's solver interfaces: each
-declares the cones it supports and maps its own status codes onto :class:`ConicStatus`.
+maps its own status codes onto :class:`ConicStatus`.
 
 - :class:`ClarabelBackend` hands the assembled matrices straight to Clarabel (no
   modelling layer: this is the fast path, a few ms per plan).
@@ -30,7 +30,9 @@ class ConicStatus(str, enum.Enum):
     OPTIMAL = "optimal"
     INFEASIBLE = "infeasible"
     INACCURATE = "inaccurate"
-    """The solver stopped near, not at, an optimum (e.g. Clarabel's AlmostSolved): a failure."""
+    """The solver stopped near, not at, an optimum or a certificate of infeasibility (e.g.
+    Clarabel's AlmostSolved, AlmostPrimalInfeasible): a failure to retry, never a plan nor a
+    proof of infeasibility."""
     ITERATION_LIMIT = "iteration_limit"
     TIME_LIMIT = "time_limit"
     NUMERICAL_ERROR = "numerical_error"
@@ -177,8 +179,6 @@ class ConicBackend(abc.ABC):
     """A solver for the assembled program."""
 
     name: str = ""
-    supported_cones: frozenset[str] = frozenset()
-    """Cone kinds this backend accepts."""
 
     @abc.abstractmethod
     def solve(self, builder: ConicBuilder, *, time_limit_s: float | None = None) -> ConicSolution:
@@ -190,8 +190,9 @@ _CLARABEL_STATUS = {
     "PrimalInfeasible": ConicStatus.INFEASIBLE,
     "DualInfeasible": ConicStatus.INFEASIBLE,
     "AlmostSolved": ConicStatus.INACCURATE,
-    "AlmostPrimalInfeasible": ConicStatus.INFEASIBLE,
-    "AlmostDualInfeasible": ConicStatus.INFEASIBLE,
+    # an inaccurate certificate of infeasibility is no proof: retried like an inaccurate optimum
+    "AlmostPrimalInfeasible": ConicStatus.INACCURATE,
+    "AlmostDualInfeasible": ConicStatus.INACCURATE,
     "MaxIterations": ConicStatus.ITERATION_LIMIT,
     "MaxTime": ConicStatus.TIME_LIMIT,
     "NumericalError": ConicStatus.NUMERICAL_ERROR,
@@ -219,7 +220,6 @@ class ClarabelBackend(ConicBackend):
     """Direct Clarabel: the assembled sparse matrices, no modelling layer."""
 
     name = "clarabel"
-    supported_cones = frozenset({"zero", "nonneg", "soc", "psd"})
 
     def solve(self, builder: ConicBuilder, *, time_limit_s: float | None = None) -> ConicSolution:
         import clarabel
@@ -260,9 +260,9 @@ _CVXPY_STATUS = {
     "optimal": ConicStatus.OPTIMAL,
     "optimal_inaccurate": ConicStatus.INACCURATE,
     "infeasible": ConicStatus.INFEASIBLE,
-    "infeasible_inaccurate": ConicStatus.INFEASIBLE,
+    "infeasible_inaccurate": ConicStatus.INACCURATE,
     "unbounded": ConicStatus.INFEASIBLE,
-    "unbounded_inaccurate": ConicStatus.INFEASIBLE,
+    "unbounded_inaccurate": ConicStatus.INACCURATE,
     "user_limit": ConicStatus.TIME_LIMIT,
     "solver_error": ConicStatus.NUMERICAL_ERROR,
 }
@@ -272,7 +272,6 @@ class CvxpyBackend(ConicBackend):
     """The same program modelled in cvxpy and solved by Clarabel through cvxpy."""
 
     name = "cvxpy"
-    supported_cones = frozenset({"zero", "nonneg", "soc", "psd"})
 
     def solve(self, builder: ConicBuilder, *, time_limit_s: float | None = None) -> ConicSolution:
         import cvxpy as cp

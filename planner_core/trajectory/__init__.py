@@ -19,6 +19,7 @@ from ._polynomial import (
     Trajectory,
     batch_abs_max,
     batch_extrema,
+    batch_extrema_at,
     max_planar_norm,
     taylor_shift,
 )
@@ -36,6 +37,7 @@ __all__ = [
     "axis_pieces",
     "batch_abs_max",
     "batch_extrema",
+    "batch_extrema_at",
     "breaks",
     "crackle_gram",
     "deriv_coeff_matrix",

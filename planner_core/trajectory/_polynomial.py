@@ -71,18 +71,12 @@ class PiecewisePolynomial:
         return float(out[0]) if scalar else out
 
     def extrema(self, derivative: int = 0) -> tuple[float, float, float, float]:
-        """Exact (min, t_min, max, t_max) of the given derivative over the whole duration."""
-        values, times = [], []
-        for i in range(self.n_pieces):
-            lo, hi = _piece_extrema(
-                self.derivative_coeffs(derivative)[i], self.derivative_coeffs(derivative + 1)[i],
-                self.breaks[i + 1] - self.breaks[i],
-            )
-            values += [lo[0], hi[0]]
-            times += [self.breaks[i] + lo[1], self.breaks[i] + hi[1]]
-        values = np.array(values)
-        i_min, i_max = int(np.argmin(values)), int(np.argmax(values))
-        return float(values[i_min]), float(times[i_min]), float(values[i_max]), float(times[i_max])
+        """Exact (min, t_min, max, t_max) of the given derivative over the whole duration (the
+        root finder certification uses, :func:`batch_extrema_at`)."""
+        lo, t_lo, hi, t_hi = batch_extrema_at(self.derivative_coeffs(derivative), np.diff(self.breaks))
+        i_min, i_max = int(np.argmin(lo)), int(np.argmax(hi))
+        return (float(lo[i_min]), float(self.breaks[i_min] + t_lo[i_min]),
+                float(hi[i_max]), float(self.breaks[i_max] + t_hi[i_max]))
 
     def max_abs(self, derivative: int = 1) -> tuple[float, float]:
         """Exact (max |p^(k)|, time) over the whole duration."""
@@ -98,22 +92,6 @@ class PiecewisePolynomial:
             }
             for i in range(self.n_pieces)
         ]
-
-
-def _piece_extrema(c: np.ndarray, dc: np.ndarray, T: float):
-    """Exact extrema of a polynomial with coefficients c on [0, T] (dc: its derivative)."""
-    cand = [0.0, T]
-    nz = np.nonzero(np.abs(dc) > 0)[0]
-    if len(nz):
-        deg = nz[-1]
-        if deg >= 1:
-            roots = np.polynomial.polynomial.polyroots(dc[: deg + 1])
-            real = roots[np.abs(roots.imag) <= 1e-9 * max(1.0, T)].real
-            cand += [r for r in real if 0.0 < r < T]
-    cand = np.array(cand)
-    vals = np.polynomial.polynomial.polyval(cand, c)
-    i, j = int(np.argmin(vals)), int(np.argmax(vals))
-    return (vals[i], cand[i]), (vals[j], cand[j])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,7 +136,14 @@ class Trajectory:
 
 
 def batch_extrema(coeffs: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Exact (min, max) of p(t) on [0, T_k] for a batch of polynomials (K, d+1) (ascending powers).
+    """Exact (min, max) of p(t) on [0, T_k] for a batch of polynomials (K, d+1) (ascending powers)."""
+    lo, _, hi, _ = batch_extrema_at(coeffs, T)
+    return lo, hi
+
+
+def batch_extrema_at(coeffs: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Exact (min, t_min, max, t_max) of p(t) on [0, T_k] for a batch of polynomials (K, d+1)
+    (ascending powers; times from each piece's start): the one root finder of the package.
 
     Interior candidates are the real roots of p' from one batched companion-matrix
     eigenvalue call per effective degree; endpoints are always candidates.
@@ -169,6 +154,8 @@ def batch_extrema(coeffs: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.nda
     end_vals = np.polynomial.polynomial.polyval(T, coeffs.T, tensor=False)
     lo = np.minimum(coeffs[:, 0], end_vals)
     hi = np.maximum(coeffs[:, 0], end_vals)
+    t_lo = np.where(end_vals < coeffs[:, 0], T, 0.0)
+    t_hi = np.where(end_vals > coeffs[:, 0], T, 0.0)
     dc = coeffs[:, 1:] * np.arange(1, n)
     nz = np.abs(dc) > 0
     eff = np.where(nz.any(axis=1), n - 2 - np.argmax(nz[:, ::-1], axis=1), -1)  # degree of p'
@@ -185,9 +172,15 @@ def batch_extrema(coeffs: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.nda
         ok = (np.abs(roots.imag) <= 1e-8 * np.maximum(1.0, Tr)) & (roots.real > 0) & (roots.real < Tr)
         rr = np.where(ok, roots.real, 0.0)
         vals = np.polynomial.polynomial.polyval(rr.T, coeffs[rows].T, tensor=False).T
-        lo[rows] = np.minimum(lo[rows], np.where(ok, vals, np.inf).min(axis=1))
-        hi[rows] = np.maximum(hi[rows], np.where(ok, vals, -np.inf).max(axis=1))
-    return lo, hi
+        v_lo, v_hi = np.where(ok, vals, np.inf), np.where(ok, vals, -np.inf)
+        k_lo, k_hi = np.argmin(v_lo, axis=1), np.argmax(v_hi, axis=1)
+        idx = np.arange(len(rows))
+        m_lo, m_hi = v_lo[idx, k_lo], v_hi[idx, k_hi]
+        t_lo[rows] = np.where(m_lo < lo[rows], rr[idx, k_lo], t_lo[rows])
+        t_hi[rows] = np.where(m_hi > hi[rows], rr[idx, k_hi], t_hi[rows])
+        lo[rows] = np.minimum(lo[rows], m_lo)
+        hi[rows] = np.maximum(hi[rows], m_hi)
+    return lo, t_lo, hi, t_hi
 
 
 def batch_abs_max(coeffs: np.ndarray, T: np.ndarray) -> np.ndarray:

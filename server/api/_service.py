@@ -301,24 +301,20 @@ class ApiServer:
         finally:
             t1 = time.perf_counter()
             req.timings["parse"] = (t1 - t0) * 1e3
-        schema = "PlanRequest" if kind == "plan" else "SimulateRequest"
-        errors = self.openapi.errors(schema, data)
-        if errors:
-            return _problem(req, 400, "invalid_request", _summary(errors), errors, plan_status="invalid_request")
+        # one validation, planner_core's: its JSON Schema, then its semantic checks
+        try:
+            if not isinstance(data, dict):
+                raise RequestError("the request must be a JSON object", [planner_core.FieldError("", "must be an object")])
+            plan_part = data if kind == "plan" else {k: v for k, v in data.items() if k != "simulation"}
+            parsed = planner_core.PlanRequest.from_dict(plan_part, accept_scenario=False)
+            if kind == "simulate":
+                planner_core.SimulationOptions.from_dict(data.get("simulation"))
+        except RequestError as err:
+            return _problem(req, 400, "invalid_request", err.detail, err.errors, plan_status="invalid_request")
         bad_robot = unknown_robot(self.robots, data.get("robot"))
         if bad_robot is not None:
             return _problem(req, 400, "invalid_request", bad_robot.detail, bad_robot.errors,
                             plan_status="invalid_request", known_robots=list(self.robots.names))
-        plan_part = data if kind == "plan" else {k: v for k, v in data.items() if k != "simulation"}
-        try:
-            parsed = planner_core.PlanRequest.from_dict(plan_part)
-        except RequestError as err:
-            return _problem(req, 400, "invalid_request", err.detail, err.errors, plan_status="invalid_request")
-        if kind == "simulate":
-            try:
-                planner_core.SimulationOptions.from_dict(data.get("simulation"))
-            except RequestError as err:
-                return _problem(req, 400, "invalid_request", err.detail, err.errors, plan_status="invalid_request")
         refused = self._refuse_semantics(req, parsed)
         if refused is not None:
             return refused
@@ -398,12 +394,6 @@ def _compact_previous(data: dict) -> dict:
     if isinstance(prev, dict) and "warm_start" in prev:
         return {**data, "previous": {"warm_start": prev["warm_start"]}}
     return data
-
-
-def _summary(errors) -> str:
-    first = errors[0]
-    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-    return f"{first.pointer or 'the request'} {first.message}{more}"
 
 
 def _duration_lower_bound(r: planner_core.PlanRequest) -> float:

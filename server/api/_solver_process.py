@@ -31,7 +31,7 @@ from planner_core.robot import RobotCatalog, load_catalog
 
 from ._problem import PROBLEM_JSON, dumps, problem_body
 
-MAX_SAMPLES = 20_000
+MAX_SAMPLES = pc.MAX_SAMPLES
 """Largest number of samples (duration × sample_rate + 1) a response may carry."""
 
 LATE_SLACK_S = 0.002

@@ -3,6 +3,7 @@
     python tests/bench/bench_planner.py            # full run (100 random sets per count)
     python tests/bench/bench_planner.py --n 20     # quicker
     python tests/bench/bench_planner.py --write    # also the tables of docs/benchmarks.md and the plot
+    python tests/bench/bench_planner.py --ab 1a77938 --n 15   # A/B: that commit vs this tree
 
 Prints medians and p95 per stage (time allocation, SDP build, SDP solve, certification,
 total) for each mode, the cold (first call in the process for that problem size: CasADi
@@ -289,6 +290,85 @@ def write_section(path, md):
     path.write_text(f"{head}{BEGIN}\n\n{md.strip()}\n\n{END}{tail}")
 
 
+_AB_WORKER = """
+import json, sys, time
+import planner_core as pc
+print(json.dumps({"planner_core": pc.__file__}), flush=True)
+for line in sys.stdin:
+    req = json.loads(line)
+    t0 = time.perf_counter()
+    res = pc.plan(req)
+    print(json.dumps({"ms": (time.perf_counter() - t0) * 1e3, "duration": res.duration}), flush=True)
+"""
+
+
+def ab_cases(seed: int) -> list[tuple[str, dict]]:
+    """A few scenarios and modes, and seeded 6- and 11-waypoint sets."""
+    out = []
+    for name, mode in (("narrow_gap", "box"), ("square_twice", "box"), ("two_turns", "monotone"),
+                       ("narrow_gap", "sdsos")):
+        req = json.loads((SCENARIOS / f"{name}.json").read_text())["request"]
+        out.append((f"{name} {mode}", {**req, "options": {**req.get("options", {}), "velocity_constraint": mode}}))
+    for n in (6, 11):
+        rng = np.random.default_rng(seed + n)
+        for i in range(2):
+            out.append((f"random {n} wp #{i} box", random_request(rng, n)))
+    req = random_request(np.random.default_rng(seed), 6)
+    out.append(("random 6 wp isotropic", {**req, "options": {"speed_limit": "isotropic"}}))
+    out.append(("random 6 wp guaranteed", {**req, "options": {"accel_limit": "guaranteed"}}))
+    return out
+
+
+def ab_benchmark(commit: str, n: int, seed: int) -> str:
+    """Plan wall time of ``commit`` and of this tree, interleaved in one run (each side in its
+    own warm process; the order alternates per round)."""
+    import subprocess
+    import tempfile
+
+    tmp = pathlib.Path(tempfile.mkdtemp(prefix="bench_ab_"))
+    old = tmp / "old"
+    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(old), commit], check=True,
+                   capture_output=True)
+    procs = {}
+    try:
+        for side, tree in (("old", old), ("new", ROOT)):
+            env = {**os.environ, "PYTHONPATH": str(tree), "OPENBLAS_NUM_THREADS": "1"}
+            p = subprocess.Popen([sys.executable, "-c", _AB_WORKER], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                 text=True, env=env, cwd=tmp)
+            where = json.loads(p.stdout.readline())["planner_core"]
+            assert where.startswith(str(tree)), (side, where)
+            procs[side] = p
+
+        def call(side, req):
+            procs[side].stdin.write(json.dumps(req) + "\n")
+            procs[side].stdin.flush()
+            return json.loads(procs[side].stdout.readline())
+
+        cases = ab_cases(seed)
+        times = {name: {"old": [], "new": []} for name, _ in cases}
+        for name, req in cases:  # warm-up: the NLP of each size is built once per process
+            a, b = call("old", req), call("new", req)
+            assert abs(a["duration"] - b["duration"]) <= 1e-9 * a["duration"], (name, a, b)
+        for rnd in range(n):
+            for name, req in cases:
+                for side in (("old", "new") if rnd % 2 == 0 else ("new", "old")):
+                    times[name][side].append(call(side, req)["ms"])
+    finally:
+        for p in procs.values():
+            p.stdin.close()
+            p.wait(timeout=60)
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old)], capture_output=True)
+    lines = [f"A/B, {n} interleaved rounds: median plan wall time, ms ({commit} vs this tree)", "",
+             "| case | old | new | new/old |", "|---|---:|---:|---:|"]
+    ratios = []
+    for name, t in times.items():
+        mo, mn = statistics.median(t["old"]), statistics.median(t["new"])
+        ratios.append(mn / mo)
+        lines.append(f"| {name} | {mo:.1f} | {mn:.1f} | {mn / mo:.3f} |")
+    lines.append(f"| geometric mean | | | {float(np.exp(np.mean(np.log(ratios)))):.3f} |")
+    return "\n".join(lines)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=100, help="random sets per waypoint count")
@@ -298,7 +378,11 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=2019)
     ap.add_argument("--no-options", action="store_true", help="skip the options table")
     ap.add_argument("--write", action="store_true", help="write docs/benchmarks.md and docs/bench_waypoints.png")
+    ap.add_argument("--ab", metavar="COMMIT", help="only an A/B of plan times: COMMIT against this tree")
     args = ap.parse_args(argv)
+    if args.ab:
+        print(ab_benchmark(args.ab, args.n, args.seed))
+        return 0
     modes = args.modes.split(",")
     counts = [int(c) for c in args.counts.split(",")]
     print("paper scenarios …", flush=True)

@@ -156,6 +156,10 @@ def main(argv: list[str] | None = None) -> int:
     n = len(old["cases"])
     errors = sum("error" in c for c in old["cases"].values())
     print(f"{n} cases ({errors} end in an error on {args.commit}); commit {args.commit} vs the working tree")
+    for name, c in old["cases"].items():
+        if "error" in c:
+            print(f"  {name}: {c['error']} on both sides" if new["cases"].get(name, {}).get("error") == c["error"]
+                  else f"  {name}: {c['error']} on {args.commit}")
     print(f"max relative difference: durations/breaks {worst_t:.3e}, coefficients {worst_c:.3e} (tol {args.tol:g})")
     for line in bad:
         print("MISMATCH", line)

@@ -1,0 +1,155 @@
+"""The request/response contract, directly: planner_core's JSON Schema is the one parser of
+requests (PlanRequest, WarmStart, SimulationOptions), every field round-trips, bad input is
+named by JSON pointer, validation is bounded, and the server serves the same schema."""
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+import planner_core as pc
+from planner_core.sos import ConicStatus, map_clarabel_status
+from server.api import OpenApi
+
+EVERY_FIELD = {
+    "waypoints": [{"x": 0.0, "y": 0.0, "yaw": 0.25}, {"x": 1.5, "y": -0.5}, {"x": 2.0, "y": 1.0, "yaw": -1.0}],
+    "limits": {"speed": 0.8, "yaw_rate": 3.0, "accel": 1.4, "yaw_accel": 4.0},
+    "start": {"velocity": [0.1, -0.05, 0.2], "acceleration": [0.01, 0.02, 0.03],
+              "jerk": [0.001, 0.0, -0.002], "snap": [0.0, 0.0001, 0.0]},
+    "end": {"velocity": [0.0, 0.1, 0.0], "acceleration": [0.02, 0.0, 0.0],
+            "jerk": [0.0, 0.0, 0.001], "snap": [0.0002, 0.0, 0.0]},
+    "options": {"velocity_constraint": "sdsos", "sample_rate": 37.5, "durations": [2.5, 3.0],
+                "time_weight": 2.0, "accel_weight": 0.03, "continuity_order": 3, "speed_limit": "isotropic",
+                "isotropic_directions": 12, "accel_limit": "guaranteed", "solver": "cvxpy", "timeout_ms": 1234.0},
+}
+
+SIMULATION_EVERY_FIELD = {
+    "sim_rate_hz": 2000.0, "control_rate_hz": 200.0, "q_diag": [1, 2, 3, 4, 5, 6, 7, 8], "r_diag": [0.1, 0.2, 0.3, 0.4],
+    "linearization": "trajectory", "feedback": False, "initial_offset": [0.01, 0, 0, 0.02, 0, 0, 0, 0],
+    "body_mass_scale": 1.2, "com_height_scale": 0.9, "sensor_noise_std": [0.001] * 8, "push_time_s": 1.5,
+    "push_impulse_N_s": [2.0, -1.0], "push_height_m": 0.4, "saturate_torque": False, "settle_s": 2.0, "seed": 7,
+}
+
+
+def test_every_request_field_round_trips():
+    req = pc.PlanRequest.from_dict(EVERY_FIELD)
+    again = pc.PlanRequest.from_dict(req.to_dict())
+    assert again == req
+    assert req.options.velocity_constraint is pc.VelocityConstraint.SDSOS
+    assert req.options.speed_limit is pc.SpeedLimit.ISOTROPIC and req.options.accel_limit is pc.AccelLimit.GUARANTEED
+    assert req.start.snap == (0.0, 0.0001, 0.0) and req.end.jerk == (0.0, 0.0, 0.001)
+    assert req.waypoints[1].yaw is None and req.options.durations == (2.5, 3.0)
+    # every dataclass field was set away from its default, so the round trip covers them all
+    for obj, default in ((req.limits, pc.Limits()), (req.options, pc.PlanOptions()),
+                         (req.start, pc.BoundaryState()), (req.end, pc.BoundaryState())):
+        for f in obj.__dataclass_fields__:
+            assert getattr(obj, f) != getattr(default, f), f
+
+
+def test_start_state_and_warm_start_round_trip():
+    prev = pc.plan({"waypoints": EVERY_FIELD["waypoints"]})
+    data = {"waypoints": EVERY_FIELD["waypoints"],
+            "start": {"state": {"x": 0.1, "y": -0.2, "yaw": 0.3, "lean": 0.01, "vx": 0.2, "vy": 0.1,
+                                "yaw_rate": 0.05, "lean_rate": -0.02}},
+            "previous": prev.to_json(include_samples=False)}
+    req = pc.PlanRequest.from_dict(data)
+    assert req.start_state == pc.RobotState(0.1, -0.2, 0.3, 0.01, 0.2, 0.1, 0.05, -0.02)
+    again = pc.PlanRequest.from_dict(req.to_dict())
+    assert again == req
+    ws, ws2 = req.previous, again.previous
+    assert ws.certified_sides == ws2.certified_sides == prev.warm_start.certified_sides
+    np.testing.assert_array_equal(ws2.allocation_x, prev.warm_start.allocation_x)
+    assert pc.WarmStart.from_json(prev.warm_start.to_json()).pieces_per_axis == prev.warm_start.pieces_per_axis
+
+
+def test_every_simulation_option_round_trips():
+    opts = pc.SimulationOptions.from_dict(SIMULATION_EVERY_FIELD)
+    assert pc.SimulationOptions.from_dict(opts.to_json()) == opts
+    default = pc.SimulationOptions()
+    for f in opts.__dataclass_fields__:
+        assert getattr(opts, f) != getattr(default, f), f
+    assert pc.SimulationOptions.from_dict({"preset": "realistic"}) == pc.SimulationOptions.realistic()
+    assert pc.SimulationOptions.from_dict({"paper_gains": True}).q_diag == pc.PAPER_Q_DIAG
+
+
+@pytest.mark.parametrize("data, pointer", [
+    ({"waypoints": [{"x": 0, "y": 0}, {"x": 1, "y": 0}]}, "/waypoints/0/yaw"),
+    ({"waypoints": [{"x": 0, "y": 0, "yaw": 0}]}, "/waypoints"),
+    ({"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": "1", "y": 0}]}, "/waypoints/1/x"),
+    ({"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 1, "y": 0, "z": 0}]}, "/waypoints/1/z"),
+    ({"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 1, "y": 0}], "limits": {"speed": 0}}, "/limits/speed"),
+    ({"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 1, "y": 0}], "options": {"velocity_constraint": "fast"}},
+     "/options/velocity_constraint"),
+    ({"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 1, "y": 0}], "start": {"velocity": [1, 2]}}, "/start/velocity"),
+    ({"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 1, "y": 0}], "options": {"durations": [1, 2]}},
+     "/options/durations"),
+    ({"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 0, "y": 0, "yaw": 0}]}, "/waypoints/1"),
+    ({"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 1, "y": 0}], "bogus": 1}, "/bogus"),
+])
+def test_a_bad_request_names_the_field(data, pointer):
+    """Schema violations and semantic checks alike come back as RequestError at the field."""
+    with pytest.raises(pc.RequestError) as err:
+        pc.PlanRequest.from_dict(data)
+    assert pointer in [e.pointer for e in err.value.errors], err.value.errors
+    assert all(e.message for e in err.value.errors)
+
+
+def test_non_finite_numbers_are_rejected_by_the_semantic_checks():
+    with pytest.raises(pc.RequestError) as err:
+        pc.PlanRequest.from_dict({"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": float("nan"), "y": 0}]})
+    assert err.value.errors[0].pointer == "/waypoints/1/x"
+
+
+def test_validation_of_a_huge_body_is_bounded():
+    """A 1 MB array of junk fails on its length with a bounded number of errors, quickly."""
+    body = {"waypoints": [1] * 340_000}
+    t0 = time.process_time()
+    with pytest.raises(pc.RequestError) as err:
+        pc.PlanRequest.from_dict(body)
+    cpu_s = time.process_time() - t0
+    assert len(err.value.errors) <= pc.contract.MAX_ERRORS
+    assert err.value.errors[0].pointer == "/waypoints"
+    print(f"\n340 000-item waypoints rejected in {cpu_s * 1e3:.1f} ms CPU")
+
+
+def test_limits_come_from_the_schema():
+    limits = pc.contract_schema()["x-limits"]
+    assert limits["max_waypoints"] == pc.MAX_WAYPOINTS and limits["max_samples"] == pc.MAX_SAMPLES
+    wp = pc.contract_schema()["$defs"]["PlanRequest"]["properties"]["waypoints"]
+    assert wp["maxItems"] == pc.MAX_WAYPOINTS
+    res = pc.plan({"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 5, "y": 0}]})
+    with pytest.raises(pc.RequestError) as err:
+        res.sample(pc.MAX_SAMPLES / res.duration)
+    assert err.value.errors[0].pointer == "/options/sample_rate"
+
+
+def test_enums_and_schema_agree():
+    defs = pc.contract_schema()["$defs"]
+    opts = defs["PlanOptions"]["properties"]
+    for key, enum in (("velocity_constraint", pc.VelocityConstraint), ("speed_limit", pc.SpeedLimit),
+                      ("accel_limit", pc.AccelLimit)):
+        assert opts[key]["enum"] == [m.value for m in enum], key
+    assert set(defs["SimulationOptions"]["properties"]) == {*pc.SimulationOptions.__dataclass_fields__,
+                                                            "preset", "paper_gains"}
+
+
+def test_the_server_serves_the_contract_schema():
+    api = OpenApi()
+    contract = pc.contract_schema()
+    served = json.loads(api.raw_bytes)
+    for name, definition in contract["$defs"].items():
+        as_component = json.loads(json.dumps(definition).replace("#/$defs/", "#/components/schemas/"))
+        assert served["components"]["schemas"][name] == as_component, name
+    assert {k: served["x-limits"][k] for k in contract["x-limits"]} == contract["x-limits"]
+    bad = {"waypoints": [{"x": 0, "y": 0}]}
+    assert api.errors("PlanRequest", bad) == pc.schema_errors("PlanRequest", bad)
+
+
+def test_an_inaccurate_infeasibility_is_not_a_proof():
+    """Clarabel's Almost*Infeasible maps to INACCURATE (retried, then solver_failed), never to
+    INFEASIBLE (a 422 'no trajectory meets these limits')."""
+    assert map_clarabel_status("PrimalInfeasible") is ConicStatus.INFEASIBLE
+    assert map_clarabel_status("AlmostPrimalInfeasible") is ConicStatus.INACCURATE
+    assert map_clarabel_status("AlmostDualInfeasible") is ConicStatus.INACCURATE
+    assert map_clarabel_status("AlmostSolved") is ConicStatus.INACCURATE
