@@ -192,4 +192,15 @@ def typical_request(rng: np.random.Generator) -> dict:
     return req
 
 
+def largest_warm_start() -> dict:
+    """A valid warm start with every array at its schema bound."""
+    ws = request_schema()["WarmStart"]["properties"]
+    n, m = ws["allocation"]["properties"]["x"]["maxItems"], ws["certified_sides"]["items"]["maxItems"]
+    rng = np.random.default_rng(3)
+    return {"version": 1, "n_segments": 63, "speed_limit": "per_axis",
+            "allocation": {k: rng.normal(size=n).tolist() for k in ("x", "lam_x", "lam_g")},
+            "pieces_per_axis": [189, 189, 189],
+            "certified_sides": [[[i // 2, 1 - 2 * (i % 2)] for i in range(m)] for _ in range(3)]}
+
+
 GENERATORS = {"wide": wide_request, "typical": typical_request}

@@ -2,15 +2,19 @@
 requests (PlanRequest, WarmStart, SimulationOptions), every field round-trips, bad input is
 named by JSON pointer, validation is bounded, and the server serves the same schema."""
 
+import copy
 import json
 import time
 
+import jsonschema
 import numpy as np
 import pytest
 
 import planner_core as pc
+from planner_core.contract import _validate
 from planner_core.sos import ConicStatus, map_clarabel_status
 from server.api import OpenApi
+from tests._requests import largest_warm_start, typical_request, wide_request
 
 EVERY_FIELD = {
     "waypoints": [{"x": 0.0, "y": 0.0, "yaw": 0.25}, {"x": 1.5, "y": -0.5}, {"x": 2.0, "y": 1.0, "yaw": -1.0}],
@@ -101,16 +105,146 @@ def test_non_finite_numbers_are_rejected_by_the_semantic_checks():
     assert err.value.errors[0].pointer == "/waypoints/1/x"
 
 
-def test_validation_of_a_huge_body_is_bounded():
-    """A 1 MB array of junk fails on its length with a bounded number of errors, quickly."""
-    body = {"waypoints": [1] * 340_000}
+def _stock_validator(definition: str) -> jsonschema.Draft202012Validator:
+    """Plain jsonschema on the schema document as written: the reference verdict."""
+    return jsonschema.Draft202012Validator({**pc.contract_schema(), "$ref": f"#/$defs/{definition}"})
+
+
+_JUNK = ["x", None, True, [], {}, [1, 2, 3], 1e9, -1e9, 0, -1, 2.5, 0.5, 64, "box", {"x": 0, "y": 0}]
+
+
+def _paths(node, path=()):
+    yield path
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _paths(v, (*path, k))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from _paths(v, (*path, i))
+
+
+def _mutated(rng: np.random.Generator, data: dict) -> dict:
+    """One random edit of ``data``: a value replaced by junk, a member added or removed, an
+    array grown or shortened (mostly invalid, sometimes still valid)."""
+    out = copy.deepcopy(data)
+    paths = list(_paths(out))
+    path = paths[int(rng.integers(len(paths)))]
+    parent, node = None, out
+    for p in path:
+        parent, node = node, node[p]
+    kind = int(rng.integers(4))
+    if kind == 0 and parent is not None:
+        parent[path[-1]] = copy.deepcopy(_JUNK[int(rng.integers(len(_JUNK)))])
+    elif kind == 1 and isinstance(node, dict):
+        node[str(rng.choice(["x", "bogus", "yaw", "speed", "state", "velocity", "warm_start"]))] = 1.0
+    elif kind == 2 and isinstance(node, dict) and node:
+        del node[list(node)[int(rng.integers(len(node)))]]
+    elif isinstance(node, list):
+        if node and rng.random() < 0.5:
+            node.pop()
+        else:
+            node.append(copy.deepcopy(node[-1]) if node else 1.0)
+    elif parent is not None:
+        parent[path[-1]] = copy.deepcopy(_JUNK[int(rng.integers(len(_JUNK)))])
+    return out
+
+
+@pytest.fixture(scope="module")
+def warm_response() -> dict:
+    return pc.plan({"waypoints": EVERY_FIELD["waypoints"]}).to_json(include_samples=False)
+
+
+def test_the_compiled_validator_agrees_with_jsonschema(warm_response):
+    """jsonschema-rs decides validity (the fast path); on seeded valid requests and random
+    edits of them, its verdict equals stock jsonschema's on the schema as written and the
+    bounded Python walk's, which finds an error exactly when the instance is invalid."""
+    rng = np.random.default_rng(11)
+    stock = {d: _stock_validator(d) for d in ("PlanRequest", "SimulationOptions", "WarmStart")}
+    seeds = [EVERY_FIELD, {"waypoints": EVERY_FIELD["waypoints"], "previous": warm_response},
+             {"waypoints": EVERY_FIELD["waypoints"], "previous": warm_response["warm_start"]},
+             {"waypoints": EVERY_FIELD["waypoints"], "start": {"state": {"x": 0, "y": 0, "yaw": 0, "lean": 0.1}}}]
+    seeds += [wide_request(np.random.default_rng([5, i]), max_waypoints=8) for i in range(20)]
+    seeds += [typical_request(np.random.default_rng([6, i])) for i in range(10)]
+    cases = [("PlanRequest", s) for s in seeds]
+    cases += [("SimulationOptions", SIMULATION_EVERY_FIELD), ("WarmStart", warm_response["warm_start"])]
+    tally = {True: 0, False: 0}
+    for definition, seed in cases:
+        for instance in [seed] + [_mutated(rng, seed) for _ in range(40)]:
+            want = stock[definition].is_valid(instance)
+            assert _validate._fast_validator(definition).is_valid(instance) == want, (definition, instance)
+            assert _validate._validator(definition).is_valid(instance) == want, (definition, instance)
+            errors = _validate.contract_errors(definition, instance)
+            assert (not errors) == want, (definition, instance, errors)
+            assert all(e.pointer == "" or e.pointer.startswith("/") for e in errors)
+            tally[want] += 1
+    assert tally[True] > 100 and tally[False] > 500, tally  # both verdicts well exercised
+
+
+def _arrays(node, path=""):
+    if isinstance(node, dict):
+        if node.get("type") == "array" or "array" in (node.get("type") or []) or "items" in node:
+            yield path, node
+        for k, v in node.items():
+            yield from _arrays(v, f"{path}/{k}")
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from _arrays(v, f"{path}/{i}")
+
+
+def test_every_array_of_the_schema_is_bounded():
+    unbounded = [p for p, node in _arrays(pc.contract_schema()["$defs"]) if "maxItems" not in node]
+    assert not unbounded
+
+
+def test_the_warm_start_bounds_hold_the_largest_allocation():
+    """The schema's warm-start bounds (2048 values, 512 sides per axis) hold the allocation of
+    the most segments a request may have (63), with its coupled (isotropic) constraints."""
+    from planner_core.allocation import _trapezoid
+
+    alloc = pc.contract_schema()["$defs"]["WarmStart"]["properties"]["allocation"]["properties"]
+    n_seg = pc.MAX_WAYPOINTS - 1
+    for coupled in (False, True):
+        _, _, nx, n_eq, n_norm, n_ineq = _trapezoid._solver(n_seg, coupled)
+        assert nx <= alloc["x"]["maxItems"] and nx <= alloc["lam_x"]["maxItems"]
+        assert n_eq + n_norm + n_ineq <= alloc["lam_g"]["maxItems"]
+    sides = pc.contract_schema()["$defs"]["WarmStart"]["properties"]["certified_sides"]["items"]
+    assert 2 * 3 * n_seg <= sides["maxItems"]  # two sides of at most three pieces per segment
+
+
+def test_the_largest_valid_warm_start_is_checked_quickly():
+    data = {"waypoints": EVERY_FIELD["waypoints"], "previous": largest_warm_start()}
+    t0 = time.process_time()
+    req = pc.PlanRequest.from_dict(data)
+    ok_s = time.process_time() - t0
+    assert req.previous.allocation_x.shape == (2048,)
+    data["previous"]["allocation"]["lam_g"][-1] = "1"
     t0 = time.process_time()
     with pytest.raises(pc.RequestError) as err:
-        pc.PlanRequest.from_dict(body)
-    cpu_s = time.process_time() - t0
-    assert len(err.value.errors) <= pc.contract.MAX_ERRORS
-    assert err.value.errors[0].pointer == "/waypoints"
-    print(f"\n340 000-item waypoints rejected in {cpu_s * 1e3:.1f} ms CPU")
+        pc.PlanRequest.from_dict(data)
+    bad_s = time.process_time() - t0
+    assert err.value.errors[0].pointer == "/previous/allocation/lam_g/2047", err.value.errors
+    assert ok_s < 0.5 and bad_s < 0.5  # CPU, generous on a loaded machine; the figures print
+    print(f"\nlargest warm start: valid {ok_s * 1e3:.1f} ms, invalid {bad_s * 1e3:.1f} ms CPU")
+
+
+def test_validation_of_a_huge_body_is_bounded():
+    """A 1 MB array of junk fails on its length with a bounded number of errors, quickly."""
+    ok = {"x": 0.0, "y": 0.0, "yaw": 0.0}
+    for body, pointer in (({"waypoints": [1] * 340_000}, "/waypoints"),
+                          ({"waypoints": [ok] * 60_000}, "/waypoints"),
+                          ({"waypoints": [ok, {"x": 1, "y": 0}], "options": {"durations": [0.5] * 250_000}},
+                           "/options/durations"),
+                          ({"waypoints": [ok, {"x": 1, "y": 0}],
+                            "previous": {**largest_warm_start(), "certified_sides": [[[0, 1]] * 100_000] * 3}},
+                           "/previous/certified_sides/0")):
+        t0 = time.process_time()
+        with pytest.raises(pc.RequestError) as err:
+            pc.PlanRequest.from_dict(body)
+        cpu_s = time.process_time() - t0
+        assert len(err.value.errors) <= pc.contract.MAX_ERRORS
+        assert err.value.errors[0].pointer == pointer, err.value.errors
+        assert cpu_s < 0.5, pointer  # generous on a loaded machine; the figure prints
+        print(f"\n{pointer}: rejected in {cpu_s * 1e3:.1f} ms CPU")
 
 
 def test_limits_come_from_the_schema():

@@ -167,3 +167,13 @@ def test_pointer_escaping():
     assert escape_pointer_token("a/b~c") == "a~1b~0c"
     errs = _API.errors("PlanRequest", {**SIMPLE, "a/b": 1})
     assert [e.pointer for e in errs] == ["/a~1b"]
+
+
+def test_the_shipped_document_is_the_generated_one():
+    """web_assets/openapi.json is what ``python -m server.api._generate_openapi`` writes from
+    its two sources (the HTTP parts and planner_core's contract), and what the server serves."""
+    from server.api._schema import GENERATED, generated_document, render
+
+    text = render(generated_document())
+    assert GENERATED.read_text(encoding="utf-8") == text, "stale: run python -m server.api._generate_openapi"
+    assert OpenApi().raw_bytes == text.encode()

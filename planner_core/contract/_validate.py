@@ -2,9 +2,16 @@
 
 One document, JSON Schema 2020-12, holds every request and response definition under
 ``$defs``; :func:`schema_errors` checks an instance against one of them and turns the
-violations into :class:`~planner_core.FieldError` with RFC 6901 pointers. Validation is
-bounded: arrays carry ``maxItems`` before ``items`` (so an oversized array fails on its
-length before its items are walked) and at most ``limit`` errors are collected.
+violations into :class:`~planner_core.FieldError` with RFC 6901 pointers.
+
+Two validators read the one schema: jsonschema-rs (compiled, about 20 µs for a typical
+request) decides whether an instance is valid; only an invalid one is walked again by
+jsonschema (Python) for field-naming messages. tests/test_contract.py checks on generated
+valid and invalid requests that the two verdicts agree. Validation is bounded: every array
+of the schema has a ``maxItems`` (docs/conventions.md §9), an array longer than that is
+reported without walking its items, the Python walk asks jsonschema-rs about each array
+item first (and descends only into the invalid ones), no message formats a whole instance,
+and at most ``limit`` errors are collected.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ import math
 from typing import Any
 
 import jsonschema
+import jsonschema_rs
 from jsonschema.exceptions import ValidationError
 
 from .._errors import FieldError
@@ -44,11 +52,21 @@ def contract_limits() -> dict:
 
 
 @functools.cache
-def _validator(definition: str) -> jsonschema.Draft202012Validator:
+def _definition(definition: str) -> dict:
     doc = _document()
     if definition not in doc["$defs"]:
         raise KeyError(f"no definition {definition!r} in the contract")
-    return _Validator(_inlined(doc, doc["$defs"][definition]))
+    return _inlined(doc, doc["$defs"][definition])
+
+
+@functools.cache
+def _validator(definition: str) -> jsonschema.Draft202012Validator:
+    return _Validator(_definition(definition))
+
+
+@functools.cache
+def _fast_validator(definition: str) -> jsonschema_rs.Draft202012Validator:
+    return jsonschema_rs.Draft202012Validator(_definition(definition))
 
 
 def _inlined(doc: dict, node: Any) -> Any:
@@ -68,9 +86,158 @@ def _inlined(doc: dict, node: Any) -> Any:
     return node
 
 
-# tuples are arrays too: the dataclasses' own JSON forms and Python callers use them
+def is_valid(definition: str, instance: Any) -> bool:
+    """Whether ``instance`` conforms to ``$defs/definition`` (jsonschema-rs; NaN and infinity
+    are not JSON numbers there) and holds no non-finite number anywhere."""
+    try:
+        ok = _fast_validator(definition).is_valid(instance)
+    except (ValueError, TypeError, OverflowError):  # what JSON cannot hold (e.g. a non-string key)
+        return False
+    return ok and _all_finite(instance)
+
+
+def _all_finite(node: Any) -> bool:
+    stack = [node]
+    budget = MAX_NUMBERS_CHECKED
+    while stack and budget > 0:
+        node = stack.pop()
+        budget -= 1
+        if isinstance(node, float):
+            if not math.isfinite(node):
+                return False
+        elif isinstance(node, dict):
+            stack.extend(node.values())
+        elif isinstance(node, (list, tuple)):
+            try:  # a list of numbers in one C call: the sum is finite only if every term is
+                if math.isfinite(sum(node)):
+                    budget -= len(node)
+                    continue
+            except (TypeError, OverflowError):
+                pass
+            stack.extend(node)
+    return True
+
+
+_RS_ITEMS: dict[int, tuple[Any, jsonschema_rs.Draft202012Validator]] = {}
+
+
+def _rs_item_validator(items: Any) -> jsonschema_rs.Draft202012Validator:
+    """jsonschema-rs for an ``items`` subschema of the inlined definitions (kept alive with it)."""
+    hit = _RS_ITEMS.get(id(items))
+    if hit is None or hit[0] is not items:
+        hit = _RS_ITEMS[id(items)] = (items, jsonschema_rs.Draft202012Validator(items))
+    return hit[1]
+
+
+def _rs_ok(validator: jsonschema_rs.Draft202012Validator, item: Any) -> bool:
+    try:
+        return validator.is_valid(item)
+    except (ValueError, TypeError, OverflowError):
+        return False
+
+
+def _items(validator, items, instance, schema):
+    """jsonschema's ``items``, bounded: an array over ``maxItems`` is not walked (``maxItems``
+    reports it), and only the items jsonschema-rs finds invalid are walked in Python."""
+    if not validator.is_type(instance, "array"):
+        return
+    total = len(instance)
+    if total > schema.get("maxItems", math.inf):
+        return
+    prefix = len(schema.get("prefixItems", ()))
+    if total <= prefix:
+        return
+    if items is False:
+        yield ValidationError(f"accepts at most {prefix} items, got {total}")
+        return
+    fast = _rs_item_validator(items) if isinstance(items, dict) else None
+    for index in range(prefix, total):
+        item = instance[index]
+        if fast is not None and _rs_ok(fast, item) and _all_finite(item):
+            continue
+        yield from validator.descend(instance=item, schema=items, path=index)
+
+
+def _prefix_items(validator, prefix_items, instance, schema):
+    if not validator.is_type(instance, "array") or len(instance) > schema.get("maxItems", math.inf):
+        return
+    for (index, item), subschema in zip(enumerate(instance), prefix_items, strict=False):
+        yield from validator.descend(instance=item, schema=subschema, schema_path=index, path=index)
+
+
+def _max_items(validator, bound, instance, schema):
+    if validator.is_type(instance, "array") and len(instance) > bound:
+        yield ValidationError(f"accepts at most {bound} items, got {len(instance)}")
+
+
+def _min_items(validator, bound, instance, schema):
+    if validator.is_type(instance, "array") and len(instance) < bound:
+        yield ValidationError(f"needs at least {bound} items, got {len(instance)}")
+
+
+def _type(validator, types, instance, schema):
+    types = types if isinstance(types, list) else [types]
+    if not any(validator.is_type(instance, t) for t in types):
+        yield ValidationError(f"must be {' or '.join(types)}, got {_json_type(instance)}")
+
+
+def _enum(validator, enums, instance, schema):
+    if all(not jsonschema._utils.equal(each, instance) for each in enums):
+        yield ValidationError(f"must be one of {enums}")
+
+
+def _const(validator, const, instance, schema):
+    if not jsonschema._utils.equal(instance, const):
+        yield ValidationError(f"must be {json.dumps(const)}")
+
+
+def _additional_properties(validator, additional, instance, schema):
+    if not validator.is_type(instance, "object"):
+        return
+    if "patternProperties" in schema:
+        yield from jsonschema._keywords.additionalProperties(validator, additional, instance, schema)
+        return
+    known = schema.get("properties", {})
+    extras = [k for k in instance if k not in known]
+    if isinstance(additional, dict):
+        for extra in extras:
+            yield from validator.descend(instance[extra], additional, path=extra)
+    elif not additional and extras:
+        yield ValidationError(f"has {len(extras)} unknown fields")  # named one by one in _field_errors
+
+
+def _one_of(validator, one_of, instance, schema):
+    all_errors = []
+    valid = 0
+    for index, subschema in enumerate(one_of):
+        errs = list(itertools.islice(validator.descend(instance, subschema, schema_path=index), MAX_ERRORS))
+        if errs:
+            all_errors.extend(errs)
+        else:
+            valid += 1
+    if valid == 0:
+        yield ValidationError("is not valid under any of the given schemas", context=all_errors)
+    elif valid > 1:
+        yield ValidationError("is valid under more than one of the given schemas")
+
+
+def _any_of(validator, any_of, instance, schema):
+    all_errors = []
+    for index, subschema in enumerate(any_of):
+        errs = list(itertools.islice(validator.descend(instance, subschema, schema_path=index), MAX_ERRORS))
+        if not errs:
+            return
+        all_errors.extend(errs)
+    yield ValidationError("is not valid under any of the given schemas", context=all_errors)
+
+
+# tuples are arrays too: the dataclasses' own JSON forms and Python callers use them; the
+# keywords that could walk or print a whole large instance are replaced by bounded ones
 _Validator = jsonschema.validators.extend(
     jsonschema.Draft202012Validator,
+    validators={"items": _items, "prefixItems": _prefix_items, "maxItems": _max_items, "minItems": _min_items,
+                "type": _type, "enum": _enum, "const": _const, "oneOf": _one_of, "anyOf": _any_of,
+                "additionalProperties": _additional_properties},
     type_checker=jsonschema.Draft202012Validator.TYPE_CHECKER.redefine(
         "array", lambda _checker, instance: isinstance(instance, (list, tuple))),
 )
@@ -91,13 +258,14 @@ MAX_NUMBERS_CHECKED = 200_000
 
 
 def contract_errors(definition: str, instance: Any, *, pointer: str = "", limit: int = MAX_ERRORS) -> list[FieldError]:
-    """:func:`schema_errors`, then non-finite numbers (JSON has none, Python callers may pass
-    NaN or infinity, which JSON Schema's ``number`` admits), at most ``limit`` in all."""
+    """:func:`schema_errors`, or, when there are none, non-finite numbers (JSON has none;
+    Python callers may pass NaN or infinity, which JSON Schema's ``number`` admits), at most
+    ``limit``. A valid instance costs one compiled check (:func:`is_valid`)."""
+    if is_valid(definition, instance):
+        return []
     out = schema_errors(definition, instance, pointer=pointer, limit=limit)
-    if len(out) < limit:
-        seen = {e.pointer for e in out}
-        out += [e for e in _non_finite(instance, pointer, limit - len(out)) if e.pointer not in seen]
-    return out
+    # only a schema-valid instance is walked for them: its arrays are within their bounds
+    return out or _non_finite(instance, pointer, limit)
 
 
 def _non_finite(instance: Any, pointer: str, limit: int) -> list[FieldError]:
@@ -120,6 +288,11 @@ def _non_finite(instance: Any, pointer: str, limit: int) -> list[FieldError]:
 def schema_errors(definition: str, instance: Any, *, pointer: str = "", limit: int = MAX_ERRORS) -> list[FieldError]:
     """Violations of ``$defs/definition`` by ``instance`` (at most ``limit``, most specific
     first), pointers under ``pointer``. Empty when it conforms."""
+    try:
+        if _fast_validator(definition).is_valid(instance):
+            return []
+    except (ValueError, TypeError, OverflowError):
+        pass  # the Python walk names what is wrong
     errors = sorted(
         itertools.islice(_validator(definition).iter_errors(instance), limit),
         key=lambda e: (list(map(str, e.absolute_path)), e.validator),
@@ -155,10 +328,10 @@ def _field_errors(err: ValidationError, prefix: str) -> list[FieldError]:
         ]
     if err.validator in ("additionalProperties", "unevaluatedProperties") and isinstance(err.instance, dict):
         allowed = set((err.schema.get("properties") or {}).keys())
-        extras = [k for k in err.instance if k not in allowed]
+        extras = list(itertools.islice((k for k in err.instance if k not in allowed), MAX_ERRORS))
         if extras:
-            return [FieldError(pointer_of([*path, k], prefix), f"unknown field (expected one of {sorted(allowed)})")
-                    for k in extras]
+            msg = f"unknown field (expected one of {sorted(allowed)})"
+            return [FieldError(pointer_of([*path, k], prefix), msg) for k in extras]
     if err.validator == "type":
         want = err.validator_value
         want_s = " or ".join(want) if isinstance(want, list) else want

@@ -1,6 +1,13 @@
-"""The served OpenAPI document: the HTTP layer's own parts (``web_assets/openapi.json``:
+"""The served OpenAPI document: the HTTP layer's own parts (``web_assets/openapi_http.json``:
 paths, the problem document, health, robot) with the request and response contract of
 :mod:`planner_core` (its JSON Schema, one source of truth) as ``components/schemas``.
+
+The server composes it at start-up, so what it serves is what it validates with. The shipped
+``web_assets/openapi.json`` is the same document written out for readers and tools;
+regenerate it after changing either source (tests/test_openapi.py checks it is current)::
+
+    python -m server.api._generate_openapi          # writes web_assets/openapi.json
+    python -m server.api._generate_openapi --check  # exit 1 if it is stale
 
 Request bodies are validated by planner_core itself (``PlanRequest.from_dict``,
 ``SimulationOptions.from_dict``); :meth:`OpenApi.errors` gives the same errors for any
@@ -28,6 +35,12 @@ from ._strict_json import pointer_of
 WEB_ASSETS = web_assets.directory()
 """Directory of the served static files (the OpenAPI document and the doc page)."""
 
+HTTP_PARTS = WEB_ASSETS / "openapi_http.json"
+"""The HTTP layer's own part of the document (hand-written)."""
+
+GENERATED = WEB_ASSETS / "openapi.json"
+"""The composed document as shipped (written by ``server.api._generate_openapi``)."""
+
 _DOC_URI = "urn:cmd-planner:openapi"
 
 
@@ -51,15 +64,25 @@ def compose(http_document: dict, contract: dict) -> dict:
     return doc
 
 
+def render(document: dict) -> str:
+    """The document as written to ``web_assets/openapi.json`` (and served)."""
+    return json.dumps(document, ensure_ascii=False, indent=2) + "\n"
+
+
+def generated_document(http_parts: pathlib.Path = HTTP_PARTS) -> dict:
+    """The HTTP parts composed with planner_core's contract."""
+    return compose(json.loads(http_parts.read_bytes()), planner_core.contract_schema())
+
+
 class OpenApi:
     """The composed OpenAPI document and validators for its component schemas."""
 
-    def __init__(self, path: pathlib.Path = WEB_ASSETS / "openapi.json"):
+    def __init__(self, path: pathlib.Path = HTTP_PARTS):
         self.path = path
         contract = planner_core.contract_schema()
         self._contract_names = frozenset(contract["$defs"])
         self.document: dict = compose(json.loads(path.read_bytes()), contract)
-        self.raw_bytes: bytes = json.dumps(self.document, ensure_ascii=False, indent=1).encode()
+        self.raw_bytes: bytes = render(self.document).encode()
         resource = Resource.from_contents(self.document, default_specification=DRAFT202012)
         self._registry = Registry().with_resource(_DOC_URI, resource)
         self._validators: dict[str, jsonschema.Draft202012Validator] = {}
@@ -84,3 +107,4 @@ class OpenApi:
             return planner_core.schema_errors(schema_name, instance, limit=limit)
         return [FieldError(pointer_of(list(e.absolute_path)), e.message)
                 for e in itertools.islice(self._validators[schema_name].iter_errors(instance), limit)]
+

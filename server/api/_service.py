@@ -31,7 +31,7 @@ from ._robots import (
     unknown_robot,
 )
 from ._schema import WEB_ASSETS, OpenApi
-from ._solver_process import MAX_SAMPLES
+from ._solver_process import MAX_SAMPLES, CheckedRequest
 from ._strict_json import JsonError, JsonShapeError, ShapeLimits, loads_strict
 
 FAULT_ENV = "CMD_PLANNER_FAULT_INJECTION"
@@ -307,8 +307,7 @@ class ApiServer:
                 raise RequestError("the request must be a JSON object", [planner_core.FieldError("", "must be an object")])
             plan_part = data if kind == "plan" else {k: v for k, v in data.items() if k != "simulation"}
             parsed = planner_core.PlanRequest.from_dict(plan_part, accept_scenario=False)
-            if kind == "simulate":
-                planner_core.SimulationOptions.from_dict(data.get("simulation"))
+            sim = planner_core.SimulationOptions.from_dict(data.get("simulation")) if kind == "simulate" else None
         except RequestError as err:
             return _problem(req, 400, "invalid_request", err.detail, err.errors, plan_status="invalid_request")
         bad_robot = unknown_robot(self.robots, data.get("robot"))
@@ -326,7 +325,7 @@ class ApiServer:
         why = self.pool.refusal(req.client[0], deadline - time.monotonic())
         if why is not None:
             return self._overloaded(req, why)
-        job = Job(kind, _compact_previous(data), deadline, timeout_ms, fault=fault, client=req.client[0])
+        job = Job(kind, CheckedRequest(parsed, sim), deadline, timeout_ms, fault=fault, client=req.client[0])
         try:
             self.pool.submit(job)
         except QueueFullError as exc:
@@ -385,15 +384,6 @@ class ApiServer:
                   "message": f"must be <= {(MAX_SAMPLES - 1) / max(bound, 1e-9):.3g} Hz for this request"}],
                 plan_status="invalid_request")
         return None
-
-
-def _compact_previous(data: dict) -> dict:
-    """A whole previous response sent as ``previous`` is only read for its ``warm_start``:
-    queue and pickle just that (a whole response can be most of the 1 MiB body)."""
-    prev = data.get("previous")
-    if isinstance(prev, dict) and "warm_start" in prev:
-        return {**data, "previous": {"warm_start": prev["warm_start"]}}
-    return data
 
 
 def _duration_lower_bound(r: planner_core.PlanRequest) -> float:

@@ -55,6 +55,17 @@ WARMUP_MODES = ("box", "none")
 0.65 s cold against 0.05 s warm)."""
 
 
+@dataclasses.dataclass(frozen=True)
+class CheckedRequest:
+    """A request the HTTP process has already validated: the worker plans it without parsing
+    or validating it again (pickled, it costs less than the JSON values it came from)."""
+
+    request: pc.PlanRequest
+    """The typed plan request."""
+    simulation: pc.SimulationOptions | None = None
+    """Simulation options of ``/v1/simulate`` (None for ``/v1/plan``)."""
+
+
 class JobMessage(NamedTuple):
     """One job, parent → child."""
 
@@ -63,7 +74,8 @@ class JobMessage(NamedTuple):
     kind: str
     """``plan`` or ``simulate``."""
     payload: Any
-    """The validated request body (plain JSON values)."""
+    """A :class:`CheckedRequest` (validated once, in the HTTP process), or a request body of
+    plain JSON values (validated here)."""
     deadline: float
     """``time.monotonic()`` (one clock for every process on the host) by which the whole
     answer, samples and encoding included, must be ready, s."""
@@ -135,11 +147,14 @@ def run_job(kind: str, payload: Any, deadline: float, fault: str | None = None,
     info: dict[str, Any] = {"pid": os.getpid()}
     try:
         _inject(fault, "before")
-        sim_options = None
-        if kind == "simulate":
-            sim_options = payload.get("simulation")
-            payload = {k: v for k, v in payload.items() if k != "simulation"}
-        request = pc.PlanRequest.from_dict(payload)
+        if isinstance(payload, CheckedRequest):
+            request, sim_options = payload.request, payload.simulation
+        else:
+            sim_options = None
+            if kind == "simulate":
+                sim_options = payload.get("simulation")
+                payload = {k: v for k, v in payload.items() if k != "simulation"}
+            request = pc.PlanRequest.from_dict(payload)
         model = robots.get(request.robot) if robots is not None else None
         remaining_ms = (deadline - time.monotonic()) * 1e3
         if remaining_ms <= 0:

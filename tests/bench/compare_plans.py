@@ -3,6 +3,7 @@ the paper's scenarios and seeded random requests, compare durations and every fl
 
     .venv/bin/python tests/bench/compare_plans.py                 # against 1a77938
     .venv/bin/python tests/bench/compare_plans.py --commit HEAD~3 --sets 20
+    .venv/bin/python tests/bench/compare_plans.py --tree /path/to/other/checkout
 
 The commit is checked out with ``git worktree add --detach`` into a temporary folder and run
 by the same interpreter with ``PYTHONPATH`` pointing at it; this script (and so the request
@@ -137,21 +138,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--commit", default="1a77938", help="the commit to compare against (default 1a77938)")
     ap.add_argument("--sets", type=int, default=100, help="seeded random requests besides the scenarios")
     ap.add_argument("--tol", type=float, default=1e-9, help="largest accepted relative difference")
+    ap.add_argument("--tree", help="an existing checkout to compare against (instead of --commit)")
     ap.add_argument("--dump", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.dump:
         dump(args.sets, args.dump)
         return 0
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="compare_plans_"))
-    old_tree = tmp / "old"
+    old_tree = pathlib.Path(args.tree).resolve() if args.tree else tmp / "old"
     try:
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(old_tree), args.commit],
-                       check=True, capture_output=True)
+        if not args.tree:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(old_tree), args.commit],
+                           check=True, capture_output=True)
         old = run_tree(old_tree, args.sets, tmp / "old.json")
         new = run_tree(ROOT, args.sets, tmp / "new.json")
     finally:
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old_tree)], capture_output=True)
+        if not args.tree:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old_tree)],
+                           capture_output=True)
         shutil.rmtree(tmp, ignore_errors=True)
+    if args.tree:
+        args.commit = str(old_tree)
     worst_t, worst_c, bad = compare(old, new)
     n = len(old["cases"])
     errors = sum("error" in c for c in old["cases"].values())

@@ -37,7 +37,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2]))
 import numpy as np
 
 import planner_core as pc
-from tests._requests import GENERATORS, request_schema
+from tests._requests import GENERATORS
 
 SERVICE_TIMEOUT_MS = 10_000.0
 """The service's default deadline when a request gives none."""
@@ -47,19 +47,6 @@ SERVICE_MAX_SAMPLES = 20_000
 
 WAYPOINT_TOL_M = 1e-6
 """Relative (to the plan's extent) waypoint error above which a plan is wrong."""
-
-
-def _validator():
-    import jsonschema
-    from referencing import Registry, Resource
-    from referencing.jsonschema import DRAFT202012
-
-    doc = {"components": {"schemas": request_schema()}}
-    reg = Registry().with_resource("urn:x", Resource.from_contents(doc, default_specification=DRAFT202012))
-    return jsonschema.Draft202012Validator({"$ref": "urn:x#/components/schemas/PlanRequest"}, registry=reg)
-
-
-_VALIDATOR = None
 
 
 def _waypoint_tolerance(res, want) -> float:
@@ -75,12 +62,9 @@ def _waypoint_tolerance(res, want) -> float:
 
 def classify(req: dict, *, evaluate: bool = True) -> tuple[str, float]:
     """(outcome label, seconds) of one request, as the service would answer it."""
-    global _VALIDATOR
-    if _VALIDATOR is None:
-        _VALIDATOR = _validator()
-    errs = sorted(_VALIDATOR.iter_errors(req), key=lambda e: list(map(str, e.absolute_path)))
+    errs = pc.schema_errors("PlanRequest", req)  # the contract's own JSON Schema validation
     if errs:
-        return "400 schema " + "/" + "/".join(map(str, errs[0].absolute_path)), 0.0
+        return f"400 schema {errs[0].pointer}", 0.0
     req = json.loads(json.dumps(req))
     req.setdefault("options", {})
     if req["options"].get("timeout_ms") is None:
