@@ -321,6 +321,17 @@ def _parse_request(data: Any) -> PlanRequest:
                        start_state, previous, data.get("robot"))
 
 
+_LIMIT_NAMES = tuple(f.name for f in dataclasses.fields(Limits))
+
+
+def _finite_triples(b: BoundaryState) -> bool:
+    try:
+        rows = [tuple(getattr(b, f)) for f in BoundaryState.FIELDS]
+        return all(len(row) == 3 and all(map(math.isfinite, row)) for row in rows)
+    except (TypeError, ValueError, OverflowError):
+        return False
+
+
 def _check_request(r: PlanRequest) -> None:
     """Semantic checks that do not need a solver. Raises RequestError naming the field."""
     errs: list[FieldError] = []
@@ -348,13 +359,12 @@ def _check_request(r: PlanRequest) -> None:
             errs.append(
                 FieldError(f"/waypoints/{i}", f"duplicates waypoint {i - 1}: consecutive waypoints must differ")
             )
-    for f in dataclasses.fields(Limits):
-        v = getattr(r.limits, f.name)
+    for name in _LIMIT_NAMES:
+        v = getattr(r.limits, name)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-            errs.append(FieldError(f"/limits/{f.name}", "must be a positive finite number"))
+            errs.append(FieldError(f"/limits/{name}", "must be a positive finite number"))
     for side, b in (("start", r.start), ("end", r.end)):
-        d = b.derivatives()
-        if d.shape != (4, 3) or not np.all(np.isfinite(d)):
+        if not _finite_triples(b):
             errs.append(FieldError(f"/{side}", "derivatives must be finite arrays of 3 numbers"))
     o = r.options
     if not (0 < o.sample_rate <= 1000):

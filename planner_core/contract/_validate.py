@@ -87,35 +87,13 @@ def _inlined(doc: dict, node: Any) -> Any:
 
 
 def is_valid(definition: str, instance: Any) -> bool:
-    """Whether ``instance`` conforms to ``$defs/definition`` (jsonschema-rs; NaN and infinity
-    are not JSON numbers there) and holds no non-finite number anywhere."""
+    """Whether ``instance`` conforms to ``$defs/definition`` (jsonschema-rs). NaN and infinity
+    are not JSON numbers there, so every number the contract reads is finite; members it
+    ignores (the rest of a whole previous response) are not looked at."""
     try:
-        ok = _fast_validator(definition).is_valid(instance)
+        return _fast_validator(definition).is_valid(instance)
     except (ValueError, TypeError, OverflowError):  # what JSON cannot hold (e.g. a non-string key)
         return False
-    return ok and _all_finite(instance)
-
-
-def _all_finite(node: Any) -> bool:
-    stack = [node]
-    budget = MAX_NUMBERS_CHECKED
-    while stack and budget > 0:
-        node = stack.pop()
-        budget -= 1
-        if isinstance(node, float):
-            if not math.isfinite(node):
-                return False
-        elif isinstance(node, dict):
-            stack.extend(node.values())
-        elif isinstance(node, (list, tuple)):
-            try:  # a list of numbers in one C call: the sum is finite only if every term is
-                if math.isfinite(sum(node)):
-                    budget -= len(node)
-                    continue
-            except (TypeError, OverflowError):
-                pass
-            stack.extend(node)
-    return True
 
 
 _RS_ITEMS: dict[int, tuple[Any, jsonschema_rs.Draft202012Validator]] = {}
@@ -153,7 +131,7 @@ def _items(validator, items, instance, schema):
     fast = _rs_item_validator(items) if isinstance(items, dict) else None
     for index in range(prefix, total):
         item = instance[index]
-        if fast is not None and _rs_ok(fast, item) and _all_finite(item):
+        if fast is not None and _rs_ok(fast, item):
             continue
         yield from validator.descend(instance=item, schema=items, path=index)
 
