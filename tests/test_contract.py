@@ -18,14 +18,14 @@ from tests._requests import largest_warm_start, typical_request, wide_request
 
 EVERY_FIELD = {
     "waypoints": [{"x": 0.0, "y": 0.0, "yaw": 0.25}, {"x": 1.5, "y": -0.5}, {"x": 2.0, "y": 1.0, "yaw": -1.0}],
-    "limits": {"speed": 0.8, "yaw_rate": 3.0, "accel": 1.4, "yaw_accel": 4.0},
+    "limits": {"speed": 0.8, "yaw_rate": 3.0, "accel": 1.4, "yaw_accel": 4.0, "lean": 0.3, "base_speed": 0.9},
     "start": {"velocity": [0.1, -0.05, 0.2], "acceleration": [0.01, 0.02, 0.03],
               "jerk": [0.001, 0.0, -0.002], "snap": [0.0, 0.0001, 0.0]},
     "end": {"velocity": [0.0, 0.1, 0.0], "acceleration": [0.02, 0.0, 0.0],
             "jerk": [0.0, 0.0, 0.001], "snap": [0.0002, 0.0, 0.0]},
     "options": {"velocity_constraint": "sdsos", "sample_rate": 37.5, "durations": [2.5, 3.0],
                 "time_weight": 2.0, "accel_weight": 0.03, "continuity_order": 3, "speed_limit": "isotropic",
-                "isotropic_directions": 12, "accel_limit": "guaranteed", "solver": "cvxpy", "timeout_ms": 1234.0},
+                "isotropic_directions": 12, "accel_limit": "allocation", "solver": "cvxpy", "timeout_ms": 1234.0},
 }
 
 SIMULATION_EVERY_FIELD = {
@@ -41,7 +41,7 @@ def test_every_request_field_round_trips():
     again = pc.PlanRequest.from_dict(req.to_dict())
     assert again == req
     assert req.options.velocity_constraint is pc.VelocityConstraint.SDSOS
-    assert req.options.speed_limit is pc.SpeedLimit.ISOTROPIC and req.options.accel_limit is pc.AccelLimit.GUARANTEED
+    assert req.options.speed_limit is pc.SpeedLimit.ISOTROPIC and req.options.accel_limit is pc.AccelLimit.ALLOCATION
     assert req.start.snap == (0.0, 0.0001, 0.0) and req.end.jerk == (0.0, 0.0, 0.001)
     assert req.waypoints[1].yaw is None and req.options.durations == (2.5, 3.0)
     # every dataclass field was set away from its default, so the round trip covers them all
@@ -287,3 +287,36 @@ def test_an_inaccurate_infeasibility_is_not_a_proof():
     assert map_clarabel_status("AlmostPrimalInfeasible") is ConicStatus.INACCURATE
     assert map_clarabel_status("AlmostDualInfeasible") is ConicStatus.INACCURATE
     assert map_clarabel_status("AlmostSolved") is ConicStatus.INACCURATE
+
+
+def test_responses_conform_to_the_schema_and_it_names_every_diagnostic():
+    """Real responses (guaranteed with a base-speed limit, the paper's allocation mode, the
+    unconstrained mode) validate against PlanResponse, whose
+    Diagnostics admits no member it does not describe; and it describes every member the
+    result types write."""
+    defs = pc.contract_schema()["$defs"]
+    described = set(defs["Diagnostics"]["properties"])
+    written = {*pc.Diagnostics.__dataclass_fields__, "robot_limits_ok"}
+    written |= {"max_lean", "max_torque", "torque_limit_exceeded", "flatness_residual", "flatness_residual_Nm",
+                "max_yaw_rate_singularity_ratio", "max_base_speed", "max_wheel_speed", "lean_map",
+                "max_lean_correction"}  # TrajectorySummary.to_json, with samples
+    assert described == written
+    wps = EVERY_FIELD["waypoints"]
+    seen: set[str] = set()
+    for request in ({"waypoints": wps, "limits": {"base_speed": 0.8}},
+                    {"waypoints": wps, "options": {"accel_limit": "allocation"}},
+                    {"waypoints": wps, "options": {"velocity_constraint": "none"}}):
+        body = json.loads(json.dumps(pc.plan(request).to_json()))
+        assert _validate.contract_errors("PlanResponse", body) == [], request
+        assert _stock_validator("PlanResponse").is_valid(body), request
+        seen |= set(body["diagnostics"])
+        diag = body["diagnostics"]
+        if request.get("options", {}).get("velocity_constraint") == "none":  # no limits, no check
+            assert diag["segments"] == [] and diag["robot_limits"] is None and diag["robot_limits_ok"] is None
+        else:
+            assert len(diag["segments"]) == len(wps) - 1
+            assert diag["robot_limits_ok"] is diag["robot_limits"]["ok"]
+    assert seen == described  # every described member is written by some response
+    bad = json.loads(json.dumps(pc.plan({"waypoints": wps}).to_json()))
+    bad["diagnostics"]["segments"][0]["binding"] = "gravity"
+    assert [e.pointer for e in _validate.contract_errors("PlanResponse", bad)] == ["/diagnostics/segments/0/binding"]

@@ -156,7 +156,17 @@ def _min_items(validator, bound, instance, schema):
 def _type(validator, types, instance, schema):
     types = types if isinstance(types, list) else [types]
     if not any(validator.is_type(instance, t) for t in types):
-        yield ValidationError(f"must be {' or '.join(types)}, got {_json_type(instance)}")
+        if isinstance(instance, float) and not math.isfinite(instance) and "number" in types:
+            yield ValidationError("must be finite")
+        else:
+            yield ValidationError(f"must be {' or '.join(types)}, got {_json_type(instance)}")
+
+
+def _is_number(_checker, instance) -> bool:
+    """JSON numbers: NaN and infinity are not (as in jsonschema-rs, so the verdicts agree)."""
+    if isinstance(instance, bool) or not isinstance(instance, (int, float)):
+        return False
+    return not isinstance(instance, float) or math.isfinite(instance)
 
 
 def _enum(validator, enums, instance, schema):
@@ -209,15 +219,16 @@ def _any_of(validator, any_of, instance, schema):
     yield ValidationError("is not valid under any of the given schemas", context=all_errors)
 
 
-# tuples are arrays too: the dataclasses' own JSON forms and Python callers use them; the
+# tuples are arrays too: the dataclasses' own JSON forms and Python callers use them; NaN is
+# not a number (Python callers can pass it, JSON cannot); the
 # keywords that could walk or print a whole large instance are replaced by bounded ones
 _Validator = jsonschema.validators.extend(
     jsonschema.Draft202012Validator,
     validators={"items": _items, "prefixItems": _prefix_items, "maxItems": _max_items, "minItems": _min_items,
                 "type": _type, "enum": _enum, "const": _const, "oneOf": _one_of, "anyOf": _any_of,
                 "additionalProperties": _additional_properties},
-    type_checker=jsonschema.Draft202012Validator.TYPE_CHECKER.redefine(
-        "array", lambda _checker, instance: isinstance(instance, (list, tuple))),
+    type_checker=jsonschema.Draft202012Validator.TYPE_CHECKER.redefine_many({
+        "array": lambda _checker, instance: isinstance(instance, (list, tuple)), "number": _is_number}),
 )
 
 
@@ -291,7 +302,9 @@ def _field_errors(err: ValidationError, prefix: str) -> list[FieldError]:
         # report the branch that got furthest rather than "is not valid under any"
         best = max(err.context, key=lambda e: (len(e.absolute_path), e.validator != "type"))
         if best.validator != "type" or len(best.absolute_path) > len(err.absolute_path):
-            return _field_errors(best, prefix)
+            branch = [e for e in err.context if e.relative_schema_path[0] == best.relative_schema_path[0]]
+            return [fe for e in branch if len(e.absolute_path) > len(err.absolute_path) or e is best
+                    for fe in _field_errors(e, prefix)]
         types: list[str] = []
         for e in err.context:
             if e.validator == "type":
@@ -310,7 +323,7 @@ def _field_errors(err: ValidationError, prefix: str) -> list[FieldError]:
         if extras:
             msg = f"unknown field (expected one of {sorted(allowed)})"
             return [FieldError(pointer_of([*path, k], prefix), msg) for k in extras]
-    if err.validator == "type":
+    if err.validator == "type" and err.message != "must be finite":
         want = err.validator_value
         want_s = " or ".join(want) if isinstance(want, list) else want
         return [FieldError(pointer_of(path, prefix), f"must be {want_s}, got {_json_type(err.instance)}")]
