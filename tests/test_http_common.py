@@ -332,3 +332,31 @@ def hostile_bodies() -> dict[str, tuple[bytes, str]]:
         "210k tiny arrays": (b'{"waypoints":' + ok2 + b',"previous":{"warm_start":{"certified_sides":['
                              + b",".join([b"[[0,1],[1,1]]"] * 70_000) + b"]}}}", ""),
     }
+
+
+def schema_hostile_bodies() -> dict[str, tuple[bytes, str]]:
+    """About 1 MB each with every array within its schema bound, so the parser's size checks
+    pass them and the schema itself must reject them; and the pointer each 400 names."""
+    from tests._requests import largest_warm_start
+
+    wps = [{"x": 0.0, "y": 0.0, "yaw": 0.25}, {"x": 1.5, "y": -0.5}, {"x": 2.0, "y": 1.0, "yaw": -1.0}]
+    ws = largest_warm_start()
+    ws["allocation"]["lam_g"][-1] = "junk"
+    unknown = {f"k{i}": 1 for i in range(1000)}
+    members = {"waypoints": [{"x": 0.0, "y": float(i), "yaw": 0.0, **unknown} for i in range(64)]}
+    strings = {"waypoints": wps, "previous": {**ws, "allocation": {k: ["x" * 40] * 2048 for k in ("x", "lam_x", "lam_g")}}}
+    return {
+        "largest warm start, last value a string": (
+            json.dumps({"waypoints": wps, "previous": ws}).encode(), "/previous/allocation/lam_g/2047"),
+        "64 waypoints of 1000 unknown members": (json.dumps(members).encode(), "/waypoints/0/k0"),
+        "6144 strings for numbers": (json.dumps(strings).encode(), "/previous/allocation/x/0"),
+    }
+
+
+def largest_valid_body() -> bytes:
+    """A valid plan request carrying the largest warm start the schema admits (a hint from
+    another plan, so the server ignores it and says so)."""
+    from tests._requests import largest_warm_start
+
+    wps = [{"x": 0.0, "y": 0.0, "yaw": 0.25}, {"x": 1.5, "y": -0.5}, {"x": 2.0, "y": 1.0, "yaw": -1.0}]
+    return json.dumps({"waypoints": wps, "previous": largest_warm_start()}).encode()

@@ -69,6 +69,14 @@ BAD_JSON = {
     "overflow_int": (b'{"waypoints":[{"x":0,"y":0,"yaw":0},{"x":1,"y":0}],"limits":{"speed":' + b"9" * 400 + b"}}", "/limits/speed"),
     "duplicate_key": (b'{"waypoints":[{"x":0,"y":0,"yaw":0},{"x":1,"x":2,"y":0}]}', "/waypoints/1/x"),
     "duplicate_top": (b'{"waypoints":[],"waypoints":[{"x":0,"y":0,"yaw":0},{"x":1,"y":0}]}', "/waypoints"),
+    # objects of scalars, and lists of them, are checked in bulk: the colons inside strings
+    # must still be counted exactly, and an overflow found at its member
+    "duplicate_key_colon_string": (b'{"waypoints":[{"x":0,"y":0,"yaw":0},{"x":1,"y":0,"yaw":1,"yaw":"a:b"}]}',
+                                   "/waypoints/1/yaw"),
+    "overflow_in_objects": (b'{"waypoints":[{"x":0,"y":0,"yaw":0},{"x":1,"y":0}],"z":[{"a":"s","b":1},{"c":1e400}]}',
+                            "/z/1/c"),
+    "overflow_mixed_members": (b'{"waypoints":[{"x":0,"y":0,"yaw":0},{"x":1,"y":0}],'
+                               b'"options":{"solver":"a:b","timeout_ms":-1e400}}', "/options/timeout_ms"),
     "too_deep": (b'{"waypoints":[{"x":0,"y":0,"yaw":0},{"x":1,"y":0}],"options":{"durations":' + b"[" * 200 + b"]" * 200 + b"}}", "/options/durations" + "/0" * 30),  # the 33rd container
     "syntax": (b'{"waypoints": [', ""),
     "not_utf8": (b'{"waypoints": "\xff"}', ""),

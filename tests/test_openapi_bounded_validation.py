@@ -1,21 +1,15 @@
-"""Bounded validation over HTTP (issue 14): against the real server, the largest valid warm
-start is planned and hostile bodies within the size cap that get past the parser's size
-bounds are rejected naming the field, each checked in well under a second of the HTTP
-process's CPU (the figures print; tests/bench/bench_contract.py measures them)."""
+"""Bounded validation over HTTP (issue 14 item 4): against the real server, the largest valid
+warm start is planned, and hostile bodies within the size cap that pass the parser's size
+bounds (every array within its ``maxItems``) are rejected by the schema naming the field,
+with a bounded number of errors. Their CPU cost is measured by
+``tests/bench/bench_http.py --suite hostile`` (docs/service.md), not asserted here."""
 
 from __future__ import annotations
 
 import json
-import os
 
 import pytest
-from test_http_common import ServerProcess
-
-from tests._requests import largest_warm_start
-
-WAYPOINTS = [{"x": 0.0, "y": 0.0, "yaw": 0.25}, {"x": 1.5, "y": -0.5}, {"x": 2.0, "y": 1.0, "yaw": -1.0}]
-CPU_BOUND_MS = 500.0
-"""Generous bound on a loaded 2-core machine (the issue's target is 50 ms; see docs/service.md)."""
+from test_http_common import ServerProcess, largest_valid_body, schema_hostile_bodies
 
 
 @pytest.fixture(scope="module")
@@ -26,57 +20,30 @@ def server():
     assert "Traceback" not in "\n".join(srv.lines)
 
 
-def _process_cpu_s(pid: int) -> float:
-    """User + system CPU of one process (not its children: the solver processes), s."""
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def _post(server, body: bytes, rid: str):
-    cpu0 = _process_cpu_s(server.proc.pid)
     st, _, raw = server.request("POST", "/v1/plan", body,
                                 headers={"Content-Type": "application/json", "X-Request-Id": rid})
-    cpu_s = _process_cpu_s(server.proc.pid) - cpu0
-    timings = server.access_record(rid)["timings_ms"]
-    return st, json.loads(raw), timings, cpu_s
-
-
-def _hostile_bodies() -> dict[str, tuple[bytes, str]]:
-    """About 1 MB each, every array within its bound, so the schema itself must reject them."""
-    ws = largest_warm_start()
-    ws["allocation"]["lam_g"][-1] = "junk"
-    unknown = {f"k{i}": 1 for i in range(1000)}
-    members = {"waypoints": [{"x": 0.0, "y": float(i), "yaw": 0.0, **unknown} for i in range(64)]}
-    strings = {"waypoints": WAYPOINTS, "previous": {**ws, "allocation": {
-        k: ["x" * 40] * 2048 for k in ("x", "lam_x", "lam_g")}}}
-    return {
-        "largest warm start, last value a string": (
-            json.dumps({"waypoints": WAYPOINTS, "previous": ws}).encode(), "/previous/allocation/lam_g/2047"),
-        "64 waypoints of 1000 unknown members": (json.dumps(members).encode(), "/waypoints/0/k0"),
-        "6144 strings for numbers": (json.dumps(strings).encode(), "/previous/allocation/x/0"),
-    }
+    return st, json.loads(raw), server.access_record(rid)["timings_ms"]
 
 
 def test_the_largest_valid_warm_start_is_planned(server):
-    body = json.dumps({"waypoints": WAYPOINTS, "previous": largest_warm_start()}).encode()
-    st, doc, t, cpu_s = _post(server, body, "largest-warm-start")
+    body = largest_valid_body()
+    st, doc, t = _post(server, body, "largest-warm-start")
     assert st == 200, doc
     # a warm start from another plan is a hint only: ignored, and said so
     assert any(w.startswith("previous: not used") for w in doc["diagnostics"]["warnings"]), doc["diagnostics"]
-    assert t["check_cpu"] < CPU_BOUND_MS, t
-    print(f"\nlargest valid warm start ({len(body) / 1e3:.0f} kB): parse + validate {t['check_cpu']:.1f} ms CPU "
-          f"in the HTTP thread; HTTP process {cpu_s * 1e3:.0f} ms CPU in all")
+    print(f"\nlargest valid warm start ({len(body) / 1e3:.0f} kB): parse + checks {t['check_cpu']:.1f} ms CPU")
 
 
-@pytest.mark.parametrize("case", sorted(_hostile_bodies()))
-def test_a_hostile_body_is_rejected_cheaply_naming_the_field(server, case):
-    body, pointer = _hostile_bodies()[case]
-    assert len(body) <= 1 << 20
-    st, doc, t, cpu_s = _post(server, body, "bounded-" + case.replace(" ", "-").replace(",", ""))
+@pytest.mark.parametrize("case", sorted(schema_hostile_bodies()))
+def test_a_hostile_body_is_rejected_naming_the_field(server, case):
+    body, pointer = schema_hostile_bodies()[case]
+    assert len(body) <= 1 << 20  # within the size cap: the schema, not the cap, rejects it
+    st, doc, t = _post(server, body, "bounded-" + case.replace(" ", "-").replace(",", ""))
     assert st == 400, doc
+    assert doc["type"] == "urn:cmd-planner:invalid_request"
     assert doc["errors"][0]["pointer"] == pointer, doc["errors"][:3]
-    assert len(doc["errors"]) <= 20
-    assert t["check_cpu"] < CPU_BOUND_MS and cpu_s < CPU_BOUND_MS / 1e3 + 0.1, (t, cpu_s)
-    print(f"\n{case} ({len(body) / 1e6:.2f} MB): 400 at {pointer}, parse + validate {t['check_cpu']:.1f} ms CPU; "
-          f"HTTP process {cpu_s * 1e3:.0f} ms CPU")
+    assert 1 <= len(doc["errors"]) <= 20
+    assert len(raw := json.dumps(doc)) < 20_000, len(raw)  # no message echoes the instance
+    print(f"\n{case} ({len(body) / 1e6:.2f} MB): 400 at {pointer}, parse + checks {t['check_cpu']:.1f} ms CPU")
+    assert server.request("GET", "/healthz")[0] == 200

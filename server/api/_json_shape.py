@@ -191,6 +191,8 @@ def _walk(value: Any, node: _Node | None, path: list, depth: int, shape: ShapeLi
     if type(value) is dict:
         if len(value) > MAX_MEMBERS:
             raise JsonShapeError(pointer_of(path), f"has {len(value)} members; at most {MAX_MEMBERS} are accepted")
+        if _fast_members(value.keys(), list(value.values()), len(value), counts):
+            return
         counts.members += len(value)
         children = node.children if node is not None else None
         for k, v in value.items():
@@ -217,6 +219,13 @@ def _walk(value: Any, node: _Node | None, path: list, depth: int, shape: ShapeLi
     child = node.any if node is not None else None
     if _fast_list(value, child, depth, shape, counts):
         return
+    kinds = set(map(type, value))
+    if kinds <= _SCALARS and _fast_scalars(value, kinds, counts):
+        return
+    if kinds == {dict} and depth + 1 < shape.max_depth and max(map(len, value)) <= MAX_MEMBERS:
+        keys = list(itertools.chain.from_iterable(value))
+        if _fast_members(keys, list(itertools.chain.from_iterable(map(dict.values, value))), len(keys), counts):
+            return
     for i, v in enumerate(value):
         t = type(v)
         if t is dict or t is list or t is Bad:
@@ -229,6 +238,38 @@ def _walk(value: Any, node: _Node | None, path: list, depth: int, shape: ShapeLi
             why = _scalar_error(v)
             if why is not None:
                 raise JsonError(pointer_of([*path, i]), why)
+
+
+_SCALARS = frozenset({str, int, float, bool, type(None)})
+
+
+def _fast_scalars(items: list, kinds: set, counts: Counts) -> bool:
+    """True when ``items`` (all scalars, of types ``kinds``) were checked in bulk and their
+    colons counted; False (counts untouched) when a number must be found one by one."""
+    numbers = kinds & {int, float}
+    if numbers:
+        only = items if kinds <= {int, float, bool} else [v for v in items if type(v) in numbers]
+        if not _numbers_ok(only):
+            return False
+    if str in kinds:
+        counts.colons += "".join([v for v in items if type(v) is str] if kinds != {str} else items).count(":")
+    return True
+
+
+def _fast_members(keys, values: list, n_members: int, counts: Counts) -> bool:
+    """True when the members (of one object, or of a list of objects) have short keys and
+    scalar values and were checked in bulk: members and colons counted. False (counts
+    untouched) when the per-member walk must run (containers, an overflow, a long key)."""
+    if not n_members:
+        return True
+    kinds = set(map(type, values))
+    if not kinds <= _SCALARS or max(map(len, keys)) > MAX_KEY_CHARS:
+        return False
+    if not _fast_scalars(values, kinds, counts):
+        return False
+    counts.colons += "".join(keys).count(":")
+    counts.members += n_members
+    return True
 
 
 def _numbers_ok(items: list) -> bool | None:

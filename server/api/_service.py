@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gc
 import hmac
 import json
 import math
@@ -103,6 +105,16 @@ def _json(status: int, obj: Any, headers: dict | None = None) -> Response:
     return Response(status, dumps(obj), "application/json", headers={"Cache-Control": "no-store", **(headers or {})})
 
 
+def _warm_validation() -> None:
+    """Compile the contract's validators (both kinds) before the first request needs them."""
+    ok = {"waypoints": [{"x": 0.0, "y": 0.0, "yaw": 0.0}, {"x": 1.0, "y": 0.0}]}
+    planner_core.PlanRequest.from_dict(ok, accept_scenario=False)
+    planner_core.SimulationOptions.from_dict({})
+    for bad in ({**ok, "limits": {"speed": "fast"}}, {**ok, "previous": {"version": 0}}):
+        with contextlib.suppress(RequestError):
+            planner_core.PlanRequest.from_dict(bad, accept_scenario=False)
+
+
 class ApiServer:
     """The HTTP API: an :class:`HttpServer` in front of a :class:`WorkerPool`."""
 
@@ -169,6 +181,11 @@ class ApiServer:
 
     def start(self) -> None:
         self.pool.start()
+        _warm_validation()
+        # the startup heap (numpy, jsonschema, the schema...) out of the collector's reach: a
+        # 1 MB body allocates 100 000 containers, each full collection would walk it all
+        gc.collect()
+        gc.freeze()
         self.http.start()
         self.log({"event": "listening", "host": self.http.address[0], "port": self.http.port,
                   "workers": self.pool.size, "queue": self.pool.queue_size,
