@@ -350,13 +350,24 @@ def schema_hostile_bodies() -> dict[str, tuple[bytes, str]]:
             json.dumps({"waypoints": wps, "previous": ws}).encode(), "/previous/allocation/lam_g/2047"),
         "64 waypoints of 1000 unknown members": (json.dumps(members).encode(), "/waypoints/0/k0"),
         "6144 strings for numbers": (json.dumps(strings).encode(), "/previous/allocation/x/0"),
+        "72 objects of 1024 mixed members": (json.dumps({"waypoints": wps, "z": [_mixed_members()] * 72}).encode(), "/z"),
     }
 
 
-def largest_valid_body() -> bytes:
+def _mixed_members() -> dict:
+    """1024 members (the most one object may have), strings and numbers alternating: what
+    costs the shape check the most per byte."""
+    return {f"k{i}": (i if i % 2 else "s:") for i in range(1024)}
+
+
+def largest_valid_body(padded: bool = False) -> bytes:
     """A valid plan request carrying the largest warm start the schema admits (a hint from
-    another plan, so the server ignores it and says so)."""
+    another plan, so the server ignores it and says so); ``padded``: inside a whole previous
+    response whose other members (ignored by the contract) fill the body to about 1 MB."""
     from tests._requests import largest_warm_start
 
     wps = [{"x": 0.0, "y": 0.0, "yaw": 0.25}, {"x": 1.5, "y": -0.5}, {"x": 2.0, "y": 1.0, "yaw": -1.0}]
-    return json.dumps({"waypoints": wps, "previous": largest_warm_start()}).encode()
+    previous: dict = largest_warm_start()
+    if padded:
+        previous = {"warm_start": previous, "samples": [_mixed_members()] * 64}
+    return json.dumps({"waypoints": wps, "previous": previous}).encode()

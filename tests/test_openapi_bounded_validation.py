@@ -26,9 +26,11 @@ def _post(server, body: bytes, rid: str):
     return st, json.loads(raw), server.access_record(rid)["timings_ms"]
 
 
-def test_the_largest_valid_warm_start_is_planned(server):
-    body = largest_valid_body()
-    st, doc, t = _post(server, body, "largest-warm-start")
+@pytest.mark.parametrize("padded", [False, True], ids=["warm start", "whole previous response of 1 MB"])
+def test_the_largest_valid_warm_start_is_planned(server, padded):
+    body = largest_valid_body(padded)
+    assert len(body) <= 1 << 20
+    st, doc, t = _post(server, body, f"largest-warm-start-{padded}")
     assert st == 200, doc
     # a warm start from another plan is a hint only: ignored, and said so
     assert any(w.startswith("previous: not used") for w in doc["diagnostics"]["warnings"]), doc["diagnostics"]

@@ -105,6 +105,11 @@ def _json(status: int, obj: Any, headers: dict | None = None) -> Response:
     return Response(status, dumps(obj), "application/json", headers={"Cache-Control": "no-store", **(headers or {})})
 
 
+LARGE_BODY_BYTES = 64 * 1024
+"""Bodies this large are parsed and checked one at a time (a typical request is ~1 kB; the
+largest valid warm start ~140 kB costs ~3 ms)."""
+
+
 def _warm_validation() -> None:
     """Compile the contract's validators (both kinds) before the first request needs them."""
     ok = {"waypoints": [{"x": 0.0, "y": 0.0, "yaw": 0.0}, {"x": 1.0, "y": 0.0}]}
@@ -141,6 +146,9 @@ class ApiServer:
         self.robots = load_catalog(config.robots, default=config.default_robot)
         self.openapi = OpenApi()
         self._shape = ShapeLimits.from_schemas(self.openapi.document["components"]["schemas"])
+        # one large body is parsed and checked at a time: each holds the GIL for up to ~30 ms,
+        # and four at once would starve every other request's handler of it
+        self._large_body_gate = threading.Lock()
         self._token = config.api_token.encode() if config.api_token else None
         self.metrics = Metrics()
         self.pool = WorkerPool(
@@ -302,11 +310,18 @@ class ApiServer:
         t0 = time.perf_counter()
         cpu0 = time.thread_time()
         try:
-            return self._checked_solve(req, kind, t0)
+            if len(req.body) < LARGE_BODY_BYTES:
+                verdict = self._verdict(req, kind, t0, cpu0)
+            else:
+                with self._large_body_gate:
+                    verdict = self._verdict(req, kind, t0, cpu0)
+            return verdict if isinstance(verdict, Response) else self._dispatch(req, kind, t0, verdict)
         finally:  # the CPU this thread spent parsing and checking (and waiting, which is ~0)
             req.timings["check_cpu"] = (time.thread_time() - cpu0) * 1e3 - req.timings.pop("_wait_cpu", 0.0)
+            req.timings.setdefault("verdict_cpu", req.timings["check_cpu"])  # a refusal: all of it
 
-    def _checked_solve(self, req: Request, kind: str, t0: float) -> Response:
+    def _verdict(self, req: Request, kind: str, t0: float, cpu0: float) -> Response | CheckedRequest:
+        """The body parsed and checked: the request to solve, or the answer refusing it."""
         try:
             data = loads_strict(req.body, shape=self._shape)
         except JsonShapeError as exc:  # a schema bound, found while parsing (before any walk)
@@ -335,6 +350,11 @@ class ApiServer:
         if refused is not None:
             return refused
         req.timings["validate"] = (time.perf_counter() - t1) * 1e3
+        req.timings["verdict_cpu"] = (time.thread_time() - cpu0) * 1e3  # issue 14: accepted within 50 ms
+        return CheckedRequest(parsed, sim)
+
+    def _dispatch(self, req: Request, kind: str, t0: float, checked: CheckedRequest) -> Response:
+        parsed = checked.request
         timeout_ms = parsed.options.timeout_ms or self.config.default_timeout_ms
         timeout_ms = min(float(timeout_ms), self.config.max_timeout_ms)
         fault = req.headers.get(FAULT_HEADER) if self.config.fault_injection else None
@@ -342,7 +362,7 @@ class ApiServer:
         why = self.pool.refusal(req.client[0], deadline - time.monotonic())
         if why is not None:
             return self._overloaded(req, why)
-        job = Job(kind, CheckedRequest(parsed, sim), deadline, timeout_ms, fault=fault, client=req.client[0])
+        job = Job(kind, checked, deadline, timeout_ms, fault=fault, client=req.client[0])
         try:
             self.pool.submit(job)
         except QueueFullError as exc:

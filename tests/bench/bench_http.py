@@ -3,7 +3,7 @@
 
     python tests/bench/bench_http.py [--n 30] [--workers 2]          # latency (below)
     python tests/bench/bench_http.py --suite attack [--duration 60] [--baseline COMMIT]
-    python tests/bench/bench_http.py --suite hostile [--n 60]
+    python tests/bench/bench_http.py --suite hostile [--n 60] [--reps 5] [--baseline COMMIT]
     python tests/bench/bench_http.py --suite overload [--duration 20]
 
 The three hostile-client suites (issue 14; figures in docs/service.md) are in
@@ -121,7 +121,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--suite", choices=["latency", "attack", "hostile", "overload"], default="latency")
     ap.add_argument("--duration", type=float, default=60.0, help="attack / overload: seconds per phase")
-    ap.add_argument("--baseline", default=None, help="attack: also run it against this commit (A/B)")
+    ap.add_argument("--baseline", default=None, help="attack, hostile: also run it against this commit (A/B)")
+    ap.add_argument("--reps", type=int, default=5, help="hostile: requests per body and server")
     args = ap.parse_args()
     if args.suite != "latency":
         import bench_http_attacks

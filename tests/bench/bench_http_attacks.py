@@ -6,10 +6,12 @@ their own processes so they never share the measuring client's GIL.
   pipeline narrow-gap plans and never read, all from 127.0.0.1; a normal client on
   127.0.0.2 sends a plan on a new connection every 0.25 s. Counted: 200 within 1 s.
   ``--baseline COMMIT`` runs the same against another commit's server (A/B).
-- ``hostile`` (F2): a normal narrow-gap plan's latency, idle and while four senders post
-  the 340 000-item 1 MB body in a loop, interleaved; and the server-side parse + check
-  time (wall and the handler thread's CPU) of each hostile body, medians of 5, from the
-  access log.
+- ``hostile`` (F2, issue 14 item 4): every kind of body near the 1 MB cap (refused by the
+  parser's size bounds, refused by the schema, the largest valid ones): the handler
+  thread's CPU to its verdict (access log) and the HTTP process's CPU; then a normal
+  narrow-gap plan's latency idle and while four senders post each of three hostile bodies
+  in a loop. ``--baseline COMMIT`` runs the same against another commit's server, phases
+  interleaved.
 - ``overload`` (F11): the server and its solver processes pinned to one core, this load
   generator to the other (``taskset``); 8 and then 128 keep-alive clients (on 32 loopback
   addresses) post narrow-gap plans and retry at once on 503, phases interleaved; 200s/s.
@@ -30,7 +32,16 @@ import tempfile
 import threading
 import time
 
-from test_http_common import NARROW_GAP, REPO, ServerProcess, hostile_bodies, probe, start_attack
+from test_http_common import (
+    NARROW_GAP,
+    REPO,
+    ServerProcess,
+    hostile_bodies,
+    largest_valid_body,
+    probe,
+    schema_hostile_bodies,
+    start_attack,
+)
 
 
 def _pct(xs: list[float], q: float) -> float:
@@ -39,10 +50,12 @@ def _pct(xs: list[float], q: float) -> float:
 
 
 def _baseline_checkout(commit: str) -> pathlib.Path:
+    """``git archive`` of ``commit`` into the temporary directory (reused if there)."""
     path = pathlib.Path(tempfile.gettempdir()) / f"cmd-planner-baseline-{commit[:12]}"
-    if not path.exists():
-        subprocess.run(["git", "worktree", "add", "--detach", str(path), commit], cwd=REPO, check=True,
-                       capture_output=True)
+    if not (path / "server").exists():
+        path.mkdir(parents=True, exist_ok=True)
+        archive = subprocess.run(["git", "archive", commit], cwd=REPO, check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(path)], input=archive, check=True)
     return path
 
 
@@ -98,58 +111,119 @@ ts = [threading.Thread(target=send) for _ in range(4)]
 """
 
 
-def hostile(args) -> None:
-    srv = ServerProcess(workers=args.workers).start()
-    bodies = hostile_bodies()
-    try:
-        # Server-side cost of each body (median of 5).
-        print("| hostile body (about 1 MB) | status | parse + checks, wall ms | handler CPU ms |")
-        print("|---|---:|---:|---:|")
-        for name, (body, _) in bodies.items():
-            costs, cpu, st = [], [], None
-            for i in range(5):
-                rid = f"cost-{i}-{name.replace(' ', '-')}"
-                st, _, _ = srv.request("POST", "/v1/plan", body, headers={"Content-Type": "application/json",
-                                                                          "X-Request-Id": rid})
-                t = srv.access_record(rid)["timings_ms"]
-                costs.append(t.get("parse", 0.0) + t.get("validate", 0.0))
-                cpu.append(t.get("check_cpu", float("nan")))
-            print(f"| {name} | {st} | {statistics.median(costs):.1f} | {statistics.median(cpu):.1f} |")
-        with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as f:
-            f.write(bodies["340k array items"][0])
-        conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=120)
-        plan = json.dumps(NARROW_GAP).encode()
+def _process_cpu_s(pid: int) -> float:
+    """User + system CPU of one process and its dead threads (not its children), s."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
-        def one() -> float:
+
+def _bodies() -> dict[str, tuple[bytes, int]]:
+    """Every kind of body near the 1 MB cap: what the parser's size bounds refuse, what the
+    schema must refuse (every array within its bound), and the largest valid ones."""
+    out = {name: (body, 400) for name, (body, _) in hostile_bodies().items()}
+    out |= {name: (body, 400) for name, (body, _) in schema_hostile_bodies().items()}
+    out["largest valid warm start"] = (largest_valid_body(), 200)
+    out["valid, whole previous response of 1 MB"] = (largest_valid_body(padded=True), 200)
+    return out
+
+
+_LOADS = ("340k array items", "largest warm start, last value a string", "72 objects of 1024 mixed members")
+"""The bodies the four hostile senders post: the issue's, and two the schema must reject."""
+
+
+def hostile(args) -> None:
+    """F2 / issue 14 item 4, A/B: each body's cost in the HTTP process (the handler thread's
+    CPU to its verdict from the access log, and the whole process's CPU), then a normal plan's
+    latency idle and under four senders of each load, phases interleaved across the servers."""
+    targets = {"this tree": REPO}
+    if args.baseline:
+        targets[f"baseline {args.baseline}"] = _baseline_checkout(args.baseline)
+    servers = {label: ServerProcess(workers=args.workers, repo=repo).start() for label, repo in targets.items()}
+    bodies = _bodies()
+    files = {}
+    try:
+        print(f"F2: bodies near the 1 MB cap, {args.reps} of each in turn per server (keep-alive off); "
+              f"--workers {args.workers}; load average {os.getloadavg()[0]:.1f}")
+        print("| body | size | server | status | first pointer | verdict CPU median ms | max | HTTP process CPU mean ms |")
+        print("|---|---:|---|---:|---|---:|---:|---:|")
+        for name, (body, want) in bodies.items():
+            for label, srv in servers.items():
+                cpu, sts, ptr = [], set(), ""
+                proc0 = _process_cpu_s(srv.proc.pid)
+                for i in range(args.reps):
+                    rid = f"cost-{i}-{abs(hash(name))}"
+                    st, _, raw = srv.request("POST", "/v1/plan", body, headers={"Content-Type": "application/json",
+                                                                                "X-Request-Id": rid}, timeout=300)
+                    sts.add(st)
+                    doc = json.loads(raw)
+                    ptr = (doc.get("errors") or [{}])[0].get("pointer", "-") if st != 200 else "-"
+                    t = srv.access_record(rid)["timings_ms"]
+                    cpu.append(t.get("verdict_cpu", t.get("check_cpu", float("nan"))))
+                proc_ms = (_process_cpu_s(srv.proc.pid) - proc0) / args.reps * 1e3
+                status = "/".join(map(str, sorted(sts))) + ("" if sts == {want} else f" (want {want})")
+                print(f"| {name} | {len(body) / 1e6:.2f} MB | {label} | {status} | `{ptr or '(root)'}` | "
+                      f"{statistics.median(cpu):.1f} | {max(cpu):.1f} | {proc_ms:.0f} |")
+        for name in _LOADS:
+            with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as f:
+                f.write(bodies[name][0])
+            files[name] = f.name
+        plan = json.dumps(NARROW_GAP).encode()
+        conns = {label: http.client.HTTPConnection("127.0.0.1", srv.port, timeout=600)
+                 for label, srv in servers.items()}
+
+        def one(label: str) -> float:
             t0 = time.perf_counter()
-            conn.request("POST", "/v1/plan", body=plan, headers={"Content-Type": "application/json"})
-            r = conn.getresponse()
+            conns[label].request("POST", "/v1/plan", body=plan, headers={"Content-Type": "application/json"})
+            r = conns[label].getresponse()
             r.read()
             assert r.status == 200, r.status
             return (time.perf_counter() - t0) * 1e3
 
-        one()
-        lat: dict[str, list[float]] = {"idle": [], "4 hostile senders": []}
-        per_phase = max(10, args.n // 2)
-        for _ in range(2):
-            lat["idle"] += [one() for _ in range(per_phase)]
-            sender = subprocess.Popen([sys.executable, "-c", _SENDER, str(srv.port), f.name, "600"])
-            time.sleep(1.0)
-            lat["4 hostile senders"] += [one() for _ in range(per_phase)]
-            sender.kill()
-            sender.wait()
-        conn.close()
-        os.unlink(f.name)
-        hostile_n = sum(1 for r in srv.records() if r.get("request_id") == "hostile-load" and r.get("status") == 400)
-        print(f"\nnormal narrow-gap plan, keep-alive, {per_phase} per phase, phases interleaved "
-              f"(idle, hostile, idle, hostile); {hostile_n} hostile bodies answered 400 meanwhile")
-        print("| phase | n | median ms | p99 ms |")
-        print("|---|---:|---:|---:|")
-        for k, xs in lat.items():
-            print(f"| {k} | {len(xs)} | {statistics.median(xs):.1f} | {_pct(xs, 0.99):.1f} |")
-        print(f"p99 ratio hostile / idle: {_pct(lat['4 hostile senders'], 0.99) / _pct(lat['idle'], 0.99):.2f}")
+        phases = ("idle", *_LOADS)
+        lat = {label: {ph: [] for ph in phases} for label in servers}
+        answered = {label: collections.Counter() for label in servers}
+        rounds = 6  # short phases, many times over: the machine's load bursts spread over all of them
+        per_phase = max(5, args.n // rounds)
+        for rnd in range(rounds):
+            order = list(servers) if rnd % 2 == 0 else list(servers)[::-1]
+            for label in order:
+                for ph in phases:
+                    conns[label].close()  # a fresh keep-alive connection: the old one may have idled out
+                    conns[label] = http.client.HTTPConnection("127.0.0.1", servers[label].port, timeout=600)
+                    one(label)
+                    sender = None
+                    if ph != "idle":
+                        sender = subprocess.Popen([sys.executable, "-c", _SENDER, str(servers[label].port),
+                                                   files[ph], "900"])
+                        time.sleep(1.0)
+                    lat[label][ph] += [one(label) for _ in range(per_phase)]
+                    if sender is not None:
+                        sender.kill()
+                        sender.wait()
+        for label, srv in servers.items():
+            for r in srv.records():
+                if r.get("request_id") == "hostile-load" and r.get("status"):
+                    answered[label][r["status"]] += 1
+        for c in conns.values():
+            c.close()
+        print(f"\nnormal narrow-gap plan on a keep-alive connection: {per_phase} per phase, {rounds} rounds of "
+              f"(idle, then four senders of each load in a loop), servers alternating; load average "
+              f"{os.getloadavg()[0]:.1f}")
+        print("| server | phase | n | median ms | p99 ms | p99 / idle p99 |")
+        print("|---|---|---:|---:|---:|---:|")
+        for label in servers:
+            idle99 = _pct(lat[label]["idle"], 0.99)
+            for ph in phases:
+                xs = lat[label][ph]
+                print(f"| {label} | {ph} | {len(xs)} | {statistics.median(xs):.1f} | {_pct(xs, 0.99):.1f} | "
+                      f"{_pct(xs, 0.99) / idle99:.2f} |")
+            print(f"hostile bodies answered by {label}: {dict(answered[label])}")
     finally:
-        srv.stop()
+        for path in files.values():
+            os.unlink(path)
+        for srv in servers.values():
+            srv.stop()
 
 
 # -- F11 --------------------------------------------------------------------------------------
