@@ -194,8 +194,9 @@ def hostile(args) -> None:
                     one(label)
                     sender = None
                     if ph != "idle":
-                        sender = subprocess.Popen([sys.executable, "-c", _SENDER, str(servers[label].port),
-                                                   files[ph], "900"])
+                        # nice +5, as the attack suite's: the senders stand for clients on other machines
+                        sender = subprocess.Popen(["nice", "-n", "5", sys.executable, "-c", _SENDER,
+                                                   str(servers[label].port), files[ph], "900"])
                         time.sleep(1.0)
                     lat[label][ph] += [one(label) for _ in range(per_phase)]
                     if sender is not None:
@@ -208,7 +209,7 @@ def hostile(args) -> None:
         for c in conns.values():
             c.close()
         print(f"\nnormal narrow-gap plan on a keep-alive connection: {per_phase} per phase, {rounds} rounds of "
-              f"(idle, then four senders of each load in a loop), servers alternating; load average "
+              f"(idle, then four senders (nice +5) of each load in a loop), servers alternating; load average "
               f"{os.getloadavg()[0]:.1f}")
         print("| server | phase | n | median ms | p99 ms | p99 / idle p99 |")
         print("|---|---|---:|---:|---:|---:|")
