@@ -363,16 +363,13 @@ class ApiServer:
         if why is not None:
             return self._overloaded(req, why)
         job = Job(kind, checked, deadline, timeout_ms, fault=fault, client=req.client[0])
+        cpu_run = time.thread_time()
         try:
-            self.pool.submit(job)
+            self.pool.run(job)  # in this thread: queued, then sent to a process and answered
         except QueueFullError as exc:
             return self._overloaded(req, str(exc))
-        cpu_wait = time.thread_time()
-        answered = job.done.wait(max(0.0, deadline - time.monotonic()) + 30.0)
-        req.timings["_wait_cpu"] = (time.thread_time() - cpu_wait) * 1e3
-        if not answered:
-            self.metrics.outcome("deadline")
-            return _problem(req, 504, "deadline", f"no answer within {timeout_ms:.0f} ms")
+        finally:
+            req.timings["_wait_cpu"] = (time.thread_time() - cpu_run) * 1e3
         req.timings["handoff"] = max(0.0, (time.monotonic() - job.finished) * 1e3)
         status, ctype, body, info = job.result
         late_s = time.monotonic() - deadline
