@@ -115,3 +115,86 @@ def test_typing_1e9_into_the_yaw_box_is_refused_with_a_reason(browser, tmp_path)
         page.close()
     finally:
         h.stop()
+
+
+def test_keyboard_shortcuts_and_the_waypoint_context_menu(browser, tmp_path):
+    """D14: Delete, Ctrl+Z, Ctrl+Shift+Z, Esc, I and F act on the selected waypoint; a
+    Ctrl+click on a waypoint's sphere opens its menu (time and speed, delete, insert after,
+    free yaw), and so does a right-button drag on it."""
+    from tests.test_browser_scene_ops import _project
+
+    h = start_scene("127.0.0.1", 0, autosave_path=tmp_path / "autosave.json")
+    try:
+        s = h.scene
+        assert s.wait_idle(120)
+        page = _open(browser, h.url)
+        _until(lambda: h.server.get_clients(), 30, "the tab")
+        n = len(s.waypoints)
+        w1 = s.waypoints[1]
+        s.select(1)
+
+        def keys(key, pred, what):
+            page.keyboard.press(key)
+            _until(pred, 30, what)
+
+        keys("Delete", lambda: len(s.waypoints) == n - 1, "Delete to delete W1")
+        keys("Control+z", lambda: len(s.waypoints) == n, "Ctrl+Z to undo it")
+        assert s.waypoints[1] == w1
+        keys("Control+Shift+z", lambda: len(s.waypoints) == n - 1, "Ctrl+Shift+Z to redo it")
+        keys("Control+z", lambda: len(s.waypoints) == n, "Ctrl+Z again")
+        s.select(1)
+        keys("Escape", lambda: s.selected is None, "Esc to deselect")
+        s.select(1)
+        keys("f", lambda: s.waypoints[1].yaw_rad is None, "F to free W1's yaw")
+        keys("f", lambda: s.waypoints[1].yaw_rad is not None, "F to fix it again")
+        keys("i", lambda: len(s.waypoints) == n + 1 and s.selected == 2, "I to insert after W1")
+        keys("Control+z", lambda: len(s.waypoints) == n, "Ctrl+Z")
+        assert s.wait_idle(120)
+        s.select(None)
+        # The context menu: Ctrl+click on W2's sphere (its top: the gizmo lies on the ground).
+        cam = next(iter(h.server.get_clients().values())).camera
+        w2 = s.waypoints[2]
+        u, v = _project(cam, (w2.x_m, w2.y_m, 0.09), VIEW)
+
+        def retried(gesture, pred, what):
+            # software WebGL on a loaded machine now and then drops a pointer event
+            for _ in range(3):
+                gesture()
+                try:
+                    return _until(pred, 20, what)
+                except AssertionError:
+                    continue
+            raise AssertionError(f"three tries of {what}")
+
+        def ctrl_click():
+            page.keyboard.down("Control")
+            page.mouse.click(u, v)
+            page.keyboard.up("Control")
+
+        retried(ctrl_click, lambda: s.menus_opened >= 1, "a Ctrl+click to open W2's menu")
+        # The sphere is a few pixels wide: the menu is for the waypoint the click hit.
+        i = s.last_menu[1]
+        page.get_by_text(f"Waypoint W{i}").first.wait_for(timeout=30_000)
+        assert s.selected == i and len(s.waypoints) == n, "the click added or moved nothing"
+        t_i, v_i = s.passing_info()[i]
+        page.get_by_text(f"passed at t {t_i:.2f} s at {v_i:.2f} m/s").first.wait_for(timeout=10_000)
+        page.get_by_role("button", name="Free yaw").click(force=True)
+        _until(lambda: s.waypoints[i].yaw_rad is None, 30, "the menu's Free yaw")
+        _until(lambda: page.get_by_text(f"Waypoint W{i}").count() == 0, 30, "the menu to close")
+        time.sleep(1.0)
+
+        def right_drag():  # a few pixels with the right button held, as a jittery right-click
+            page.mouse.move(u, v)
+            page.mouse.down(button="right")
+            for k in range(1, 6):
+                page.mouse.move(u + 3 * k, v)
+                time.sleep(0.05)
+            page.mouse.up(button="right")
+
+        retried(right_drag, lambda: s.menus_opened >= 2, "a right-button drag to open W2's menu")
+        i = s.last_menu[1]
+        page.get_by_role("button", name=f"Delete W{i}").click(force=True)
+        _until(lambda: len(s.waypoints) == n - 1, 30, "the menu's Delete")
+        page.close()
+    finally:
+        h.stop()

@@ -241,6 +241,17 @@ class SceneNodes:
             loop = asyncio.get_running_loop()
             await loop.run_in_executor(None, lambda: ctl.select(i))
 
+        # The context menu: viser reports no plain right-click on a node, but a
+        # Ctrl/Cmd+click and a right-button drag.
+        async def menu(event: Any) -> None:
+            self._node_click_at[event.client_id] = time.monotonic()
+            if getattr(event, "phase", "start") != "start":
+                return
+            loop = asyncio.get_running_loop()
+            await loop.run_in_executor(None, lambda: ctl.open_waypoint_menu(event.client, i))
+
+        sphere.on_click(modifier="cmd/ctrl")(menu)
+        sphere.on_drag("right")(menu)
         return {"gizmo": gizmo, "sphere": sphere, "label": label}
 
     def set_gizmo(self, index: int, xy: tuple[float, float]) -> None:

@@ -21,6 +21,7 @@ import viser
 from ._controller import NARROW_GAP, PICK_RADIUS_PX, Notice, SceneController
 from ._edits import EditState
 from ._limits import plot_series
+from ._menu import open_waypoint_menu
 from ._nodes import SceneNodes
 from ._panel import Panel
 from ._playback import PlaybackLoop
@@ -64,6 +65,10 @@ class PlannerScene(SceneController):
         self._render_edit()
         self._apply_pose_now()
         self.anim_frames = 0
+        self.menus_opened = 0
+        """Waypoint context menus opened (any tab)."""
+        self.last_menu: tuple[int, int] | None = None
+        """(tab, waypoint index) of the last menu opened."""
         """Robot poses sent by the playback thread."""
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(lambda client: self.release_client(client.client_id))
@@ -137,14 +142,26 @@ class PlannerScene(SceneController):
         with self._lock:
             wps, sel, failed = self._history.current.waypoints, self.selected, self.failed_waypoints
             held = dict(self.drags.holders)
-            view = self.view
-        passing = None
-        if view is not None and len(view.waypoint_times_s) == len(wps):
-            passing = {}
-            for i, t in enumerate(view.waypoint_times_s):
-                k = min(int(np.searchsorted(view.t_s, t)), len(view.t_s) - 1)
-                passing[i] = (float(t), float(np.hypot(*view.v_world_m_s[k])))
-        self.nodes.sync_waypoints(wps, sel, failed, held, self.show_labels, passing)
+        self.nodes.sync_waypoints(wps, sel, failed, held, self.show_labels, self.passing_info() or None)
+
+    def passing_info(self) -> dict[int, tuple[float, float]]:
+        """Waypoint index → (the time the plan on screen passes it, s; its speed there,
+        m/s); empty while that plan is for another waypoint count."""
+        with self._lock:
+            n, view = len(self._history.current.waypoints), self.view
+        if view is None or len(view.waypoint_times_s) != n:
+            return {}
+        out = {}
+        for i, t in enumerate(view.waypoint_times_s):
+            k = min(int(np.searchsorted(view.t_s, t)), len(view.t_s) - 1)
+            out[i] = (float(t), float(np.hypot(*view.v_world_m_s[k])))
+        return out
+
+    def open_waypoint_menu(self, client: viser.ClientHandle, index: int) -> Any:
+        """The waypoint's context menu in ``client``'s tab (a Ctrl+click or right-drag on it)."""
+        self.menus_opened += 1
+        self.last_menu = (client.client_id, index)
+        return open_waypoint_menu(self, client, index)
 
     def _render_plan(self, view: PlanView) -> None:
         self.nodes.draw_plan(view, self.limit_checks)
