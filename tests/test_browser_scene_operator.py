@@ -103,14 +103,16 @@ def test_typing_1e9_into_the_yaw_box_is_refused_with_a_reason(browser, tmp_path)
         _until(lambda: box.input_value() == "90", 30, "W1's yaw in the box")
         box.click(force=True)
         box.press("Control+a")
-        box.press_sequentially("1e9", delay=80)
+        # One input event with the whole text (typing: one event per key, and on this
+        # loaded machine keys can come further apart than the box's 0.5 s settle time).
+        box.fill("1e9")
         page.get_by_text("Yaw refused").first.wait_for(timeout=30_000)
         assert page.get_by_text("beyond ±3600°", exact=False).first.is_visible()
         _until(lambda: box.input_value() == "90", 30, "the box to show the yaw again")
         assert s.waypoints[1].yaw_rad == pytest.approx(math.pi / 2), "the yaw changed"
         # A yaw within range typed the same way is taken.
         box.press("Control+a")
-        box.press_sequentially("-30", delay=80)
+        box.fill("-30")
         _until(lambda: s.waypoints[1].yaw_rad == pytest.approx(math.radians(-30)), 30, "yaw -30°")
         page.close()
     finally:

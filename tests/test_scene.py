@@ -513,11 +513,11 @@ def test_the_yaw_box_refuses_what_is_not_a_yaw_and_says_why(scene_factory):
                        ("nan", "not a finite number"), ("", "empty")):
         n = len(s.notices)
         box.value = typed
-        _wait_for(lambda n=n: len(s.notices) > n, f"the refusal of {typed!r}")
-        assert s.notices[-1].title == "Yaw refused" and why in s.notices[-1].body, s.notices[-1]
-        assert "stays 90°" in s.notices[-1].body
+        _wait_for(lambda n=n: any(x.title == "Yaw refused" for x in s.notices[n:]), f"the refusal of {typed!r}")
+        refusal = next(x for x in s.notices[n:] if x.title == "Yaw refused")
+        assert why in refusal.body and "stays 90°" in refusal.body, refusal
         assert s.waypoints[1].yaw_rad == pytest.approx(math.pi / 2)
-        assert box.value == "90", "the box shows the yaw again"
+        _wait_for(lambda: box.value == "90", "the box to show the yaw again")
     # A burst of keys ("1", "1e", "1e2") is one edit of what was typed last: 100°.
     undo_before = s._history.undo_label
     for typed in ("1", "1e", "1e2"):
