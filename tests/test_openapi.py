@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_http_common import NARROW_GAP, SIMPLE, scenario_requests
 
-import planner_core
+import planner_core as pc
 from server.api import ApiServer, OpenApi
 from server.api._strict_json import escape_pointer_token
 
@@ -83,15 +83,13 @@ def test_examples_and_scenarios_validate(api):
 
 
 def test_limits_agree_with_the_planner(api):
-    from planner_core.contract import MAX_WAYPOINTS
-
     wp = api.document["components"]["schemas"]["PlanRequest"]["properties"]["waypoints"]
-    assert wp["maxItems"] == MAX_WAYPOINTS == api.limits["max_waypoints"]
+    assert wp["maxItems"] == pc.MAX_WAYPOINTS == api.limits["max_waypoints"]
     from server.api import MAX_SAMPLES
 
     assert api.limits["max_samples"] == MAX_SAMPLES
     enum = api.document["components"]["schemas"]["PlanOptions"]["properties"]["velocity_constraint"]["enum"]
-    assert set(enum) == {v.value for v in planner_core.VelocityConstraint}
+    assert set(enum) == {v.value for v in pc.VelocityConstraint}
 
 
 def _exists(instance, pointer: str) -> bool:
@@ -154,8 +152,8 @@ def test_validation_pointers_name_real_places(req):
     errors = api.errors("PlanRequest", req)
     if not errors:
         try:
-            planner_core.PlanRequest.from_dict(req)
-        except planner_core.RequestError as err:
+            pc.PlanRequest.from_dict(req)
+        except pc.RequestError as err:
             errors = list(err.errors)
     for e in errors:
         assert e.message
@@ -169,3 +167,13 @@ def test_pointer_escaping():
     assert escape_pointer_token("a/b~c") == "a~1b~0c"
     errs = _API.errors("PlanRequest", {**SIMPLE, "a/b": 1})
     assert [e.pointer for e in errs] == ["/a~1b"]
+
+
+def test_the_shipped_document_is_the_generated_one():
+    """web_assets/openapi.json is what ``python -m server.api._generate_openapi`` writes from
+    its two sources (the HTTP parts and planner_core's contract), and what the server serves."""
+    from server.api._schema import GENERATED, generated_document, render
+
+    text = render(generated_document())
+    assert GENERATED.read_text(encoding="utf-8") == text, "stale: run python -m server.api._generate_openapi"
+    assert OpenApi().raw_bytes == text.encode()

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gc
 import hmac
 import json
 import math
@@ -31,7 +33,7 @@ from ._robots import (
     unknown_robot,
 )
 from ._schema import WEB_ASSETS, OpenApi
-from ._solver_process import MAX_SAMPLES
+from ._solver_process import MAX_SAMPLES, CheckedRequest
 from ._strict_json import JsonError, JsonShapeError, ShapeLimits, loads_strict
 
 FAULT_ENV = "CMD_PLANNER_FAULT_INJECTION"
@@ -103,6 +105,21 @@ def _json(status: int, obj: Any, headers: dict | None = None) -> Response:
     return Response(status, dumps(obj), "application/json", headers={"Cache-Control": "no-store", **(headers or {})})
 
 
+LARGE_BODY_BYTES = 64 * 1024
+"""Bodies this large are parsed and checked one at a time (a typical request is ~1 kB; the
+largest valid warm start ~140 kB costs ~3 ms)."""
+
+
+def _warm_validation() -> None:
+    """Compile the contract's validators (both kinds) before the first request needs them."""
+    ok = {"waypoints": [{"x": 0.0, "y": 0.0, "yaw": 0.0}, {"x": 1.0, "y": 0.0}]}
+    planner_core.PlanRequest.from_dict(ok, accept_scenario=False)
+    planner_core.SimulationOptions.from_dict({})
+    for bad in ({**ok, "limits": {"speed": "fast"}}, {**ok, "previous": {"version": 0}}):
+        with contextlib.suppress(RequestError):
+            planner_core.PlanRequest.from_dict(bad, accept_scenario=False)
+
+
 class ApiServer:
     """The HTTP API: an :class:`HttpServer` in front of a :class:`WorkerPool`."""
 
@@ -129,6 +146,9 @@ class ApiServer:
         self.robots = load_catalog(config.robots, default=config.default_robot)
         self.openapi = OpenApi()
         self._shape = ShapeLimits.from_schemas(self.openapi.document["components"]["schemas"])
+        # one large body is parsed and checked at a time: each holds the GIL for up to ~30 ms,
+        # and four at once would starve every other request's handler of it
+        self._large_body_gate = threading.Lock()
         self._token = config.api_token.encode() if config.api_token else None
         self.metrics = Metrics()
         self.pool = WorkerPool(
@@ -169,6 +189,11 @@ class ApiServer:
 
     def start(self) -> None:
         self.pool.start()
+        _warm_validation()
+        # the startup heap (numpy, jsonschema, the schema...) out of the collector's reach: a
+        # 1 MB body allocates 100 000 containers, each full collection would walk it all
+        gc.collect()
+        gc.freeze()
         self.http.start()
         self.log({"event": "listening", "host": self.http.address[0], "port": self.http.port,
                   "workers": self.pool.size, "queue": self.pool.queue_size,
@@ -285,11 +310,18 @@ class ApiServer:
         t0 = time.perf_counter()
         cpu0 = time.thread_time()
         try:
-            return self._checked_solve(req, kind, t0)
-        finally:  # the CPU this thread spent parsing and checking (not relaying the job)
+            if len(req.body) < LARGE_BODY_BYTES:
+                verdict = self._verdict(req, kind, t0, cpu0)
+            else:
+                with self._large_body_gate:
+                    verdict = self._verdict(req, kind, t0, cpu0)
+            return verdict if isinstance(verdict, Response) else self._dispatch(req, kind, t0, verdict)
+        finally:  # the CPU this thread spent parsing and checking (and waiting, which is ~0)
             req.timings["check_cpu"] = (time.thread_time() - cpu0) * 1e3 - req.timings.pop("_wait_cpu", 0.0)
+            req.timings.setdefault("verdict_cpu", req.timings["check_cpu"])  # a refusal: all of it
 
-    def _checked_solve(self, req: Request, kind: str, t0: float) -> Response:
+    def _verdict(self, req: Request, kind: str, t0: float, cpu0: float) -> Response | CheckedRequest:
+        """The body parsed and checked: the request to solve, or the answer refusing it."""
         try:
             data = loads_strict(req.body, shape=self._shape)
         except JsonShapeError as exc:  # a schema bound, found while parsing (before any walk)
@@ -301,28 +333,28 @@ class ApiServer:
         finally:
             t1 = time.perf_counter()
             req.timings["parse"] = (t1 - t0) * 1e3
-        schema = "PlanRequest" if kind == "plan" else "SimulateRequest"
-        errors = self.openapi.errors(schema, data)
-        if errors:
-            return _problem(req, 400, "invalid_request", _summary(errors), errors, plan_status="invalid_request")
+        # one validation, planner_core's: its JSON Schema, then its semantic checks
+        try:
+            if not isinstance(data, dict):
+                raise RequestError("the request must be a JSON object", [planner_core.FieldError("", "must be an object")])
+            plan_part = data if kind == "plan" else {k: v for k, v in data.items() if k != "simulation"}
+            parsed = planner_core.PlanRequest.from_dict(plan_part, accept_scenario=False)
+            sim = planner_core.SimulationOptions.from_dict(data.get("simulation")) if kind == "simulate" else None
+        except RequestError as err:
+            return _problem(req, 400, "invalid_request", err.detail, err.errors, plan_status="invalid_request")
         bad_robot = unknown_robot(self.robots, data.get("robot"))
         if bad_robot is not None:
             return _problem(req, 400, "invalid_request", bad_robot.detail, bad_robot.errors,
                             plan_status="invalid_request", known_robots=list(self.robots.names))
-        plan_part = data if kind == "plan" else {k: v for k, v in data.items() if k != "simulation"}
-        try:
-            parsed = planner_core.PlanRequest.from_dict(plan_part)
-        except RequestError as err:
-            return _problem(req, 400, "invalid_request", err.detail, err.errors, plan_status="invalid_request")
-        if kind == "simulate":
-            try:
-                planner_core.SimulationOptions.from_dict(data.get("simulation"))
-            except RequestError as err:
-                return _problem(req, 400, "invalid_request", err.detail, err.errors, plan_status="invalid_request")
         refused = self._refuse_semantics(req, parsed)
         if refused is not None:
             return refused
         req.timings["validate"] = (time.perf_counter() - t1) * 1e3
+        req.timings["verdict_cpu"] = (time.thread_time() - cpu0) * 1e3  # issue 14: accepted within 50 ms
+        return CheckedRequest(parsed, sim)
+
+    def _dispatch(self, req: Request, kind: str, t0: float, checked: CheckedRequest) -> Response:
+        parsed = checked.request
         timeout_ms = parsed.options.timeout_ms or self.config.default_timeout_ms
         timeout_ms = min(float(timeout_ms), self.config.max_timeout_ms)
         fault = req.headers.get(FAULT_HEADER) if self.config.fault_injection else None
@@ -330,7 +362,7 @@ class ApiServer:
         why = self.pool.refusal(req.client[0], deadline - time.monotonic())
         if why is not None:
             return self._overloaded(req, why)
-        job = Job(kind, _compact_previous(data), deadline, timeout_ms, fault=fault, client=req.client[0])
+        job = Job(kind, checked, deadline, timeout_ms, fault=fault, client=req.client[0])
         cpu_run = time.thread_time()
         try:
             self.pool.run(job)  # in this thread: queued, then sent to a process and answered
@@ -386,21 +418,6 @@ class ApiServer:
                   "message": f"must be <= {(MAX_SAMPLES - 1) / max(bound, 1e-9):.3g} Hz for this request"}],
                 plan_status="invalid_request")
         return None
-
-
-def _compact_previous(data: dict) -> dict:
-    """A whole previous response sent as ``previous`` is only read for its ``warm_start``:
-    queue and pickle just that (a whole response can be most of the 1 MiB body)."""
-    prev = data.get("previous")
-    if isinstance(prev, dict) and "warm_start" in prev:
-        return {**data, "previous": {"warm_start": prev["warm_start"]}}
-    return data
-
-
-def _summary(errors) -> str:
-    first = errors[0]
-    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-    return f"{first.pointer or 'the request'} {first.message}{more}"
 
 
 def _duration_lower_bound(r: planner_core.PlanRequest) -> float:
