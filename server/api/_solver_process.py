@@ -18,6 +18,7 @@ Nothing here imports HTTP code; a solver process never sees a socket.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import math
 import os
@@ -159,9 +160,11 @@ def _inject(fault: str | None, stage: str) -> None:
 
 
 def run_job(kind: str, payload: Any, deadline: float, fault: str | None = None,
-            robots: RobotCatalog | None = None):
+            robots: RobotCatalog | None = None, keep: list | None = None):
     """Plan (or simulate) one request for the robot it names in ``robots`` (None: the
-    built-in robot only). Returns (status, content_type, body, info)."""
+    built-in robot only). Returns (status, content_type, body, info). ``keep``, when
+    given, receives the plan and its JSON document, so that the caller frees them after
+    the answer is sent (freeing a narrow-gap document alone takes about 0.15 ms)."""
     t0 = time.perf_counter()
     info: dict[str, Any] = {"pid": os.getpid()}
     try:
@@ -202,6 +205,8 @@ def run_job(kind: str, payload: Any, deadline: float, fault: str | None = None,
         t2 = time.perf_counter()
         body = dumps(doc)
         t3 = time.perf_counter()
+        if keep is not None:
+            keep += (result, doc)
         info.update(solve_ms=(t1 - t0) * 1e3, sample_ms=(t2 - t1) * 1e3, json_ms=(t3 - t2) * 1e3)
         late_s = time.monotonic() - deadline
         if late_s > LATE_SLACK_S:  # sampling and simulation count against timeout_ms too
@@ -251,8 +256,13 @@ def solver_process_main(conn, warm: bool = True, robots: tuple[str, ...] = (),
             warm_ok = False
             print(json.dumps({"event": "warmup_failed", "pid": os.getpid(), "error": repr(exc)[:300]}),
                   file=sys.stderr, flush=True)
+    # The imported planner and its warm caches (about 56 000 objects) leave the collector:
+    # a full collection of them took 63 ms, inside whichever plan triggered it.
+    gc.collect()
+    gc.freeze()
     conn.send(("ready", {"pid": os.getpid(), "warm_ms": (time.perf_counter() - t0) * 1e3,
                          "warm_ok": warm_ok, "robot": robot}))
+    keep: list = []
     while True:
         try:
             msg = conn.recv()
@@ -261,8 +271,10 @@ def solver_process_main(conn, warm: bool = True, robots: tuple[str, ...] = (),
         if msg is None:
             return
         job = JobMessage(*msg)
-        status, ctype, body, info = run_job(job.kind, job.payload, job.deadline, job.fault, catalog)
+        status, ctype, body, info = run_job(job.kind, job.payload, job.deadline, job.fault, catalog, keep)
         try:
             conn.send_bytes(encode_answer(job.job_id, status, ctype, info, body))
         except (BrokenPipeError, OSError):
             return
+        del body
+        keep.clear()  # while the parent writes the response
