@@ -18,6 +18,7 @@ Nothing here imports HTTP code; a solver process never sees a socket.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import math
 import os
@@ -34,7 +35,7 @@ from planner_core.robot import RobotCatalog, load_catalog
 
 from ._problem import PROBLEM_JSON, dumps, problem_body
 
-MAX_SAMPLES = 20_000
+MAX_SAMPLES = pc.MAX_SAMPLES
 """Largest number of samples (duration × sample_rate + 1) a response may carry."""
 
 LATE_SLACK_S = 0.002
@@ -58,6 +59,17 @@ WARMUP_MODES = ("box", "none")
 0.65 s cold against 0.05 s warm)."""
 
 
+@dataclasses.dataclass(frozen=True)
+class CheckedRequest:
+    """A request the HTTP process has already validated: the worker plans it without parsing
+    or validating it again (pickled, it costs less than the JSON values it came from)."""
+
+    request: pc.PlanRequest
+    """The typed plan request."""
+    simulation: pc.SimulationOptions | None = None
+    """Simulation options of ``/v1/simulate`` (None for ``/v1/plan``)."""
+
+
 class JobMessage(NamedTuple):
     """One job, parent → child."""
 
@@ -66,7 +78,8 @@ class JobMessage(NamedTuple):
     kind: str
     """``plan`` or ``simulate``."""
     payload: Any
-    """The validated request body (plain JSON values)."""
+    """A :class:`CheckedRequest` (validated once, in the HTTP process), or a request body of
+    plain JSON values (validated here)."""
     deadline: float
     """``time.monotonic()`` (one clock for every process on the host) by which the whole
     answer, samples and encoding included, must be ready, s."""
@@ -147,18 +160,23 @@ def _inject(fault: str | None, stage: str) -> None:
 
 
 def run_job(kind: str, payload: Any, deadline: float, fault: str | None = None,
-            robots: RobotCatalog | None = None):
+            robots: RobotCatalog | None = None, keep: list | None = None):
     """Plan (or simulate) one request for the robot it names in ``robots`` (None: the
-    built-in robot only). Returns (status, content_type, body, info)."""
+    built-in robot only). Returns (status, content_type, body, info). ``keep``, when
+    given, receives the plan and its JSON document, so that the caller frees them after
+    the answer is sent (freeing a narrow-gap document alone takes about 0.15 ms)."""
     t0 = time.perf_counter()
     info: dict[str, Any] = {"pid": os.getpid()}
     try:
         _inject(fault, "before")
-        sim_options = None
-        if kind == "simulate":
-            sim_options = payload.get("simulation")
-            payload = {k: v for k, v in payload.items() if k != "simulation"}
-        request = pc.PlanRequest.from_dict(payload)
+        if isinstance(payload, CheckedRequest):
+            request, sim_options = payload.request, payload.simulation
+        else:
+            sim_options = None
+            if kind == "simulate":
+                sim_options = payload.get("simulation")
+                payload = {k: v for k, v in payload.items() if k != "simulation"}
+            request = pc.PlanRequest.from_dict(payload)
         model = robots.get(request.robot) if robots is not None else None
         remaining_ms = (deadline - time.monotonic()) * 1e3
         if remaining_ms <= 0:
@@ -187,6 +205,8 @@ def run_job(kind: str, payload: Any, deadline: float, fault: str | None = None,
         t2 = time.perf_counter()
         body = dumps(doc)
         t3 = time.perf_counter()
+        if keep is not None:
+            keep += (result, doc)
         info.update(solve_ms=(t1 - t0) * 1e3, sample_ms=(t2 - t1) * 1e3, json_ms=(t3 - t2) * 1e3)
         late_s = time.monotonic() - deadline
         if late_s > LATE_SLACK_S:  # sampling and simulation count against timeout_ms too
@@ -236,8 +256,13 @@ def solver_process_main(conn, warm: bool = True, robots: tuple[str, ...] = (),
             warm_ok = False
             print(json.dumps({"event": "warmup_failed", "pid": os.getpid(), "error": repr(exc)[:300]}),
                   file=sys.stderr, flush=True)
+    # The imported planner and its warm caches (about 56 000 objects) leave the collector:
+    # a full collection of them took 63 ms, inside whichever plan triggered it.
+    gc.collect()
+    gc.freeze()
     conn.send(("ready", {"pid": os.getpid(), "warm_ms": (time.perf_counter() - t0) * 1e3,
                          "warm_ok": warm_ok, "robot": robot}))
+    keep: list = []
     while True:
         try:
             msg = conn.recv()
@@ -246,8 +271,10 @@ def solver_process_main(conn, warm: bool = True, robots: tuple[str, ...] = (),
         if msg is None:
             return
         job = JobMessage(*msg)
-        status, ctype, body, info = run_job(job.kind, job.payload, job.deadline, job.fault, catalog)
+        status, ctype, body, info = run_job(job.kind, job.payload, job.deadline, job.fault, catalog, keep)
         try:
             conn.send_bytes(encode_answer(job.job_id, status, ctype, info, body))
         except (BrokenPipeError, OSError):
             return
+        del body
+        keep.clear()  # while the parent writes the response
