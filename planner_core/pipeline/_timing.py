@@ -122,9 +122,11 @@ def fit_durations(
             # growing the offending segments did not pay (the certified program reshapes its
             # neighbours, e.g. a long segment between short ones brakes harder): slow the whole
             # plan down, which lowers every derivative (a uniformly time-scaled plan is feasible)
-            g = np.full(len(T), float(np.clip(worst**uniform_exp, settings.robot_limit_growth_all_min,
+            want = chk.uniform_growth() ** uniform_exp
+            g = np.full(len(T), float(np.clip(want, settings.robot_limit_growth_all_min,
                                               settings.robot_limit_growth_all_max)))
-            uniform_exp *= 2.0  # the next uniform round, if needed, is bolder
+            if want <= settings.robot_limit_growth_all_max:
+                uniform_exp *= 2.0  # a prediction that fell short: the next uniform round is bolder
         else:
             g = chk.growth(settings.robot_limit_growth_max, settings.robot_limit_growth_min, boost)
         boost = np.where(chk.offending_segments(), 2.0 * boost, 1.0)

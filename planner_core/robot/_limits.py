@@ -112,6 +112,12 @@ class RobotLimitCheck:
             g[over] = np.maximum(g[over], np.clip(r[over] ** (GROWTH_EXPONENT[kind] * b[over]), min_growth, max_growth))
         return g
 
+    def uniform_growth(self) -> float:
+        """The growth of every duration that a uniform time scaling predicts keeps every
+        limit: the largest ρ^exponent over the broken limits (1 when none is)."""
+        return max((float(np.max(r, initial=0.0)) ** GROWTH_EXPONENT[k] for k, r in self.ratio.items()
+                    if float(np.max(r, initial=0.0)) > 1.0), default=1.0)
+
     def worst_ratio(self) -> float:
         """The largest ratio of any limit anywhere."""
         return max((float(np.max(r, initial=0.0)) for r in self.ratio.values()), default=0.0)
