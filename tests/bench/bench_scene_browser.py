@@ -4,17 +4,19 @@
 
 A real scene server (the narrow gap, the real planner) and Debian's headless Chromium
 (Playwright, software WebGL, 1280×720). ``--n`` times the test drags W2's gizmo arrow by
-about 50 px with the mouse, alternating direction, and releases it. The page records the
-``pointerup`` time itself (a capturing listener on ``window``); Chrome's screencast (CDP
-``Page.startScreencast``) delivers every frame the compositor produces with its swap time.
-After the plan is drawn and the page has settled, the last frame is the reference: the
-latency is from the mouse-up to the first frame after it whose 3D view (left of the GUI
-panel) matches the reference (fewer than ``--match-px`` pixels differ by more than 60 in
-RGB sum; the cyan preview and the old path both differ by thousands). The frame interval
-is printed too: it bounds the resolution.
+about 50 px with the mouse, alternating direction, and releases it. In the page, a
+capturing ``pointerup`` listener on ``window`` stamps the release, and a
+``requestAnimationFrame`` probe (registered after the viewer's render loop, so it runs
+right after each render) reads the WebGL canvas back (every 4th pixel each way) and stamps
+each rendered frame. Once the plan is drawn and the page has settled, the last frame is the
+reference: the latency is from the release to the first frame after it that equals the
+reference (at most ``--match-px`` sampled pixels differ by more than 60 in RGB sum; the
+cyan preview and the old path differ by hundreds). Frames the viewer did not render read
+back as all zero and are skipped. The frame interval is printed too: it bounds the
+resolution.
 
-``--ref REV`` measures REV too, in the same run, interleaved (A, B, A, B, ...): REV's tree
-is ``git archive``d into /tmp and the scene is imported from there in a subprocess.
+``--ref REV`` measures REV too, in the same run, interleaved (A, B, A, B): REV's tree is
+``git archive``d into /tmp and the scene is imported from there in a subprocess.
 """
 
 from __future__ import annotations
@@ -24,9 +26,6 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the service runs
 
 import argparse
-import base64
-import io
-import itertools
 import json
 import pathlib
 import statistics
@@ -39,7 +38,6 @@ import numpy as np
 
 HERE = pathlib.Path(__file__).resolve()
 ROOT = HERE.parents[2]
-SCENE_RIGHT_PX = 860  # the GUI panel covers x >= about this at 1280 px
 VIEW = {"width": 1280, "height": 720}
 
 
@@ -55,11 +53,52 @@ if TREE != ROOT:
     sys.path.insert(1, str(ROOT))  # the test helpers below come from this tree
 
 
-def _rgb(jpeg_b64: str) -> np.ndarray:
-    from PIL import Image
-
-    img = Image.open(io.BytesIO(base64.b64decode(jpeg_b64))).convert("RGB")
-    return np.asarray(img, dtype=np.int16)[:, :SCENE_RIGHT_PX]
+PROBE_JS = """() => {
+  const canvas = [...document.querySelectorAll('canvas')]
+    .sort((a, b) => b.width * b.height - a.width * a.height)[0];
+  const gl = canvas.getContext('webgl2') || canvas.getContext('webgl');
+  let frames = [], ups = [], on = false;
+  window.addEventListener('pointerup', e => { if (on) ups.push(e.timeStamp); }, true);
+  function sample() {
+    const W = gl.drawingBufferWidth, H = gl.drawingBufferHeight;
+    const buf = new Uint8Array(W * H * 4);
+    gl.readPixels(0, 0, W, H, gl.RGBA, gl.UNSIGNED_BYTE, buf);
+    const out = [];
+    let any = false;
+    for (let y = 0; y < H; y += 4) for (let x = 0; x < W; x += 4) {
+      const i = 4 * (y * W + x);
+      out.push(buf[i], buf[i + 1], buf[i + 2]);
+      any = any || buf[i] || buf[i + 1] || buf[i + 2];
+    }
+    return any ? out : null;
+  }
+  function tick(t) {
+    if (on) { const px = sample(); if (px) frames.push({t, px}); }
+    requestAnimationFrame(tick);
+  }
+  requestAnimationFrame(tick);
+  window.__probe = {
+    start() { frames = []; ups = []; on = true; },
+    stop(matchPx) {
+      on = false;
+      if (!ups.length || !frames.length) return {latency_ms: null, intervals_ms: []};
+      const up = ups[ups.length - 1], ref = frames[frames.length - 1].px;
+      let hit = null;
+      for (const f of frames) {
+        if (f.t < up) continue;
+        let diff = 0;
+        for (let i = 0; i < ref.length; i += 3) {
+          if (Math.abs(f.px[i] - ref[i]) + Math.abs(f.px[i + 1] - ref[i + 1])
+              + Math.abs(f.px[i + 2] - ref[i + 2]) > 60) diff++;
+        }
+        if (diff <= matchPx) { hit = f.t; break; }
+      }
+      const after = frames.filter(f => f.t >= up).map(f => f.t);
+      const intervals = after.slice(1).map((t, i) => t - after[i]);
+      return {latency_ms: hit === null ? null : hit - up, intervals_ms: intervals};
+    },
+  };
+}"""
 
 
 def measure(n: int, match_px: int, rounds: int = 1) -> dict:
@@ -80,58 +119,33 @@ def measure(n: int, match_px: int, rounds: int = 1) -> dict:
             page = browser.new_page(viewport=VIEW)
             page.goto(h.url)
             page.get_by_text("Duration").first.wait_for(timeout=120_000)
-            page.evaluate("() => { window.__ups = []; window.addEventListener('pointerup',"
-                          " e => window.__ups.push(performance.timeOrigin + e.timeStamp), true); }")
+            page.evaluate(PROBE_JS)
             time.sleep(3.0)
-            frames: list[tuple[float, str]] = []
-            cdp = page.context.new_cdp_session(page)
-
-            def on_frame(ev: dict) -> None:
-                frames.append((float(ev["metadata"]["timestamp"]), ev["data"]))
-                cdp.send("Page.screencastFrameAck", {"sessionId": ev["sessionId"]})
-
-            cdp.on("Page.screencastFrame", on_frame)
-            cdp.send("Page.startScreencast", {"format": "jpeg", "quality": 90, "everyNthFrame": 1})
             cam = next(iter(h.server.get_clients().values())).camera
             for k in range(n * rounds):
                 w = s.waypoints[2]
                 grip, d = _arrow_grip(cam, w)
                 sign = 1.0 if k % 2 == 0 else -1.0
                 drawn0 = s.plans_drawn
+                page.evaluate("() => window.__probe.start()")
                 page.mouse.move(*grip)
                 page.mouse.down()
                 for j in range(1, 6):
                     page.mouse.move(*(grip + sign * 10 * j * d))
                     page.wait_for_timeout(60)
-                first = len(frames)
                 page.mouse.up()
                 t_end = time.monotonic() + 30
                 while s.plans_drawn == drawn0 and time.monotonic() < t_end:
-                    page.wait_for_timeout(20)
+                    time.sleep(0.02)
                 s.wait_idle(60)
-                page.wait_for_timeout(1500)  # settle: the last frame is the reference
-                t_up_s = page.evaluate("() => window.__ups[window.__ups.length - 1]") / 1000.0
-                if s.plans_drawn == drawn0 or s.waypoints[2] == w:
-                    out["missed"] += 1  # the drag did not catch the gizmo
+                time.sleep(1.5)  # settle: the last frame is the reference
+                r = page.evaluate(f"() => window.__probe.stop({match_px})")
+                if s.plans_drawn == drawn0 or s.waypoints[2] == w or r["latency_ms"] is None:
+                    out["missed"] += 1  # the drag did not catch the gizmo, or no frame matched
                     continue
                 out["server_ms"].append(1000.0 * s.last_edit_to_drawn_s)
-                ref = _rgb(frames[-1][1])
-                hit = None
-                for ts, data in frames[first:]:
-                    if ts < t_up_s:
-                        continue
-                    diff = int((np.abs(_rgb(data) - ref).sum(axis=2) > 60).sum())
-                    if diff < match_px:
-                        hit = ts
-                        break
-                if hit is None:
-                    out["missed"] += 1
-                    continue
-                out["latency_ms"].append(1000.0 * (hit - t_up_s))
-                ts_all = [f[0] for f in frames[first:]]
-                out["frame_interval_ms"] += [1000.0 * (b - a) for a, b in itertools.pairwise(ts_all)]
-                del frames[:-1]
-            cdp.send("Page.stopScreencast")
+                out["latency_ms"].append(r["latency_ms"])
+                out["frame_interval_ms"] += r["intervals_ms"]
             browser.close()
     finally:
         h.stop()
@@ -156,7 +170,7 @@ def _print(label: str, r: dict) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=12, help="drags per round (default 12)")
-    ap.add_argument("--match-px", type=int, default=150)
+    ap.add_argument("--match-px", type=int, default=3)
     ap.add_argument("--ref", help="also measure this git revision, interleaved")
     ap.add_argument("--tree", help=argparse.SUPPRESS)  # internal: import the scene from here
     ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
