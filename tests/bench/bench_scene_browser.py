@@ -1,6 +1,7 @@
 """Mouse-up to the new path's pixels, measured in the browser (issue 15's 3D-view target).
 
     .venv/bin/python tests/bench/bench_scene_browser.py [--n 12] [--ref REV]
+    .venv/bin/python tests/bench/bench_scene_browser.py --first-render 10 [--ref REV]
 
 A real scene server (the narrow gap, the real planner) and Debian's headless Chromium
 (Playwright, software WebGL, 1280×720). ``--n`` times the test drags W2's gizmo arrow by
@@ -152,6 +153,76 @@ def measure(n: int, match_px: int, rounds: int = 1) -> dict:
     return out
 
 
+FIRST_RENDER_JS = """
+window.__first = {status: null, robot: null};
+(() => {
+  let looping = false;
+  function robot() {
+    const c = [...document.querySelectorAll('canvas')].sort((a, b) => b.width * b.height - a.width * a.height)[0];
+    const gl = c.getContext('webgl2') || c.getContext('webgl');
+    const W = gl.drawingBufferWidth, H = gl.drawingBufferHeight;
+    const buf = new Uint8Array(W * H * 4);
+    gl.readPixels(0, 0, W, H, gl.RGBA, gl.UNSIGNED_BYTE, buf);
+    let blue = 0;
+    for (let i = 0; i < buf.length; i += 4 * 4) if (buf[i + 2] > buf[i] + 60) blue++;
+    if (blue > 75) window.__first.robot = performance.now();  // the robot's blue body panels
+    else requestAnimationFrame(robot);
+  }
+  const timer = setInterval(() => {
+    if (window.__first.status === null && document.body && document.body.innerText.includes('Duration'))
+      window.__first.status = performance.now();
+    // Only once the viewer owns the canvas's context (three.js marks it): then this
+    // frame callback is queued after the viewer's render loop and reads its frame.
+    const c = document.querySelector('canvas[data-engine]');
+    if (!looping && c) { looping = true; requestAnimationFrame(robot); }
+    if (window.__first.status !== null && window.__first.robot !== null) clearInterval(timer);
+  }, 50);
+})();
+"""
+
+
+def first_render(n: int) -> dict:
+    """``n`` fresh browser contexts (empty caches) open the page: seconds from navigation
+    start to the status text, and to the robot's blue body in the 3D view (read back from
+    the WebGL canvas after each render)."""
+    from playwright.sync_api import sync_playwright
+
+    from server.scene import start_scene
+    from tests.test_browser_scene import CHROMIUM, FLAGS
+
+    h = start_scene("127.0.0.1", 0, autosave_path=None)
+    assert h.scene.wait_idle(120)
+    out: dict = {"status_s": [], "robot_s": []}
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+            for _ in range(n):
+                ctx = browser.new_context(viewport=VIEW)
+                ctx.add_init_script(FIRST_RENDER_JS)
+                page = ctx.new_page()
+                page.goto(h.url)
+                t0 = time.monotonic()
+                r = {"status": None, "robot": None}
+                while time.monotonic() - t0 < 120 and (r["status"] is None or r["robot"] is None):
+                    page.wait_for_timeout(200)
+                    r = page.evaluate("() => window.__first")
+                out["status_s"].append(None if r["status"] is None else r["status"] / 1000.0)
+                out["robot_s"].append(None if r["robot"] is None else r["robot"] / 1000.0)
+                ctx.close()
+            browser.close()
+    finally:
+        h.stop()
+    return out
+
+
+def _summary_s(xs: list) -> str:
+    a = np.asarray([x for x in xs if x is not None])
+    if not len(a):
+        return "no samples"
+    return (f"median {statistics.median(a):6.2f} s · p95 {np.percentile(a, 95):6.2f} s · "
+            f"min {a.min():5.2f} · max {a.max():5.2f} · n {len(a)} of {len(xs)}")
+
+
 def _summary(xs: list[float]) -> str:
     if not xs:
         return "no samples"
@@ -163,8 +234,16 @@ def _summary(xs: list[float]) -> str:
 def _print(label: str, r: dict) -> None:
     print(f"{label}: mouse-up → new path's pixels: {_summary(r['latency_ms'])}")
     print(f"{label}: server, drag end → plan sent:  {_summary(r['server_ms'])}")
-    print(f"{label}: screencast frame interval:      {_summary(r['frame_interval_ms'])}"
+    print(f"{label}: rendered-frame interval:        {_summary(r['frame_interval_ms'])}"
           f" · missed drags {r['missed']}")
+
+
+def _archive(rev: str) -> pathlib.Path:
+    """``git archive`` of ``rev`` unpacked into a fresh folder under /tmp."""
+    ref_dir = pathlib.Path(tempfile.mkdtemp(prefix="bench_scene_ref_"))
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], check=True, capture_output=True)
+    subprocess.run(["tar", "-x", "-C", str(ref_dir)], input=archive.stdout, check=True)
+    return ref_dir
 
 
 def main() -> int:
@@ -172,18 +251,40 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=12, help="drags per round (default 12)")
     ap.add_argument("--match-px", type=int, default=3)
     ap.add_argument("--ref", help="also measure this git revision, interleaved")
+    ap.add_argument("--first-render", type=int, default=0, metavar="N",
+                    help="instead: N fresh pages, goto to status text and to the robot drawn")
     ap.add_argument("--tree", help=argparse.SUPPRESS)  # internal: import the scene from here
     ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.first_render and args.json:
+        print(json.dumps(first_render(args.first_render)))
+        return 0
+    if args.first_render and args.ref:
+        ref_dir = _archive(args.ref)
+        res = {"A": {"status_s": [], "robot_s": []}, "B": {"status_s": [], "robot_s": []}}
+        for _ in range(2):  # interleaved halves: A, B, A, B
+            for key, tree in (("A", ROOT), ("B", ref_dir)):
+                cmd = [sys.executable, str(HERE), "--json", "--first-render", str(max(1, args.first_render // 2)),
+                       "--tree", str(tree)]
+                r = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.strip().splitlines()[-1])
+                for f in ("status_s", "robot_s"):
+                    res[key][f] += r[f]
+        for key, label in (("A", "A this tree"), ("B", f"B {args.ref}")):
+            print(f"{label}: navigation → status text:      {_summary_s(res[key]['status_s'])}")
+            print(f"{label}: navigation → robot in 3D view: {_summary_s(res[key]['robot_s'])}")
+        return 0
+    if args.first_render:
+        r = first_render(args.first_render)
+        print(f"navigation → status text:      {_summary_s(r['status_s'])}")
+        print(f"navigation → robot in 3D view: {_summary_s(r['robot_s'])}")
+        return 0
     if args.json:
         print(json.dumps(measure(args.n, args.match_px)))
         return 0
     if not args.ref:
         _print("this tree", measure(args.n, args.match_px))
         return 0
-    ref_dir = pathlib.Path(tempfile.mkdtemp(prefix="bench_scene_ref_"))
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", args.ref], check=True, capture_output=True)
-    subprocess.run(["tar", "-x", "-C", str(ref_dir)], input=archive.stdout, check=True)
+    ref_dir = _archive(args.ref)
     results = {"A": {"latency_ms": [], "server_ms": [], "frame_interval_ms": [], "missed": 0},
                "B": {"latency_ms": [], "server_ms": [], "frame_interval_ms": [], "missed": 0}}
     half = max(1, args.n // 2)
