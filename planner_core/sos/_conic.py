@@ -135,10 +135,10 @@ class ConicBuilder:
             r = np.concatenate([p[0] for p in self._P])
             c = np.concatenate([p[1] for p in self._P])
             v = np.concatenate([p[2] for p in self._P])
-            P = sp.coo_matrix((v, (r, c)), shape=(n, n)).tocsc()
+            upper = r <= c  # the upper triangle only (what sp.triu kept, without its round trip)
+            P = sp.csc_matrix((v[upper], (r[upper], c[upper])), shape=(n, n))
         else:
             P = sp.csc_matrix((n, n))
-        P = sp.triu(P, format="csc")
         q = np.zeros(n)
         for idx, vals in self._q:
             np.add.at(q, idx, vals)

@@ -70,6 +70,20 @@ class PiecewisePolynomial:
             out = out * dt + c[:, j]
         return float(out[0]) if scalar else out
 
+    def derivatives_at(self, t, orders: int) -> np.ndarray:
+        """(orders, N): derivatives 0..orders−1 at times t (clamped), the same Horner steps as
+        :meth:`at_time` on all orders at once (one piece lookup, one pass)."""
+        if not 1 <= orders <= MAX_DERIVATIVE + 1:
+            raise ValueError(f"orders must be 1..{MAX_DERIVATIVE + 1}")
+        tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), self.breaks[0], self.breaks[-1])
+        idx = self.piece_index(tt)
+        c = np.stack([self.derivative_coeffs(k) for k in range(orders)])[:, idx]  # (orders, N, d + 1)
+        dt = tt - self.breaks[idx]
+        out = c[:, :, -1].copy()
+        for j in range(c.shape[2] - 2, -1, -1):
+            out = out * dt + c[:, :, j]
+        return out
+
     def extrema(self, derivative: int = 0) -> tuple[float, float, float, float]:
         """Exact (min, t_min, max, t_max) of the given derivative over the whole duration (the
         root finder certification uses, :func:`batch_extrema_at`)."""
@@ -129,7 +143,7 @@ class Trajectory:
 
     def derivatives(self, t: np.ndarray, orders: int = MAX_DERIVATIVE + 1) -> np.ndarray:
         """(orders, N, 3): derivatives 0..orders−1 of [S1, S2, S3] at times t."""
-        return np.stack([self.at_time(t, k) for k in range(orders)])
+        return np.stack([ax.derivatives_at(t, orders) for ax in self.axes], axis=-1)
 
     def to_json(self) -> dict:
         return {"axes": ["S1", "S2", "S3"], "pieces": [ax.to_json() for ax in self.axes]}
