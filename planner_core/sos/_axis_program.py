@@ -179,7 +179,7 @@ def build_axis(
         # certificate on the (piece, side) pairs of ``accel_sides`` and the acceleration
         # bounded at the relaxation's samples elsewhere (implied by the limit, as for v)
         kind = constraint if constraint in (PieceConstraint.SDSOS, PieceConstraint.DSOS) else PieceConstraint.BOX
-        M2s, sampled = _accel_blocks(prep, prob)
+        M2s = _accel_maps(prep, prob)
         for i in range(pcs.n):
             M2 = M2s[i]
             c0 = np.zeros(M2.shape[0])
@@ -188,7 +188,7 @@ def build_axis(
             for sd in sides:
                 add_nonneg_poly(b, idxs[i], -sd * M2, c0, kind)
             if accel_sides is not ALL_PIECES and len(sides) < 2:
-                rows, cols, vals, rhs = sampled[(i, sides)]
+                rows, cols, vals, rhs = _accel_sampled(prep, prob, i, sides)
                 b.add_le_triplets(rows, v[cols], vals, rhs)
     q_unc = tuple(G @ prep.v_star[cols] for cols, G in prep.pieces)
     return AxisVariables(idxs, maps, prep.p0, L, prep.j_star, q_unc, v, prep.E, prep.e)
@@ -225,28 +225,33 @@ def _sampled_block(prep: AxisPrep, prob: AxisProblem):
 
 
 
-def _accel_blocks(prep: AxisPrep, prob: AxisProblem):
-    """Per piece: the acceleration map in units of its limit (a_max·T_i²/L), and, per set of
-    certified sides (none, +1 only, −1 only), the triplets (local rows, knot-unknown columns,
-    values, rhs) of its sampled rows ±q''(τ_k) ≤ β on the other sides, as ``add_le`` would
-    build them (memoised on ``prep``: the active-set rounds rebuild the same blocks)."""
-    key = ("accel", RELAXATION_SAMPLES)
+def _accel_maps(prep: AxisPrep, prob: AxisProblem) -> list[np.ndarray]:
+    """Per piece, the acceleration map in units of its limit (a_max·T_i²/L) (memoised on
+    ``prep``: every active-set round of the axis uses the same maps)."""
+    key = ("accel_maps",)
     hit = prep.blocks.get(key)
-    if hit is not None:
-        return hit
-    T = prob.pieces.durations_s
-    M2s, sampled = [], {}
-    for i, ((cols, G), d) in enumerate(zip(prep.pieces, prob.pieces.degrees, strict=True)):
-        unit = prob.a_max * T[i] ** 2 / prep.L
-        M2s.append(deriv_coeff_matrix(d, 2) @ G / unit)
-        Ms = sample_rows(d, RELAXATION_SAMPLES, 2) @ G / unit
-        for sides in ((), (1,), (-1,)):
-            M = np.vstack([sd * Ms for sd in (1, -1) if sd not in sides])
-            rr, cc = np.nonzero(M)
-            sampled[(i, sides)] = (rr, np.asarray(cols)[cc], M[rr, cc], np.full(M.shape[0], 1.0 - MARGIN))
-    out = (M2s, sampled)
-    prep.blocks[key] = out
-    return out
+    if hit is None:
+        T = prob.pieces.durations_s
+        hit = [deriv_coeff_matrix(d, 2) @ G / (prob.a_max * T[i] ** 2 / prep.L)
+               for i, ((_, G), d) in enumerate(zip(prep.pieces, prob.pieces.degrees, strict=True))]
+        prep.blocks[key] = hit
+    return hit
+
+
+def _accel_sampled(prep: AxisPrep, prob: AxisProblem, i: int, sides: tuple[int, ...]):
+    """Triplets (local rows, knot-unknown columns, values, rhs) of piece i's sampled rows
+    ±q''(τ_k) ≤ β on the sides not in ``sides``, as ``add_le`` builds them (memoised)."""
+    key = ("accel_sampled", RELAXATION_SAMPLES, i, sides)
+    hit = prep.blocks.get(key)
+    if hit is None:
+        cols, G = prep.pieces[i]
+        d = prob.pieces.degrees[i]
+        Ms = sample_rows(d, RELAXATION_SAMPLES, 2) @ G / (prob.a_max * prob.pieces.durations_s[i] ** 2 / prep.L)
+        M = np.vstack([sd * Ms for sd in (1, -1) if sd not in sides])
+        rr, cc = np.nonzero(M)
+        hit = (rr, np.asarray(cols)[cc], M[rr, cc], np.full(M.shape[0], 1.0 - MARGIN))
+        prep.blocks[key] = hit
+    return hit
 
 
 def monotone_piece(prob: AxisProblem, i: int) -> bool:

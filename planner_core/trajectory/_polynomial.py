@@ -215,6 +215,16 @@ def taylor_shift(coeffs: np.ndarray, s: np.ndarray) -> np.ndarray:
     return out
 
 
+def _self_convolve(c: np.ndarray) -> np.ndarray:
+    """(K, 2n − 1) coefficients of p² for a batch (K, n): ``np.convolve(r, r)`` per row, in
+    n vector steps instead of K calls (the same products, summed in the same order)."""
+    k, n = c.shape
+    out = np.zeros((k, 2 * n - 1))
+    for i in range(n):
+        out[:, i:i + n] += c[:, i:i + 1] * c
+    return out
+
+
 def max_planar_norm(ax1: PiecewisePolynomial, ax2: PiecewisePolynomial) -> float:
     """Exact max over t of ‖(ṗ1, ṗ2)‖ on merged breakpoints (batched root finding)."""
     br = np.union1d(ax1.breaks, ax2.breaks)
@@ -227,6 +237,6 @@ def max_planar_norm(ax1: PiecewisePolynomial, ax2: PiecewisePolynomial) -> float
         i = ax.piece_index(mid)
         dc = ax.derivative_coeffs(1)[i]
         sh = taylor_shift(dc, lo - ax.breaks[i])
-        p2 = np.array([np.convolve(r, r) for r in sh])
+        p2 = _self_convolve(sh)
         sq = p2 if sq is None else sq + p2
     return float(np.sqrt(np.max(batch_abs_max(sq, hi - lo))))

@@ -87,10 +87,10 @@ def make_toppra(req: dict, pts: np.ndarray):
 def make_drake(req: dict, pts: np.ndarray):
     """A closure building and solving Drake's KinematicTrajectoryOptimization (None without drake)."""
     try:
+        from pydrake.math import BsplineBasis
         from pydrake.planning import KinematicTrajectoryOptimization
         from pydrake.solvers import Solve
         from pydrake.trajectories import BsplineTrajectory
-        from pydrake.math import BsplineBasis
     except ImportError:
         return None
     v, a = _limits(req)
@@ -120,11 +120,16 @@ def make_drake(req: dict, pts: np.ndarray):
         trajopt.AddPathVelocityConstraint(zero, zero, 1.0)
         trajopt.SetInitialGuess(guess)
         result = Solve(prog)
+        SOLVER_USED.add(result.get_solver_id().name())
         if not result.is_success():
             return float("nan")
         return float(result.GetSolution(trajopt.duration()))
 
     return run
+
+
+SOLVER_USED: set[str] = set()
+"""The NLP solvers Drake's default ``Solve`` picked (printed with the table)."""
 
 
 def problems(n_sets: int) -> dict[str, list[dict]]:
@@ -137,6 +142,14 @@ def problems(n_sets: int) -> dict[str, list[dict]]:
 
 def q95(v) -> float:
     return float(np.percentile(v, 95)) if v else float("nan")
+
+
+def _cell(med: dict, ms: dict, k: str) -> str:
+    return f"{med[k]:.1f} [{q95(ms[k]):.1f}]" if ms[k] else "not installed"
+
+
+def _dcell(dur: dict, k: str) -> str:
+    return f"{statistics.median(dur[k]):.3f}" if dur[k] else "–"
 
 
 def main(argv=None) -> int:
@@ -177,15 +190,11 @@ def main(argv=None) -> int:
                     ms[k].append((time.perf_counter() - t0) * 1e3)
         med = {k: statistics.median(v) if v else float("nan") for k, v in ms.items()}
 
-        def cell(k):
-            return f"{med[k]:.1f} [{q95(ms[k]):.1f}]" if ms[k] else "not installed"
-
-        def dcell(k):
-            return f"{statistics.median(dur[k]):.3f}" if dur[k] else "–"
-
-        print(f"| {label} | {len(reqs)} | {cell('ours')} | {cell('TOPP-RA')} | {cell('Drake KTO')} | "
+        print(f"| {label} | {len(reqs)} | {_cell(med, ms, 'ours')} | {_cell(med, ms, 'TOPP-RA')} | {_cell(med, ms, 'Drake KTO')} | "
               f"{med['TOPP-RA'] / med['ours']:.2f} | {med['Drake KTO'] / med['ours']:.2f} | "
-              f"{dcell('TOPP-RA')} | {dcell('Drake KTO')} | {fails} |")
+              f"{_dcell(dur, 'TOPP-RA')} | {_dcell(dur, 'Drake KTO')} | {fails} |")
+    if SOLVER_USED:
+        print(f"Drake KTO solved by: {', '.join(sorted(SOLVER_USED))}")
     for k in sorted(missing):
         print(f"{k}: not installed (pip install -e .[bench])")
     return 0

@@ -1,0 +1,36 @@
+"""The batched evaluations the planner's hot paths use agree with the one-at-a-time ones."""
+
+import numpy as np
+import pytest
+
+from planner_core.trajectory import PiecewisePolynomial, Trajectory
+from planner_core.trajectory._polynomial import _self_convolve
+
+
+def _random_axis(rng, n_pieces: int, width: int = 10) -> PiecewisePolynomial:
+    breaks = np.concatenate([[0.0], np.cumsum(rng.uniform(0.05, 2.0, n_pieces))])
+    coeffs = rng.normal(size=(n_pieces, width)) * 10.0 ** rng.uniform(-3, 3, size=(n_pieces, 1))
+    degrees = tuple(int(d) for d in rng.choice([3, 9], n_pieces))
+    for i, d in enumerate(degrees):
+        coeffs[i, d + 1:] = 0.0
+    return PiecewisePolynomial(breaks, coeffs, degrees)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_stacked_derivatives_equal_each_derivative_at_time(seed):
+    rng = np.random.default_rng(seed)
+    axes = tuple(_random_axis(rng, int(rng.integers(1, 12))) for _ in range(3))
+    duration = min(ax.duration for ax in axes)
+    traj = Trajectory(axes, np.array([0.0, duration]))
+    t = np.concatenate([rng.uniform(-0.5, duration + 0.5, 300), [0.0, duration]])  # clamped ends too
+    one_by_one = np.stack([traj.at_time(t, k) for k in range(6)])
+    assert np.array_equal(traj.derivatives(t, 6), one_by_one)
+    assert np.array_equal(traj.derivatives(t, 2), one_by_one[:2])
+
+
+@pytest.mark.parametrize("n", [1, 4, 9, 10])
+def test_self_convolution_equals_numpy_convolve(n):
+    rng = np.random.default_rng(n)
+    c = rng.normal(size=(200, n)) * 10.0 ** rng.uniform(-6, 6, size=(200, 1))
+    expected = np.array([np.convolve(r, r) for r in c])
+    assert np.array_equal(_self_convolve(c), expected)
