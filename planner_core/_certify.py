@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 
 from .contract._types import Limits, SpeedLimit
-from .trajectory._polynomial import PiecewisePolynomial, batch_abs_max, max_planar_norm
+from .trajectory._polynomial import PiecewisePolynomial, max_planar_norm, piece_abs_peaks
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,12 +33,8 @@ class Certification:
 def certify(axes: tuple[PiecewisePolynomial, ...] | list, limits: Limits, speed_limit: SpeedLimit) -> Certification:
     """The exact peaks of ``axes`` = [S1, S2, S3] (one batched root finding per derivative)."""
     vmax, amax = limits.velocity_vector(), limits.accel_vector()
-    T = np.concatenate([np.diff(ax.breaks) for ax in axes])
-    owner = np.concatenate([np.full(len(ax.breaks) - 1, a) for a, ax in enumerate(axes)])
-    vel = batch_abs_max(np.vstack([ax.derivative_coeffs(1) for ax in axes]), T)
-    accel = batch_abs_max(np.vstack([ax.derivative_coeffs(2) for ax in axes]), T)
-    peaks = [float(np.max(vel[owner == a])) for a in range(3)]
-    acc = tuple(float(np.max(accel[owner == a])) for a in range(3))
+    peaks = [float(np.max(v)) for v in piece_abs_peaks(axes, 1)]
+    acc = tuple(float(np.max(v)) for v in piece_abs_peaks(axes, 2))
     speed_ratio = max(peaks[0], peaks[1]) / vmax[0]
     yaw_ratio = peaks[2] / vmax[2]
     norm = max_planar_norm(axes[0], axes[1])

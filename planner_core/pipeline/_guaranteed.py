@@ -23,7 +23,8 @@ from ..robot._limits import (
     broken_limit_errors,
     check_trajectory,
 )
-from ..trajectory import Trajectory, batch_abs_max
+from ..trajectory import Trajectory
+from ..trajectory._polynomial import piece_abs_peaks
 from ._context import PlanContext
 from ._stretch import plan_from_allocation
 from ._timing import fit_durations
@@ -217,15 +218,12 @@ def segment_bindings(ctx: PlanContext, traj: Trajectory, chk: RobotLimitCheck | 
     wt = traj.waypoint_times
     n = len(wt) - 1
     names, ratios = [], []
-    durations = np.concatenate([np.diff(ax.breaks) for ax in traj.axes])
-    counts = np.cumsum([0] + [ax.n_pieces for ax in traj.axes])
     for k, (ax_names, vec) in ((1, (("speed", "speed", "yaw_rate"), lim.velocity_vector())),
                                (2, (("accel", "accel", "yaw_accel"), lim.accel_vector()))):
         per = {}
-        # every piece of every axis in one batched root finding (per piece, the same numbers)
-        all_peaks = batch_abs_max(np.vstack([ax.derivative_coeffs(k) for ax in traj.axes]), durations)
+        axis_peaks = piece_abs_peaks(traj.axes, k)  # certification's, memoised on the axes
         for a, ax in enumerate(traj.axes):
-            peaks = all_peaks[counts[a]:counts[a + 1]] / vec[a]
+            peaks = axis_peaks[a] / vec[a]
             mid = 0.5 * (ax.breaks[:-1] + ax.breaks[1:])
             seg = np.clip(np.searchsorted(wt, mid, side="right") - 1, 0, n - 1)
             out = per.setdefault(ax_names[a], np.zeros(n))

@@ -194,17 +194,18 @@ def boundary_violations(flat_start: np.ndarray, flat_end: np.ndarray, model, lim
     """Limits the boundary states alone break (no duration can fix them): (side, kind,
     value, limit) from the first-order flat map at each end (derivatives (5, 3) each)."""
     out = []
-    for side, flat in (("start", flat_start), ("end", flat_end)):
-        ms = model.evaluate(np.asarray(flat, float)[:, None, :])
+    # both ends in one evaluation (the first-order map is pointwise)
+    ms = model.evaluate(np.stack([np.asarray(flat_start, float), np.asarray(flat_end, float)], axis=1))
+    for j, side in enumerate(("start", "end")):
         checks = [
-            (RobotLimitKind.LEAN, abs(float(ms.lean_rad[0])), limits.lean_rad),
-            (RobotLimitKind.TORQUE, *max(((abs(float(ms.torque_Nm[0, i])), float(limits.torque_Nm[i]))
+            (RobotLimitKind.LEAN, abs(float(ms.lean_rad[j])), limits.lean_rad),
+            (RobotLimitKind.TORQUE, *max(((abs(float(ms.torque_Nm[j, i])), float(limits.torque_Nm[i]))
                                           for i in range(4)), key=lambda p: p[0] / p[1])),
-            (RobotLimitKind.WHEEL_SPEED, *max(((abs(float(ms.wheel_rate_rad_s[0, i])), float(limits.wheel_speed_rad_s[i]))
+            (RobotLimitKind.WHEEL_SPEED, *max(((abs(float(ms.wheel_rate_rad_s[j, i])), float(limits.wheel_speed_rad_s[i]))
                                                for i in range(4)), key=lambda p: p[0] / p[1])),
         ]
         if limits.base_speed_m_s is not None:
-            checks.append((RobotLimitKind.BASE_SPEED, float(np.hypot(ms.vx_m_s[0], ms.vy_m_s[0])), limits.base_speed_m_s))
+            checks.append((RobotLimitKind.BASE_SPEED, float(np.hypot(ms.vx_m_s[j], ms.vy_m_s[j])), limits.base_speed_m_s))
         for kind, value, lim in checks:
             if value > lim * (1.0 - CHECK_MARGIN):
                 out.append((side, kind, value, lim))

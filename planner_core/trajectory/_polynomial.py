@@ -27,6 +27,8 @@ class PiecewisePolynomial:
     padded with zeros to the highest degree d."""
     degrees: tuple[int, ...]
     """The true degree of each piece (9 for a nonic, 3 for a cubic)."""
+    _abs_peaks: dict = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
+    """Memo of :func:`piece_abs_peaks`: derivative order → (n,) exact max |p^(k)| per piece."""
 
     @property
     def duration(self) -> float:
@@ -201,6 +203,21 @@ def batch_abs_max(coeffs: np.ndarray, T: np.ndarray) -> np.ndarray:
     """Exact max |p(t)| on [0, T_k] for a batch of polynomials (K, d+1) (ascending powers)."""
     lo, hi = batch_extrema(coeffs, T)
     return np.maximum(np.abs(lo), np.abs(hi))
+
+
+def piece_abs_peaks(axes, k: int) -> list[np.ndarray]:
+    """Per axis, the (n,) exact max |p^(k)| of each piece: one batched root finding for every
+    piece of every axis not yet memoised (certification and the segment report share it;
+    per piece the numbers do not depend on the batch)."""
+    todo = [ax for ax in axes if k not in ax._abs_peaks]
+    if todo:
+        peaks = batch_abs_max(np.vstack([ax.derivative_coeffs(k) for ax in todo]),
+                              np.concatenate([np.diff(ax.breaks) for ax in todo]))
+        start = 0
+        for ax in todo:
+            ax._abs_peaks[k] = peaks[start:start + ax.n_pieces]
+            start += ax.n_pieces
+    return [ax._abs_peaks[k] for ax in axes]
 
 
 def taylor_shift(coeffs: np.ndarray, s: np.ndarray) -> np.ndarray:
