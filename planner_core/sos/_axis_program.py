@@ -179,18 +179,17 @@ def build_axis(
         # certificate on the (piece, side) pairs of ``accel_sides`` and the acceleration
         # bounded at the relaxation's samples elsewhere (implied by the limit, as for v)
         kind = constraint if constraint in (PieceConstraint.SDSOS, PieceConstraint.DSOS) else PieceConstraint.BOX
-        for i, d in enumerate(pcs.degrees):
-            # in units of the piece's limit (a_max·T_i²/L)
-            M2 = deriv_coeff_matrix(d, 2) @ maps[i] / (prob.a_max * T[i] ** 2 / L)
+        M2s = _accel_maps(prep, prob)
+        for i in range(pcs.n):
+            M2 = M2s[i]
             c0 = np.zeros(M2.shape[0])
             c0[0] = 1.0 - MARGIN
             sides = (1, -1) if accel_sides is ALL_PIECES else tuple(sd for sd in (1, -1) if (i, sd) in accel_sides)
             for sd in sides:
                 add_nonneg_poly(b, idxs[i], -sd * M2, c0, kind)
             if accel_sides is not ALL_PIECES and len(sides) < 2:
-                Ms = sample_rows(d, RELAXATION_SAMPLES, 2) @ maps[i] / (prob.a_max * T[i] ** 2 / L)
-                rows = [sd * Ms for sd in (1, -1) if sd not in sides]
-                b.add_le(idxs[i], np.vstack(rows), np.full(Ms.shape[0] * len(rows), 1.0 - MARGIN))
+                rows, cols, vals, rhs = _accel_sampled(prep, prob, i, sides)
+                b.add_le_triplets(rows, v[cols], vals, rhs)
     q_unc = tuple(G @ prep.v_star[cols] for cols, G in prep.pieces)
     return AxisVariables(idxs, maps, prep.p0, L, prep.j_star, q_unc, v, prep.E, prep.e)
 
@@ -224,6 +223,35 @@ def _sampled_block(prep: AxisPrep, prob: AxisProblem):
     prep.blocks[key] = out
     return out
 
+
+
+def _accel_maps(prep: AxisPrep, prob: AxisProblem) -> list[np.ndarray]:
+    """Per piece, the acceleration map in units of its limit (a_max·T_i²/L) (memoised on
+    ``prep``: every active-set round of the axis uses the same maps)."""
+    key = ("accel_maps",)
+    hit = prep.blocks.get(key)
+    if hit is None:
+        T = prob.pieces.durations_s
+        hit = [deriv_coeff_matrix(d, 2) @ G / (prob.a_max * T[i] ** 2 / prep.L)
+               for i, ((_, G), d) in enumerate(zip(prep.pieces, prob.pieces.degrees, strict=True))]
+        prep.blocks[key] = hit
+    return hit
+
+
+def _accel_sampled(prep: AxisPrep, prob: AxisProblem, i: int, sides: tuple[int, ...]):
+    """Triplets (local rows, knot-unknown columns, values, rhs) of piece i's sampled rows
+    ±q''(τ_k) ≤ β on the sides not in ``sides``, as ``add_le`` builds them (memoised)."""
+    key = ("accel_sampled", RELAXATION_SAMPLES, i, sides)
+    hit = prep.blocks.get(key)
+    if hit is None:
+        cols, G = prep.pieces[i]
+        d = prob.pieces.degrees[i]
+        Ms = sample_rows(d, RELAXATION_SAMPLES, 2) @ G / (prob.a_max * prob.pieces.durations_s[i] ** 2 / prep.L)
+        M = np.vstack([sd * Ms for sd in (1, -1) if sd not in sides])
+        rr, cc = np.nonzero(M)
+        hit = (rr, np.asarray(cols)[cc], M[rr, cc], np.full(M.shape[0], 1.0 - MARGIN))
+        prep.blocks[key] = hit
+    return hit
 
 
 def monotone_piece(prob: AxisProblem, i: int) -> bool:

@@ -27,6 +27,8 @@ class PiecewisePolynomial:
     padded with zeros to the highest degree d."""
     degrees: tuple[int, ...]
     """The true degree of each piece (9 for a nonic, 3 for a cubic)."""
+    _abs_peaks: dict = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
+    """Memo of :func:`piece_abs_peaks`: derivative order → (n,) exact max |p^(k)| per piece."""
 
     @property
     def duration(self) -> float:
@@ -69,6 +71,20 @@ class PiecewisePolynomial:
         for j in range(c.shape[1] - 2, -1, -1):
             out = out * dt + c[:, j]
         return float(out[0]) if scalar else out
+
+    def derivatives_at(self, t, orders: int) -> np.ndarray:
+        """(orders, N): derivatives 0..orders−1 at times t (clamped), the same Horner steps as
+        :meth:`at_time` on all orders at once (one piece lookup, one pass)."""
+        if not 1 <= orders <= MAX_DERIVATIVE + 1:
+            raise ValueError(f"orders must be 1..{MAX_DERIVATIVE + 1}")
+        tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), self.breaks[0], self.breaks[-1])
+        idx = self.piece_index(tt)
+        c = np.stack([self.derivative_coeffs(k) for k in range(orders)])[:, idx]  # (orders, N, d + 1)
+        dt = tt - self.breaks[idx]
+        out = c[:, :, -1].copy()
+        for j in range(c.shape[2] - 2, -1, -1):
+            out = out * dt + c[:, :, j]
+        return out
 
     def extrema(self, derivative: int = 0) -> tuple[float, float, float, float]:
         """Exact (min, t_min, max, t_max) of the given derivative over the whole duration (the
@@ -129,7 +145,7 @@ class Trajectory:
 
     def derivatives(self, t: np.ndarray, orders: int = MAX_DERIVATIVE + 1) -> np.ndarray:
         """(orders, N, 3): derivatives 0..orders−1 of [S1, S2, S3] at times t."""
-        return np.stack([self.at_time(t, k) for k in range(orders)])
+        return np.stack([ax.derivatives_at(t, orders) for ax in self.axes], axis=-1)
 
     def to_json(self) -> dict:
         return {"axes": ["S1", "S2", "S3"], "pieces": [ax.to_json() for ax in self.axes]}
@@ -189,6 +205,21 @@ def batch_abs_max(coeffs: np.ndarray, T: np.ndarray) -> np.ndarray:
     return np.maximum(np.abs(lo), np.abs(hi))
 
 
+def piece_abs_peaks(axes, k: int) -> list[np.ndarray]:
+    """Per axis, the (n,) exact max |p^(k)| of each piece: one batched root finding for every
+    piece of every axis not yet memoised (certification and the segment report share it;
+    per piece the numbers do not depend on the batch)."""
+    todo = [ax for ax in axes if k not in ax._abs_peaks]
+    if todo:
+        peaks = batch_abs_max(np.vstack([ax.derivative_coeffs(k) for ax in todo]),
+                              np.concatenate([np.diff(ax.breaks) for ax in todo]))
+        start = 0
+        for ax in todo:
+            ax._abs_peaks[k] = peaks[start:start + ax.n_pieces]
+            start += ax.n_pieces
+    return [ax._abs_peaks[k] for ax in axes]
+
+
 def taylor_shift(coeffs: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Coefficients of p(t + s) for a batch (K, n) of polynomials and shifts (K,)."""
     coeffs = np.atleast_2d(coeffs)
@@ -198,6 +229,16 @@ def taylor_shift(coeffs: np.ndarray, s: np.ndarray) -> np.ndarray:
     for j in range(n):
         powers = s[:, None] ** np.clip(np.arange(n) - j, 0, None)
         out[:, j] = np.sum(coeffs * binom[j][None, :] * powers * (np.arange(n) >= j), axis=1)
+    return out
+
+
+def _self_convolve(c: np.ndarray) -> np.ndarray:
+    """(K, 2n − 1) coefficients of p² for a batch (K, n): ``np.convolve(r, r)`` per row, in
+    n vector steps instead of K calls (the same products, summed in the same order)."""
+    k, n = c.shape
+    out = np.zeros((k, 2 * n - 1))
+    for i in range(n):
+        out[:, i:i + n] += c[:, i:i + 1] * c
     return out
 
 
@@ -213,6 +254,6 @@ def max_planar_norm(ax1: PiecewisePolynomial, ax2: PiecewisePolynomial) -> float
         i = ax.piece_index(mid)
         dc = ax.derivative_coeffs(1)[i]
         sh = taylor_shift(dc, lo - ax.breaks[i])
-        p2 = np.array([np.convolve(r, r) for r in sh])
+        p2 = _self_convolve(sh)
         sq = p2 if sq is None else sq + p2
     return float(np.sqrt(np.max(batch_abs_max(sq, hi - lo))))
