@@ -5,7 +5,9 @@ by the SOS program. What the robot itself can do is a function of the flat outpu
 derivatives through the full flat map (docs/conventions.md §2), not a polynomial, so it is
 checked on a dense grid instead:
 
-- the grid is uniform with a step of at most ``CHECK_STEP_S`` (10 ms) over the whole plan;
+- the grid is uniform with a step of at most ``CHECK_STEP_S`` (10 ms) over the whole plan,
+  or of duration / (``CHECK_MAX_POINTS`` − 1) for a plan longer than 1000 s (whose motion
+  is that slow: the full map of an 8-hour plan at 10 ms took 100 s, past any deadline);
 - between two grid points a smooth f stays within its chord plus h²/8 · max|f̈| (the
   linear-interpolation error bound), so each interval's bound is
   ``max(|f_k|, |f_k+1|) + h²/8 · max(|f̈|)`` with f̈ from the grid's second differences
@@ -136,9 +138,14 @@ class RobotLimitCheck:
         return [(kinds[b].value, float(stack[b, j])) for j, b in enumerate(best)]
 
 
+CHECK_MAX_POINTS = 100_001
+"""Most points of the check grid (a 1000 s plan at ``CHECK_STEP_S``)."""
+
+
 def check_grid(duration_s: float) -> np.ndarray:
-    """The uniform check grid over [0, duration], step ≤ CHECK_STEP_S, both ends included."""
-    n = max(int(np.ceil(duration_s / CHECK_STEP_S)), 2) + 1
+    """The uniform check grid over [0, duration], step ≤ CHECK_STEP_S (at most
+    ``CHECK_MAX_POINTS`` points), both ends included."""
+    n = min(max(int(np.ceil(duration_s / CHECK_STEP_S)), 2) + 1, CHECK_MAX_POINTS)
     return np.linspace(0.0, duration_s, n)
 
 

@@ -46,7 +46,7 @@ def axis_scale(prob: AxisProblem) -> tuple[float, float]:
     return p0, L
 
 
-KNOT_UNIT_SPAN = 30.0
+KNOT_UNIT_SPAN = 10.0
 """A knot's time unit stays the global t_ref unless that is more than this factor from the
 geometric mean of the knot's two pieces (then it moves to within the factor)."""
 
