@@ -96,7 +96,9 @@ PROBE_JS = """() => {
       }
       const after = frames.filter(f => f.t >= up).map(f => f.t);
       const intervals = after.slice(1).map((t, i) => t - after[i]);
-      return {latency_ms: hit === null ? null : hit - up, intervals_ms: intervals};
+      return {latency_ms: hit === null ? null : hit - up, intervals_ms: intervals,
+              up_epoch_ms: performance.timeOrigin + up,
+              hit_epoch_ms: hit === null ? null : performance.timeOrigin + hit};
     },
   };
 }"""
@@ -113,7 +115,24 @@ def measure(n: int, match_px: int, rounds: int = 1) -> dict:
     h = start_scene("127.0.0.1", 0, autosave_path=None)
     s = h.scene
     assert s.wait_idle(120)
-    out: dict = {"latency_ms": [], "server_ms": [], "frame_interval_ms": [], "missed": 0}
+    out: dict = {"latency_ms": [], "server_ms": [], "frame_interval_ms": [], "missed": 0,
+                 "to_server_ms": [], "to_pixels_ms": []}
+    # Wall-clock stamps of the server's side, for the split (the bench's own wrappers).
+    ends: list[float] = []
+    statuses: list[float] = []
+    drag_event, render_status = s.drag_event, s._render_status
+
+    def stamped_drag_event(index, client_id, phase, *a, **k):
+        if phase == "end":
+            ends.append(time.time())
+        return drag_event(index, client_id, phase, *a, **k)
+
+    def stamped_render_status(*a, **k):
+        r = render_status(*a, **k)
+        statuses.append(time.time())
+        return r
+
+    s.drag_event, s._render_status = stamped_drag_event, stamped_render_status
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
@@ -134,10 +153,12 @@ def measure(n: int, match_px: int, rounds: int = 1) -> dict:
                 for j in range(1, 6):
                     page.mouse.move(*(grip + sign * 10 * j * d))
                     page.wait_for_timeout(60)
+                ends.clear()
                 page.mouse.up()
                 t_end = time.monotonic() + 30
                 while s.plans_drawn == drawn0 and time.monotonic() < t_end:
-                    time.sleep(0.02)
+                    time.sleep(0.005)
+                seen_s = time.time()
                 s.wait_idle(60)
                 time.sleep(1.5)  # settle: the last frame is the reference
                 r = page.evaluate(f"() => window.__probe.stop({match_px})")
@@ -147,6 +168,10 @@ def measure(n: int, match_px: int, rounds: int = 1) -> dict:
                 out["server_ms"].append(1000.0 * s.last_edit_to_drawn_s)
                 out["latency_ms"].append(r["latency_ms"])
                 out["frame_interval_ms"] += r["intervals_ms"]
+                sent = max((t for t in statuses if t <= seen_s), default=None)
+                if ends and sent is not None:
+                    out["to_server_ms"].append(1000.0 * ends[0] - r["up_epoch_ms"])
+                    out["to_pixels_ms"].append(r["hit_epoch_ms"] - 1000.0 * sent)
             browser.close()
     finally:
         h.stop()
@@ -234,6 +259,9 @@ def _summary(xs: list[float]) -> str:
 def _print(label: str, r: dict) -> None:
     print(f"{label}: mouse-up → new path's pixels: {_summary(r['latency_ms'])}")
     print(f"{label}: server, drag end → plan sent:  {_summary(r['server_ms'])}")
+    if r.get("to_server_ms"):
+        print(f"{label}:   split: mouse-up → server gets the end: {_summary(r['to_server_ms'])}")
+        print(f"{label}:   split: plan sent → its pixels:         {_summary(r['to_pixels_ms'])}")
     print(f"{label}: rendered-frame interval:        {_summary(r['frame_interval_ms'])}"
           f" · missed drags {r['missed']}")
 
@@ -293,8 +321,9 @@ def main() -> int:
             cmd = [sys.executable, str(HERE), "--json", "--n", str(half), "--match-px", str(args.match_px),
                    "--tree", str(tree)]
             r = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.strip().splitlines()[-1])
-            for f in ("latency_ms", "server_ms", "frame_interval_ms"):
-                results[key][f] += r[f]
+            for f in ("latency_ms", "server_ms", "frame_interval_ms", "to_server_ms", "to_pixels_ms"):
+                results[key].setdefault(f, [])
+                results[key][f] += r.get(f, [])
             results[key]["missed"] += r["missed"]
     _print("A this tree", results["A"])
     _print(f"B {args.ref}", results["B"])
