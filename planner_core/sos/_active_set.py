@@ -128,15 +128,20 @@ def solve_axis(
     active_set = kind in (PieceConstraint.BOX, PieceConstraint.SDSOS, PieceConstraint.DSOS)
     T = prob.pieces.durations_s
     sos: Sides = ALL_PIECES
-    c_unc = unconstrained_coeffs(prep, prob.pieces)
-    lo, hi = batch_extrema(c_unc[:, 1:] * np.arange(1, 10), T)
-    exact_equalities = not prep.E.shape[0] or np.abs(prep.E @ prep.v_star - prep.e).max() <= 1e-10 * (
-        1.0 + np.abs(prep.e).max()
-    )
-    if prob.a_max is None and exact_equalities and _meets_program(c_unc, (lo, hi), prob, kind):
-        # the equality-constrained optimum already satisfies every constraint of the
-        # program (checked exactly, by root finding): it is the constrained optimum too
-        return AxisSolution(c_unc, "unconstrained_optimum", 0, build_ms, 0.0, frozenset())
+    prior = settings.active_set_prior if active_set else None
+    # the equality-constrained optimum and its exact velocity extrema: needed only without an
+    # acceleration limit (it may already be the answer) or for the active set's prior
+    if prob.a_max is None or prior:
+        c_unc = unconstrained_coeffs(prep, prob.pieces)
+        lo, hi = batch_extrema(c_unc[:, 1:] * np.arange(1, 10), T)
+    if prob.a_max is None:
+        exact_equalities = not prep.E.shape[0] or np.abs(prep.E @ prep.v_star - prep.e).max() <= 1e-10 * (
+            1.0 + np.abs(prep.e).max()
+        )
+        if exact_equalities and _meets_program(c_unc, (lo, hi), prob, kind):
+            # the equality-constrained optimum already satisfies every constraint of the
+            # program (checked exactly, by root finding): it is the constrained optimum too
+            return AxisSolution(c_unc, "unconstrained_optimum", 0, build_ms, 0.0, frozenset())
     acc: Sides = ALL_PIECES  # acceleration sides certified
     # monotone: the pieces that carry the mode's certificates, by the same active set,
     # without an acceleration limit
@@ -146,7 +151,6 @@ def solve_axis(
     if active_set:
         # first guess of the active set: where the equality-constrained optimum (the plan
         # without velocity limits) comes near or over the limit, on that side
-        prior = settings.active_set_prior
         sos = _near_limit(c_unc, T, prob.v_max, prior, (lo, hi)) if prior else frozenset()
         if initial_sides:  # the previous plan's certified sides (a warm start)
             sos = sos | frozenset(q for q in initial_sides if q[0] < prob.pieces.n)
@@ -177,7 +181,15 @@ def solve_axis(
             continue
         if sos is ALL_PIECES:
             break
-        lo, hi = batch_extrema(coeffs[:, 1:] * np.arange(1, 10), T)
+        if acc is not ALL_PIECES:  # velocity and acceleration extrema in one batched root finding
+            n_p = coeffs.shape[0]
+            d2 = np.zeros((n_p, 9))
+            d2[:, :8] = coeffs[:, 2:] * (np.arange(2, 10) * np.arange(1, 9))
+            both_lo, both_hi = batch_extrema(np.vstack([coeffs[:, 1:] * np.arange(1, 10), d2]), np.concatenate([T, T]))
+            lo, hi = both_lo[:n_p], both_hi[:n_p]
+            a_ext = (both_lo[n_p:], both_hi[n_p:])
+        else:
+            lo, hi = batch_extrema(coeffs[:, 1:] * np.arange(1, 10), T)
         # Done when no uncertified side passes the (margined) limit: the solution is then
         # feasible for the all-sides box program (on an interval a nonnegative polynomial
         # has a PSD certificate, Lukács) and optimal for a relaxation of it, hence optimal
@@ -188,7 +200,6 @@ def solve_axis(
         done = not (over - sos) and max(hi.max(), -lo.min()) <= prob.v_max * (1.0 + tol)
         grown = sos | _near_limit(coeffs, T, prob.v_max, settings.active_set_near, (lo, hi))
         if acc is not ALL_PIECES:  # the same for the acceleration sides
-            a_ext = batch_extrema(coeffs[:, 2:] * (np.arange(2, 10) * np.arange(1, 9)), T)
             a_over = _near_limit(coeffs, T, prob.a_max, (1.0 - MARGIN) * (1.0 + 1e-9), a_ext)
             done = done and not (a_over - acc) and max(a_ext[1].max(), -a_ext[0].min()) <= prob.a_max * (1.0 + tol)
             a_grown = acc | _near_limit(coeffs, T, prob.a_max, settings.active_set_near, a_ext)
