@@ -116,14 +116,8 @@ def build_axis(
        velocities. Every sampled row is implied by the piece's certificate.
     """
     prep = prep or prepare_axis(prob, t_ref)
-    R = prep.R
-    nv = R.shape[0]
-    v = b.add_vars(nv)
-    y = b.add_vars(nv)
-    b.add_quadratic(y, 2.0 * np.eye(nv))
-    b.add_eq(np.concatenate([v, y]), np.hstack([R, -np.eye(nv)]), np.zeros(nv))
-    if prep.E.shape[0]:
-        b.add_eq(v, prep.E, prep.e)
+    nv = prep.R.shape[0]
+    v = b.add_template(_cost_and_equalities(prep))[:nv]
     pcs = prob.pieces
     T = pcs.durations_s
     L = prep.L
@@ -192,6 +186,24 @@ def build_axis(
                 b.add_le_triplets(rows, v[cols], vals, rhs)
     q_unc = tuple(G @ prep.v_star[cols] for cols, G in prep.pieces)
     return AxisVariables(idxs, maps, prep.p0, L, prep.j_star, q_unc, v, prep.E, prep.e)
+
+
+def _cost_and_equalities(prep: AxisPrep) -> ConicBuilder:
+    """The part of every round's program that the active set does not change: knot unknowns
+    v, y = R v with cost ‖y‖², and the layout's equalities E v = e (memoised on ``prep``)."""
+    hit = prep.blocks.get("cost_and_equalities")
+    if hit is None:
+        hit = ConicBuilder()
+        R = prep.R
+        nv = R.shape[0]
+        v = hit.add_vars(nv)
+        y = hit.add_vars(nv)
+        hit.add_quadratic(y, 2.0 * np.eye(nv))
+        hit.add_eq(np.concatenate([v, y]), np.hstack([R, -np.eye(nv)]), np.zeros(nv))
+        if prep.E.shape[0]:
+            hit.add_eq(v, prep.E, prep.e)
+        prep.blocks["cost_and_equalities"] = hit
+    return hit
 
 
 def _sampled_block(prep: AxisPrep, prob: AxisProblem):

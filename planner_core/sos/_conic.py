@@ -126,6 +126,20 @@ class ConicBuilder:
         blk, m = self._block(idx, M, b)
         self._soc.append((blk, m))
 
+    def add_template(self, template: ConicBuilder) -> np.ndarray:
+        """Append ``template``'s variables, cost and equality / inequality rows, its columns
+        shifted past this builder's variables (a memoised block built once, replayed per
+        program); returns the new variables' indices. Cone blocks are not replayed."""
+        if template._soc or template._psd:
+            raise ValueError("a template holds no second-order or PSD blocks")
+        off = self.n
+        idx = self.add_vars(template.n)
+        self._P.extend((r + off, c + off, v) for r, c, v in template._P)
+        self._q.extend((i + off, v) for i, v in template._q)
+        self._zero.extend((rr, cc + off, vv, b) for rr, cc, vv, b in template._zero)
+        self._nonneg.extend((rr, cc + off, vv, b) for rr, cc, vv, b in template._nonneg)
+        return idx
+
     # -- assembly -------------------------------------------------------------------------
 
     def assemble(self):
