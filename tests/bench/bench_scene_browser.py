@@ -1,20 +1,23 @@
 """Mouse-up to the new path's pixels, measured in the browser (issue 15's 3D-view target).
 
     .venv/bin/python tests/bench/bench_scene_browser.py [--n 12] [--ref REV]
+    .venv/bin/python tests/bench/bench_scene_browser.py --first-render 10 [--ref REV]
 
 A real scene server (the narrow gap, the real planner) and Debian's headless Chromium
 (Playwright, software WebGL, 1280×720). ``--n`` times the test drags W2's gizmo arrow by
-about 50 px with the mouse, alternating direction, and releases it. The page records the
-``pointerup`` time itself (a capturing listener on ``window``); Chrome's screencast (CDP
-``Page.startScreencast``) delivers every frame the compositor produces with its swap time.
-After the plan is drawn and the page has settled, the last frame is the reference: the
-latency is from the mouse-up to the first frame after it whose 3D view (left of the GUI
-panel) matches the reference (fewer than ``--match-px`` pixels differ by more than 60 in
-RGB sum; the cyan preview and the old path both differ by thousands). The frame interval
-is printed too: it bounds the resolution.
+about 50 px with the mouse, alternating direction, and releases it. In the page, a
+capturing ``pointerup`` listener on ``window`` stamps the release, and a
+``requestAnimationFrame`` probe (registered after the viewer's render loop, so it runs
+right after each render) reads the WebGL canvas back (every 4th pixel each way) and stamps
+each rendered frame. Once the plan is drawn and the page has settled, the last frame is the
+reference: the latency is from the release to the first frame after it that equals the
+reference (at most ``--match-px`` sampled pixels differ by more than 60 in RGB sum; the
+cyan preview and the old path differ by hundreds). Frames the viewer did not render read
+back as all zero and are skipped. The frame interval is printed too: it bounds the
+resolution.
 
-``--ref REV`` measures REV too, in the same run, interleaved (A, B, A, B, ...): REV's tree
-is ``git archive``d into /tmp and the scene is imported from there in a subprocess.
+``--ref REV`` measures REV too, in the same run, interleaved (A, B, A, B): REV's tree is
+``git archive``d into /tmp and the scene is imported from there in a subprocess.
 """
 
 from __future__ import annotations
@@ -24,9 +27,6 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the service runs
 
 import argparse
-import base64
-import io
-import itertools
 import json
 import pathlib
 import statistics
@@ -39,7 +39,6 @@ import numpy as np
 
 HERE = pathlib.Path(__file__).resolve()
 ROOT = HERE.parents[2]
-SCENE_RIGHT_PX = 860  # the GUI panel covers x >= about this at 1280 px
 VIEW = {"width": 1280, "height": 720}
 
 
@@ -55,11 +54,52 @@ if TREE != ROOT:
     sys.path.insert(1, str(ROOT))  # the test helpers below come from this tree
 
 
-def _rgb(jpeg_b64: str) -> np.ndarray:
-    from PIL import Image
-
-    img = Image.open(io.BytesIO(base64.b64decode(jpeg_b64))).convert("RGB")
-    return np.asarray(img, dtype=np.int16)[:, :SCENE_RIGHT_PX]
+PROBE_JS = """() => {
+  const canvas = [...document.querySelectorAll('canvas')]
+    .sort((a, b) => b.width * b.height - a.width * a.height)[0];
+  const gl = canvas.getContext('webgl2') || canvas.getContext('webgl');
+  let frames = [], ups = [], on = false;
+  window.addEventListener('pointerup', e => { if (on) ups.push(e.timeStamp); }, true);
+  function sample() {
+    const W = gl.drawingBufferWidth, H = gl.drawingBufferHeight;
+    const buf = new Uint8Array(W * H * 4);
+    gl.readPixels(0, 0, W, H, gl.RGBA, gl.UNSIGNED_BYTE, buf);
+    const out = [];
+    let any = false;
+    for (let y = 0; y < H; y += 4) for (let x = 0; x < W; x += 4) {
+      const i = 4 * (y * W + x);
+      out.push(buf[i], buf[i + 1], buf[i + 2]);
+      any = any || buf[i] || buf[i + 1] || buf[i + 2];
+    }
+    return any ? out : null;
+  }
+  function tick(t) {
+    if (on) { const px = sample(); if (px) frames.push({t, px}); }
+    requestAnimationFrame(tick);
+  }
+  requestAnimationFrame(tick);
+  window.__probe = {
+    start() { frames = []; ups = []; on = true; },
+    stop(matchPx) {
+      on = false;
+      if (!ups.length || !frames.length) return {latency_ms: null, intervals_ms: []};
+      const up = ups[ups.length - 1], ref = frames[frames.length - 1].px;
+      let hit = null;
+      for (const f of frames) {
+        if (f.t < up) continue;
+        let diff = 0;
+        for (let i = 0; i < ref.length; i += 3) {
+          if (Math.abs(f.px[i] - ref[i]) + Math.abs(f.px[i + 1] - ref[i + 1])
+              + Math.abs(f.px[i + 2] - ref[i + 2]) > 60) diff++;
+        }
+        if (diff <= matchPx) { hit = f.t; break; }
+      }
+      const after = frames.filter(f => f.t >= up).map(f => f.t);
+      const intervals = after.slice(1).map((t, i) => t - after[i]);
+      return {latency_ms: hit === null ? null : hit - up, intervals_ms: intervals};
+    },
+  };
+}"""
 
 
 def measure(n: int, match_px: int, rounds: int = 1) -> dict:
@@ -80,62 +120,107 @@ def measure(n: int, match_px: int, rounds: int = 1) -> dict:
             page = browser.new_page(viewport=VIEW)
             page.goto(h.url)
             page.get_by_text("Duration").first.wait_for(timeout=120_000)
-            page.evaluate("() => { window.__ups = []; window.addEventListener('pointerup',"
-                          " e => window.__ups.push(performance.timeOrigin + e.timeStamp), true); }")
+            page.evaluate(PROBE_JS)
             time.sleep(3.0)
-            frames: list[tuple[float, str]] = []
-            cdp = page.context.new_cdp_session(page)
-
-            def on_frame(ev: dict) -> None:
-                frames.append((float(ev["metadata"]["timestamp"]), ev["data"]))
-                cdp.send("Page.screencastFrameAck", {"sessionId": ev["sessionId"]})
-
-            cdp.on("Page.screencastFrame", on_frame)
-            cdp.send("Page.startScreencast", {"format": "jpeg", "quality": 90, "everyNthFrame": 1})
             cam = next(iter(h.server.get_clients().values())).camera
             for k in range(n * rounds):
                 w = s.waypoints[2]
                 grip, d = _arrow_grip(cam, w)
                 sign = 1.0 if k % 2 == 0 else -1.0
                 drawn0 = s.plans_drawn
+                page.evaluate("() => window.__probe.start()")
                 page.mouse.move(*grip)
                 page.mouse.down()
                 for j in range(1, 6):
                     page.mouse.move(*(grip + sign * 10 * j * d))
                     page.wait_for_timeout(60)
-                first = len(frames)
                 page.mouse.up()
                 t_end = time.monotonic() + 30
                 while s.plans_drawn == drawn0 and time.monotonic() < t_end:
-                    page.wait_for_timeout(20)
+                    time.sleep(0.02)
                 s.wait_idle(60)
-                page.wait_for_timeout(1500)  # settle: the last frame is the reference
-                t_up_s = page.evaluate("() => window.__ups[window.__ups.length - 1]") / 1000.0
-                if s.plans_drawn == drawn0 or s.waypoints[2] == w:
-                    out["missed"] += 1  # the drag did not catch the gizmo
+                time.sleep(1.5)  # settle: the last frame is the reference
+                r = page.evaluate(f"() => window.__probe.stop({match_px})")
+                if s.plans_drawn == drawn0 or s.waypoints[2] == w or r["latency_ms"] is None:
+                    out["missed"] += 1  # the drag did not catch the gizmo, or no frame matched
                     continue
                 out["server_ms"].append(1000.0 * s.last_edit_to_drawn_s)
-                ref = _rgb(frames[-1][1])
-                hit = None
-                for ts, data in frames[first:]:
-                    if ts < t_up_s:
-                        continue
-                    diff = int((np.abs(_rgb(data) - ref).sum(axis=2) > 60).sum())
-                    if diff < match_px:
-                        hit = ts
-                        break
-                if hit is None:
-                    out["missed"] += 1
-                    continue
-                out["latency_ms"].append(1000.0 * (hit - t_up_s))
-                ts_all = [f[0] for f in frames[first:]]
-                out["frame_interval_ms"] += [1000.0 * (b - a) for a, b in itertools.pairwise(ts_all)]
-                del frames[:-1]
-            cdp.send("Page.stopScreencast")
+                out["latency_ms"].append(r["latency_ms"])
+                out["frame_interval_ms"] += r["intervals_ms"]
             browser.close()
     finally:
         h.stop()
     return out
+
+
+FIRST_RENDER_JS = """
+window.__first = {status: null, robot: null};
+(() => {
+  let looping = false;
+  function robot() {
+    const c = [...document.querySelectorAll('canvas')].sort((a, b) => b.width * b.height - a.width * a.height)[0];
+    const gl = c.getContext('webgl2') || c.getContext('webgl');
+    const W = gl.drawingBufferWidth, H = gl.drawingBufferHeight;
+    const buf = new Uint8Array(W * H * 4);
+    gl.readPixels(0, 0, W, H, gl.RGBA, gl.UNSIGNED_BYTE, buf);
+    let blue = 0;
+    for (let i = 0; i < buf.length; i += 4 * 4) if (buf[i + 2] > buf[i] + 60) blue++;
+    if (blue > 75) window.__first.robot = performance.now();  // the robot's blue body panels
+    else requestAnimationFrame(robot);
+  }
+  const timer = setInterval(() => {
+    if (window.__first.status === null && document.body && document.body.innerText.includes('Duration'))
+      window.__first.status = performance.now();
+    // Only once the viewer owns the canvas's context (three.js marks it): then this
+    // frame callback is queued after the viewer's render loop and reads its frame.
+    const c = document.querySelector('canvas[data-engine]');
+    if (!looping && c) { looping = true; requestAnimationFrame(robot); }
+    if (window.__first.status !== null && window.__first.robot !== null) clearInterval(timer);
+  }, 50);
+})();
+"""
+
+
+def first_render(n: int) -> dict:
+    """``n`` fresh browser contexts (empty caches) open the page: seconds from navigation
+    start to the status text, and to the robot's blue body in the 3D view (read back from
+    the WebGL canvas after each render)."""
+    from playwright.sync_api import sync_playwright
+
+    from server.scene import start_scene
+    from tests.test_browser_scene import CHROMIUM, FLAGS
+
+    h = start_scene("127.0.0.1", 0, autosave_path=None)
+    assert h.scene.wait_idle(120)
+    out: dict = {"status_s": [], "robot_s": []}
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+            for _ in range(n):
+                ctx = browser.new_context(viewport=VIEW)
+                ctx.add_init_script(FIRST_RENDER_JS)
+                page = ctx.new_page()
+                page.goto(h.url)
+                t0 = time.monotonic()
+                r = {"status": None, "robot": None}
+                while time.monotonic() - t0 < 120 and (r["status"] is None or r["robot"] is None):
+                    page.wait_for_timeout(200)
+                    r = page.evaluate("() => window.__first")
+                out["status_s"].append(None if r["status"] is None else r["status"] / 1000.0)
+                out["robot_s"].append(None if r["robot"] is None else r["robot"] / 1000.0)
+                ctx.close()
+            browser.close()
+    finally:
+        h.stop()
+    return out
+
+
+def _summary_s(xs: list) -> str:
+    a = np.asarray([x for x in xs if x is not None])
+    if not len(a):
+        return "no samples"
+    return (f"median {statistics.median(a):6.2f} s · p95 {np.percentile(a, 95):6.2f} s · "
+            f"min {a.min():5.2f} · max {a.max():5.2f} · n {len(a)} of {len(xs)}")
 
 
 def _summary(xs: list[float]) -> str:
@@ -149,27 +234,57 @@ def _summary(xs: list[float]) -> str:
 def _print(label: str, r: dict) -> None:
     print(f"{label}: mouse-up → new path's pixels: {_summary(r['latency_ms'])}")
     print(f"{label}: server, drag end → plan sent:  {_summary(r['server_ms'])}")
-    print(f"{label}: screencast frame interval:      {_summary(r['frame_interval_ms'])}"
+    print(f"{label}: rendered-frame interval:        {_summary(r['frame_interval_ms'])}"
           f" · missed drags {r['missed']}")
+
+
+def _archive(rev: str) -> pathlib.Path:
+    """``git archive`` of ``rev`` unpacked into a fresh folder under /tmp."""
+    ref_dir = pathlib.Path(tempfile.mkdtemp(prefix="bench_scene_ref_"))
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], check=True, capture_output=True)
+    subprocess.run(["tar", "-x", "-C", str(ref_dir)], input=archive.stdout, check=True)
+    return ref_dir
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=12, help="drags per round (default 12)")
-    ap.add_argument("--match-px", type=int, default=150)
+    ap.add_argument("--match-px", type=int, default=3)
     ap.add_argument("--ref", help="also measure this git revision, interleaved")
+    ap.add_argument("--first-render", type=int, default=0, metavar="N",
+                    help="instead: N fresh pages, goto to status text and to the robot drawn")
     ap.add_argument("--tree", help=argparse.SUPPRESS)  # internal: import the scene from here
     ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.first_render and args.json:
+        print(json.dumps(first_render(args.first_render)))
+        return 0
+    if args.first_render and args.ref:
+        ref_dir = _archive(args.ref)
+        res = {"A": {"status_s": [], "robot_s": []}, "B": {"status_s": [], "robot_s": []}}
+        for _ in range(2):  # interleaved halves: A, B, A, B
+            for key, tree in (("A", ROOT), ("B", ref_dir)):
+                cmd = [sys.executable, str(HERE), "--json", "--first-render", str(max(1, args.first_render // 2)),
+                       "--tree", str(tree)]
+                r = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.strip().splitlines()[-1])
+                for f in ("status_s", "robot_s"):
+                    res[key][f] += r[f]
+        for key, label in (("A", "A this tree"), ("B", f"B {args.ref}")):
+            print(f"{label}: navigation → status text:      {_summary_s(res[key]['status_s'])}")
+            print(f"{label}: navigation → robot in 3D view: {_summary_s(res[key]['robot_s'])}")
+        return 0
+    if args.first_render:
+        r = first_render(args.first_render)
+        print(f"navigation → status text:      {_summary_s(r['status_s'])}")
+        print(f"navigation → robot in 3D view: {_summary_s(r['robot_s'])}")
+        return 0
     if args.json:
         print(json.dumps(measure(args.n, args.match_px)))
         return 0
     if not args.ref:
         _print("this tree", measure(args.n, args.match_px))
         return 0
-    ref_dir = pathlib.Path(tempfile.mkdtemp(prefix="bench_scene_ref_"))
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", args.ref], check=True, capture_output=True)
-    subprocess.run(["tar", "-x", "-C", str(ref_dir)], input=archive.stdout, check=True)
+    ref_dir = _archive(args.ref)
     results = {"A": {"latency_ms": [], "server_ms": [], "frame_interval_ms": [], "missed": 0},
                "B": {"latency_ms": [], "server_ms": [], "frame_interval_ms": [], "missed": 0}}
     half = max(1, args.n // 2)
