@@ -127,6 +127,16 @@ def test_wide_slice_requests_that_failed_get_a_certified_plan(index, rescue):
     assert any(w.startswith(rescue) for w in res.diagnostics.warnings), res.diagnostics.warnings
 
 
+def test_wide_slice_request_that_stalled_everywhere_is_a_422_naming_limits():
+    # a start at 22 m/s² with 0.2 m/s of headroom, 0.5 s pieces beside 190 s ones: with
+    # knot units only beyond a 30× span every rung stalled (500); beyond 10× Clarabel proves the
+    # program infeasible at every stretch
+    req = wide_request(np.random.default_rng([14, 297]), max_waypoints=CI_MAX_WAYPOINTS)
+    with pytest.raises(pc.InfeasibleError) as exc:
+        pc.plan(req)
+    assert exc.value.errors[0].pointer == "/limits"
+
+
 CI_SLICE = 300
 CI_MAX_WAYPOINTS = 4
 """Requests of the CI slice: indices 0..299 of the sweep's seed-14 sequence (the same draws,
