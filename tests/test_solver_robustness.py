@@ -129,8 +129,8 @@ def test_wide_slice_requests_that_failed_get_a_certified_plan(index, rescue):
 
 def test_wide_slice_request_that_stalled_everywhere_is_a_422_naming_limits():
     # a start at 22 m/s² with 0.2 m/s of headroom, 0.5 s pieces beside 190 s ones: with
-    # knot units only beyond a 30× span every rung stalled (500); beyond 10× Clarabel proves the
-    # program infeasible at every stretch
+    # knot units only beyond a 30× span every rung stalled (500); the stalled axis's retry
+    # beyond 10× lets Clarabel prove the program infeasible at every stretch
     req = wide_request(np.random.default_rng([14, 297]), max_waypoints=CI_MAX_WAYPOINTS)
     with pytest.raises(pc.InfeasibleError) as exc:
         pc.plan(req)

@@ -31,7 +31,14 @@ from ._axis_program import (
 )
 from ._certificates import PieceConstraint
 from ._conic import BACKENDS, ConicBuilder, ConicSolution, ConicStatus
-from ._layout import AxisProblem, prepare_axis, unconstrained_coeffs
+from ._layout import (
+    KNOT_UNIT_SPAN,
+    KNOT_UNIT_SPAN_RETRY,
+    AxisProblem,
+    knot_time_units,
+    prepare_axis,
+    unconstrained_coeffs,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,14 +119,42 @@ def solve_axis(
     pointer: str = "/limits",
     stalled: list[str] | None = None,
 ) -> AxisSolution:
-    """Solve one axis (see the module docstring); ``initial_sides`` seed the active set."""
+    """Solve one axis (see the module docstring); ``initial_sides`` seed the active set. A
+    solve that stalls at an iterate breaking the limits is tried once more with the knots'
+    time units nearer their pieces (``KNOT_UNIT_SPAN_RETRY``), where that changes them."""
+    t0 = time.perf_counter()
+    try:
+        return _solve_axis(prob, kind, backend, time_limit_s, settings, initial_sides, pointer, stalled)
+    except SolverError:
+        T = prob.pieces.durations_s
+        t_ref = reference_time(prob)
+        if np.array_equal(knot_time_units(T, t_ref), knot_time_units(T, t_ref, KNOT_UNIT_SPAN_RETRY)):
+            raise
+        left = None if time_limit_s is None else time_limit_s - (time.perf_counter() - t0)
+        if left is not None and left <= 0.0:
+            raise
+        return _solve_axis(prob, kind, backend, left, settings, initial_sides, pointer, stalled,
+                           span=KNOT_UNIT_SPAN_RETRY)
+
+
+def _solve_axis(
+    prob: AxisProblem,
+    kind: PieceConstraint,
+    backend: str,
+    time_limit_s: float | None,
+    settings: PlannerSettings,
+    initial_sides: frozenset[tuple[int, int]] | None = None,
+    pointer: str = "/limits",
+    stalled: list[str] | None = None,
+    span: float = KNOT_UNIT_SPAN,
+) -> AxisSolution:
     if is_stationary(prob):  # the constant is optimal (zero crackle) and trivially within limits
         coeffs = np.zeros((prob.pieces.n, 10))
         coeffs[:, 0] = prob.knot_values[0]
         return AxisSolution(coeffs, "stationary", 0, 0.0, 0.0, frozenset())
     t_ref = reference_time(prob)
     tb = time.perf_counter()
-    prep = prepare_axis(prob, t_ref)
+    prep = prepare_axis(prob, t_ref, span)
     build_ms = (time.perf_counter() - tb) * 1e3
     solve_ms = 0.0
     iterations = 0

@@ -46,12 +46,17 @@ def axis_scale(prob: AxisProblem) -> tuple[float, float]:
     return p0, L
 
 
-KNOT_UNIT_SPAN = 10.0
+KNOT_UNIT_SPAN = 30.0
 """A knot's time unit stays the global t_ref unless that is more than this factor from the
 geometric mean of the knot's two pieces (then it moves to within the factor)."""
 
+KNOT_UNIT_SPAN_RETRY = 10.0
+"""The span of a stalled axis's second attempt (``_active_set.solve_axis``): neither span
+serves every program (slice request #297 stalls at 30 and is proved infeasible at 10,
+#225 plans at 30 and stalls at 10)."""
 
-def knot_time_units(T: np.ndarray, t_ref: float) -> np.ndarray:
+
+def knot_time_units(T: np.ndarray, t_ref: float, span: float = KNOT_UNIT_SPAN) -> np.ndarray:
     """(n + 1,) time unit of each knot's derivative unknowns, s: t_ref, clipped to within
     ``KNOT_UNIT_SPAN`` of the geometric mean of the knot's two pieces (an end knot: its
     piece). With t_ref alone, (T_i / t_ref)^k reached 1e17 in the maps of a 300 s cruise
@@ -61,10 +66,10 @@ def knot_time_units(T: np.ndarray, t_ref: float) -> np.ndarray:
     g = np.empty(len(T) + 1)
     g[0], g[-1] = T[0], T[-1]
     g[1:-1] = np.sqrt(T[:-1] * T[1:])
-    return np.clip(t_ref, g / KNOT_UNIT_SPAN, g * KNOT_UNIT_SPAN)
+    return np.clip(t_ref, g / span, g * span)
 
 
-def _hermite_layout(prob: AxisProblem, t_ref: float):
+def _hermite_layout(prob: AxisProblem, t_ref: float, span: float = KNOT_UNIT_SPAN):
     """Knot-derivative unknowns v, per-piece maps q_i = G_i v[cols_i], cost P, equalities E v = e."""
     pcs = prob.pieces
     T = pcs.durations_s
@@ -74,7 +79,7 @@ def _hermite_layout(prob: AxisProblem, t_ref: float):
     nv = (n + 1) * (r + 1)
     knot = np.arange(nv).reshape(n + 1, r + 1)
     extra = nv
-    tau = knot_time_units(T, t_ref)
+    tau = knot_time_units(T, t_ref, span)
     pieces = []
     E_rows: list[tuple[np.ndarray, np.ndarray, float]] = []
     P_blocks = []
@@ -144,8 +149,8 @@ class AxisPrep:
     """Memo of constraint blocks that every active-set round of this axis shares."""
 
 
-def prepare_axis(prob: AxisProblem, t_ref: float) -> AxisPrep:
-    pieces, P, E, e, p0, L = _hermite_layout(prob, t_ref)
+def prepare_axis(prob: AxisProblem, t_ref: float, span: float = KNOT_UNIT_SPAN) -> AxisPrep:
+    pieces, P, E, e, p0, L = _hermite_layout(prob, t_ref, span)
     v_star, j_star = _equality_optimum(P, E, e)
     return AxisPrep(tuple(pieces), E, e, _factor(P, j_star), p0, L, j_star, v_star, P)
 
