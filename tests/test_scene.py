@@ -2,6 +2,8 @@
 planner, the project's URDF. GUI handles are driven by setting ``.value``; waypoint drags
 call the same method the gizmo callback calls. References come from closed forms
 (rolling kinematics, ray/plane geometry) or from an independent plan of the same request.
+(About 850 lines: the server-side scene end to end, i.e. geometry, playback, ghost, plots,
+status and autosave, each test on a fresh server; editing and robots have files of their own.)
 """
 
 from __future__ import annotations
