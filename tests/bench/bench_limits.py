@@ -43,25 +43,10 @@ sys.path.insert(0, str(ROOT))
 import planner_core as pc  # noqa: E402
 from tests._scenarios import request as scenario_request  # noqa: E402
 from tests._scenarios import scenario  # noqa: E402
+from tests.bench.bench_planner import random_request  # noqa: E402
 
-LIMITS = {"speed": 1.0, "yaw_rate": 6.0, "accel": 1.1, "yaw_accel": 5.4}
 SCENARIOS = ("fig4_three_waypoints", "narrow_gap", "two_turns", "square_twice")
 FINE_STEP_S = 1e-3
-
-
-def random_request(rng: np.random.Generator, n: int) -> dict:
-    """n waypoints, each 0.2–2 m from the last in a random direction, half with a yaw."""
-    wps = [{"x": 0.0, "y": 0.0, "yaw": 0.0}]
-    x = y = yaw = 0.0
-    for _ in range(n - 1):
-        d, ang = rng.uniform(0.2, 2.0), rng.uniform(-np.pi, np.pi)
-        x, y = x + d * np.cos(ang), y + d * np.sin(ang)
-        wp = {"x": round(x, 4), "y": round(y, 4)}
-        if rng.random() < 0.5:
-            yaw += rng.uniform(-2.0, 2.0)
-            wp["yaw"] = round(yaw, 4)
-        wps.append(wp)
-    return {"waypoints": wps, "limits": LIMITS}
 
 
 def with_mode(req: dict, mode: str) -> dict:
