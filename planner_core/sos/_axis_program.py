@@ -198,8 +198,14 @@ def _cost_and_equalities(prep: AxisPrep) -> ConicBuilder:
         nv = R.shape[0]
         v = hit.add_vars(nv)
         y = hit.add_vars(nv)
-        hit.add_quadratic(y, 2.0 * np.eye(nv))
-        hit.add_eq(np.concatenate([v, y]), np.hstack([R, -np.eye(nv)]), np.zeros(nv))
+        hit.add_quadratic_diagonal(y, np.full(nv, 2.0))
+        # the rows of [R, −I] as add_eq's np.nonzero lists them (row by row, R's columns
+        # first), without the dense nv × 2nv matrix: the same triplets, in the same order
+        rR, cR = np.nonzero(R)
+        rows = np.concatenate([rR, np.arange(nv)])
+        order = np.argsort(rows, kind="stable")
+        hit.add_eq_triplets(rows[order], np.concatenate([v[cR], y])[order],
+                            np.concatenate([R[rR, cR], np.full(nv, -1.0)])[order], np.zeros(nv))
         if prep.E.shape[0]:
             hit.add_eq(v, prep.E, prep.e)
         prep.blocks["cost_and_equalities"] = hit
@@ -215,26 +221,25 @@ def _sampled_block(prep: AxisPrep, prob: AxisProblem):
     if hit is not None:
         return hit
     T = prob.pieces.durations_s
-    rr, cc, vals, rhs, owner = [], [], [], [], []
-    row = 0
+    ns = RELAXATION_SAMPLES
+    vals, cc, per_row = [], [], []
     for i, ((cols, G), d) in enumerate(zip(prep.pieces, prob.pieces.degrees, strict=True)):
         # in units of the piece's limit (v_max·T_i/L), like its certificates
-        Ms = sample_rows(d, RELAXATION_SAMPLES, 1) @ G / (prob.v_max * T[i] / prep.L)
-        beta = 1.0 - MARGIN
-        ns, nc = Ms.shape
-        for k, sgn in enumerate((1.0, -1.0)):
-            rr.append(np.repeat(np.arange(row, row + ns), nc))
-            cc.append(np.tile(cols, ns))
-            vals.append(sgn * Ms.ravel())
-            rhs.append(np.full(ns, beta))
-            owner.append(np.full(ns, 2 * i + k))
-            row += ns
-    out = (np.concatenate(rr), np.concatenate(cc), np.concatenate(vals), np.concatenate(rhs), np.concatenate(owner))
-    keep = out[2] != 0.0
-    out = (out[0][keep], out[1][keep], out[2][keep], out[3], out[4])
+        Ms = sample_rows(d, ns, 1) @ G / (prob.v_max * T[i] / prep.L)
+        flat = Ms.ravel()
+        vals += [flat, -flat]  # the upper side's rows, then the lower side's
+        tiled = np.tile(cols, ns)
+        cc += [tiled, tiled]
+        per_row.append(Ms.shape[1])
+    n_rows = 2 * ns * len(per_row)
+    # every row of piece i holds len(cols_i) entries; rows run piece by piece, side by side
+    rr = np.repeat(np.arange(n_rows), np.repeat(per_row, 2 * ns))
+    vals_all, cc_all = np.concatenate(vals), np.concatenate(cc)
+    keep = vals_all != 0.0
+    out = (rr[keep], cc_all[keep], vals_all[keep], np.full(n_rows, 1.0 - MARGIN),
+           np.repeat(np.arange(2 * len(per_row)), ns))
     prep.blocks[key] = out
     return out
-
 
 
 def _accel_maps(prep: AxisPrep, prob: AxisProblem) -> list[np.ndarray]:
@@ -256,12 +261,33 @@ def _accel_sampled(prep: AxisPrep, prob: AxisProblem, i: int, sides: tuple[int, 
     key = ("accel_sampled", RELAXATION_SAMPLES, i, sides)
     hit = prep.blocks.get(key)
     if hit is None:
-        cols, G = prep.pieces[i]
-        d = prob.pieces.degrees[i]
-        Ms = sample_rows(d, RELAXATION_SAMPLES, 2) @ G / (prob.a_max * prob.pieces.durations_s[i] ** 2 / prep.L)
-        M = np.vstack([sd * Ms for sd in (1, -1) if sd not in sides])
-        rr, cc = np.nonzero(M)
-        hit = (rr, np.asarray(cols)[cc], M[rr, cc], np.full(M.shape[0], 1.0 - MARGIN))
+        rr, cc, vals, ns = _accel_sampled_entries(prep, prob)[i]
+        if sides == ():  # np.nonzero of [M; −M]: M's entries, then the same pattern negated
+            hit = (np.concatenate([rr, rr + ns]), np.concatenate([cc, cc]), np.concatenate([vals, -vals]),
+                   np.full(2 * ns, 1.0 - MARGIN))
+        elif sides == (1,):
+            hit = (rr, cc, -vals, np.full(ns, 1.0 - MARGIN))
+        elif sides == (-1,):
+            hit = (rr, cc, vals, np.full(ns, 1.0 - MARGIN))
+        else:
+            raise ValueError(f"sides {sides!r}: a piece with both sides certified has no sampled rows")
+        prep.blocks[key] = hit
+    return hit
+
+
+def _accel_sampled_entries(prep: AxisPrep, prob: AxisProblem) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
+    """Per piece, the nonzeros (rows, knot-unknown columns, values) of q''(τ_k) at the
+    relaxation's samples in units of the limit (a_max·T_i²/L), and the sample count
+    (memoised on ``prep``: one pass over the pieces serves every round)."""
+    key = ("accel_sampled_entries", RELAXATION_SAMPLES)
+    hit = prep.blocks.get(key)
+    if hit is None:
+        hit = []
+        T = prob.pieces.durations_s
+        for (cols, G), d, Ti in zip(prep.pieces, prob.pieces.degrees, T, strict=True):
+            Ms = sample_rows(d, RELAXATION_SAMPLES, 2) @ G / (prob.a_max * Ti ** 2 / prep.L)
+            rr, cc = np.nonzero(Ms)
+            hit.append((rr, np.asarray(cols)[cc], Ms[rr, cc], Ms.shape[0]))
         prep.blocks[key] = hit
     return hit
 

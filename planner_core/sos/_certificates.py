@@ -119,21 +119,29 @@ def add_nonneg_poly(
         M = D @ M
         c0 = D @ c0
         degree = M.shape[0] - 1
-    blocks = certificate_matrices(degree)
-    gram_cols = []
-    gram_idx = []
-    for full, size in blocks:
-        g = b.add_vars(full.shape[1])
-        gram_idx.append((g, size))
-        gram_cols.append((g, full))
+    neg_grams, sizes = _negated_grams(degree)
+    g_all = b.add_vars(neg_grams.shape[1])  # every Gram block's triangle, block after block
     # c0 + M x − Σ full_j g_j = 0
-    all_idx = np.concatenate([idx] + [g for g, _ in gram_cols])
-    Mrow = np.hstack([M] + [-full for _, full in gram_cols])
+    all_idx = np.concatenate([idx, g_all])
+    Mrow = np.hstack([M, neg_grams])
     # match coefficients in a well-conditioned basis, not in monomials
     W = _matching_transform(degree)
     b.add_eq(all_idx, W @ Mrow, -(W @ c0))
-    for g, size in gram_idx:
-        _add_gram_cone(b, g, size, kind)
+    start = 0
+    for size in sizes:
+        n_tri = size * (size + 1) // 2
+        _add_gram_cone(b, g_all[start:start + n_tri], size, kind)
+        start += n_tri
+
+
+@functools.cache
+def _negated_grams(degree: int) -> tuple[np.ndarray, tuple[int, ...]]:
+    """(−[full_1, full_2, …], sizes): the certificate's Gram maps side by side, negated (the
+    columns ``add_nonneg_poly`` appends to M), built once per degree."""
+    blocks = certificate_matrices(degree)
+    out = np.hstack([-full for full, _ in blocks])
+    out.setflags(write=False)
+    return out, tuple(size for _, size in blocks)
 
 
 def _add_gram_cone(b: ConicBuilder, g: np.ndarray, size: int, kind: PieceConstraint) -> None:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 import enum
+import functools
 import time
 
 import numpy as np
@@ -55,6 +56,19 @@ class ConicSolution:
     """Wall time inside the solver, ms."""
 
 
+@functools.cache
+def _psd_block(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(local rows, local columns, values, b) of an n×n PSD triangle's rows ``−diag(scale)``
+    (off-diagonal entries scaled by √2), as ``_block`` lists them; built once per size."""
+    scale = np.array([1.0 if i == j else SQRT2 for j in range(n) for i in range(j + 1)])
+    M = -np.diag(scale)
+    rr, cc = np.nonzero(M)
+    out = (rr, cc, M[rr, cc], np.zeros(len(scale)))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
 class ConicBuilder:
     """Accumulates variables, a quadratic cost and cone-constrained affine rows."""
 
@@ -81,6 +95,12 @@ class ConicBuilder:
         idx = np.asarray(idx)
         self._P.append((idx[rr], idx[cc], Q[rr, cc]))
 
+    def add_quadratic_diagonal(self, idx: np.ndarray, diag: np.ndarray) -> None:
+        """Add ``½ Σ diag_k x[idx_k]²`` (what :meth:`add_quadratic` adds for a diagonal Q
+        without zeros, without the dense matrix)."""
+        idx = np.asarray(idx)
+        self._P.append((idx, idx, np.asarray(diag, float)))
+
     def add_linear(self, idx: np.ndarray, q: np.ndarray) -> None:
         self._q.append((np.asarray(idx), np.asarray(q, float)))
 
@@ -94,11 +114,21 @@ class ConicBuilder:
         """``M @ x[idx] = b``. All-zero rows (with b = 0) are dropped."""
         M = np.atleast_2d(np.asarray(M, float))
         b = np.broadcast_to(np.asarray(b, float), (M.shape[0],))
-        keep = np.any(M != 0, axis=1) | (b != 0)
-        if not np.any(keep):
+        nz = M != 0
+        keep = nz.any(axis=1) | (b != 0)
+        if keep.all():  # (the usual case: no copy of M, one mask for the rows and the entries)
+            rr, cc = np.nonzero(nz)
+            self._zero.append((rr, np.asarray(idx)[cc], M[rr, cc], np.array(b)))
+            return
+        if not keep.any():
             return
         blk, _ = self._block(idx, M[keep], b[keep])
         self._zero.append(blk)
+
+    def add_eq_triplets(self, rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, b: np.ndarray) -> None:
+        """A prebuilt block ``M x = b`` as triplets (local rows, builder columns, values),
+        every row holding a nonzero."""
+        self._zero.append((np.asarray(rows), np.asarray(cols), np.asarray(vals, float), np.asarray(b, float)))
 
     def add_le(self, idx: np.ndarray, M: np.ndarray, b) -> None:
         """``M @ x[idx] ≤ b``."""
@@ -116,9 +146,8 @@ class ConicBuilder:
         if n == 1:
             self.add_le(idx, -np.eye(1), np.zeros(1))
             return
-        scale = np.array([1.0 if i == j else SQRT2 for j in range(n) for i in range(j + 1)])
-        blk, _ = self._block(idx, -np.diag(scale), np.zeros(len(scale)))
-        self._psd.append((blk, n))
+        rr, cc, vals, b = _psd_block(n)
+        self._psd.append(((rr, np.asarray(idx)[cc], vals, b), n))
 
     def add_soc(self, idx: np.ndarray, M: np.ndarray, b) -> None:
         """``b − M @ x[idx]`` lies in the second-order cone (first entry ≥ norm of the rest)."""
@@ -150,7 +179,7 @@ class ConicBuilder:
             c = np.concatenate([p[1] for p in self._P])
             v = np.concatenate([p[2] for p in self._P])
             upper = r <= c  # the upper triangle only (what sp.triu kept, without its round trip)
-            P = sp.csc_matrix((v[upper], (r[upper], c[upper])), shape=(n, n))
+            P = _csc(r[upper], c[upper], v[upper], (n, n))
         else:
             P = sp.csc_matrix((n, n))
         q = np.zeros(n)
@@ -180,13 +209,27 @@ class ConicBuilder:
         put([s[0] for s in self._soc], "soc", [s[1] for s in self._soc])
         put([s[0] for s in self._psd], "psd", [s[1] for s in self._psd])
         m = offset
-        A = sp.coo_matrix(
-            (np.concatenate(vals) if vals else [], (np.concatenate(rows) if rows else [],
-             np.concatenate(cols) if cols else [])),
-            shape=(m, n),
-        ).tocsc()
+        if vals:
+            A = _csc(np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), (m, n))
+        else:
+            A = sp.csc_matrix((m, n))
         b = np.concatenate(bs) if bs else np.zeros(0)
         return P, q, A, b, cones
+
+
+def _csc(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, shape: tuple[int, int]) -> sp.csc_matrix:
+    """The CSC matrix of these triplets, as ``coo_matrix(...).tocsc()`` gives it (entries
+    sorted by column, then row; explicit zeros kept), built with one sort instead of scipy's
+    conversion chain; triplets with a repeated position go through scipy, which sums them."""
+    order = np.lexsort((rows, cols))
+    r, c = rows[order], cols[order]
+    if len(r) > 1 and np.any((r[1:] == r[:-1]) & (c[1:] == c[:-1])):
+        return sp.coo_matrix((vals, (rows, cols)), shape=shape).tocsc()
+    if max(shape) >= np.iinfo(np.int32).max or len(r) >= np.iinfo(np.int32).max:
+        return sp.coo_matrix((vals, (rows, cols)), shape=shape).tocsc()
+    indptr = np.zeros(shape[1] + 1, np.int32)
+    np.cumsum(np.bincount(c, minlength=shape[1]), out=indptr[1:])
+    return sp.csc_matrix((np.asarray(vals, float)[order], r.astype(np.int32), indptr), shape=shape)
 
 
 class ConicBackend(abc.ABC):
