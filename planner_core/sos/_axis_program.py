@@ -174,16 +174,28 @@ def build_axis(
         # bounded at the relaxation's samples elsewhere (implied by the limit, as for v)
         kind = constraint if constraint in (PieceConstraint.SDSOS, PieceConstraint.DSOS) else PieceConstraint.BOX
         M2s = _accel_maps(prep, prob)
+        pending: list = []  # consecutive sampled blocks, added as one (the same rows, in order)
+
+        def flush() -> None:
+            if pending:
+                offsets = np.cumsum([0] + [len(p[3]) for p in pending[:-1]])
+                b.add_le_triplets(np.concatenate([p[0] + o for p, o in zip(pending, offsets, strict=True)]),
+                                  v[np.concatenate([p[1] for p in pending])],
+                                  np.concatenate([p[2] for p in pending]), np.concatenate([p[3] for p in pending]))
+                pending.clear()
+
         for i in range(pcs.n):
             M2 = M2s[i]
-            c0 = np.zeros(M2.shape[0])
-            c0[0] = 1.0 - MARGIN
             sides = (1, -1) if accel_sides is ALL_PIECES else tuple(sd for sd in (1, -1) if (i, sd) in accel_sides)
-            for sd in sides:
-                add_nonneg_poly(b, idxs[i], -sd * M2, c0, kind)
+            if sides:
+                flush()  # a certificate may add rows of its own (a 1×1 Gram block is a linear row)
+                c0 = np.zeros(M2.shape[0])
+                c0[0] = 1.0 - MARGIN
+                for sd in sides:
+                    add_nonneg_poly(b, idxs[i], -sd * M2, c0, kind)
             if accel_sides is not ALL_PIECES and len(sides) < 2:
-                rows, cols, vals, rhs = _accel_sampled(prep, prob, i, sides)
-                b.add_le_triplets(rows, v[cols], vals, rhs)
+                pending.append(_accel_sampled(prep, prob, i, sides))
+        flush()
     q_unc = tuple(G @ prep.v_star[cols] for cols, G in prep.pieces)
     return AxisVariables(idxs, maps, prep.p0, L, prep.j_star, q_unc, v, prep.E, prep.e)
 

@@ -86,21 +86,25 @@ def _hermite_layout(prob: AxisProblem, t_ref: float, span: float = KNOT_UNIT_SPA
     for i, deg in enumerate(pcs.degrees):
         m = (deg - 1) // 2
         rhos = (T[i] / tau[i], T[i] / tau[i + 1])  # the piece's length in each end knot's time unit
-        entries = []
-        for side, kn in ((0, knot[i]), (1, knot[i + 1])):
-            rho = rhos[side]
-            for k in range(m + 1):
-                row = side * (m + 1) + k
-                if k <= r:
-                    entries.append((row, int(kn[k]), rho**k))
-                else:  # not shared with the neighbour (continuity order < 4): local unknown
-                    entries.append((row, extra, rho**k))
-                    extra += 1
-        cols = np.array(sorted({e[1] for e in entries}))
-        pos = {c: j for j, c in enumerate(cols)}
-        u_map = np.zeros((2 * (m + 1), len(cols)))
-        for row, c, val in entries:
-            u_map[row, pos[c]] += val
+        if m <= r:  # every end derivative is a shared knot unknown: u_map is diagonal
+            cols = np.concatenate([knot[i, : m + 1], knot[i + 1, : m + 1]])
+            u_map = np.diag([rho**k for rho in rhos for k in range(m + 1)])
+        else:
+            entries = []
+            for side, kn in ((0, knot[i]), (1, knot[i + 1])):
+                rho = rhos[side]
+                for k in range(m + 1):
+                    row = side * (m + 1) + k
+                    if k <= r:
+                        entries.append((row, int(kn[k]), rho**k))
+                    else:  # not shared with the neighbour (continuity order < 4): local unknown
+                        entries.append((row, extra, rho**k))
+                        extra += 1
+            cols = np.array(sorted({e[1] for e in entries}))
+            pos = {c: j for j, c in enumerate(cols)}
+            u_map = np.zeros((2 * (m + 1), len(cols)))
+            for row, c, val in entries:
+                u_map[row, pos[c]] += val
         G = hermite_inverse(deg) @ u_map
         pieces.append((cols, G))
         if deg >= 5:
@@ -111,19 +115,23 @@ def _hermite_layout(prob: AxisProblem, t_ref: float, span: float = KNOT_UNIT_SPA
     for k in range(1, r + 1):
         E_rows.append((np.array([knot[0, k]]), np.ones(1), prob.start[k - 1] * tau[0] ** k / L))
         E_rows.append((np.array([knot[n, k]]), np.ones(1), prob.end[k - 1] * tau[n] ** k / L))
+    n_wp = len(prob.knot_values)
+    knot_of_wp = np.searchsorted(pcs.segment, np.arange(n_wp), side="left")
+    knot_of_wp[-1] = n
     for j, val in enumerate(prob.knot_values):
         if np.isfinite(val):
-            k = n if j == len(prob.knot_values) - 1 else int(np.searchsorted(pcs.segment, j, side="left"))
-            E_rows.append((np.array([knot[k, 0]]), np.ones(1), (val - p0) / L))
+            E_rows.append((knot[knot_of_wp[j], :1], np.ones(1), (val - p0) / L))
     nv = extra
     P = np.zeros((nv, nv))
-    for cols, Q in P_blocks:
-        P[np.ix_(cols, cols)] += Q
+    if P_blocks:  # one np.add.at in piece order: each entry sums its blocks in that order, as += did
+        np.add.at(P, (np.concatenate([np.repeat(c, len(c)) for c, _ in P_blocks]),
+                      np.concatenate([np.tile(c, len(c)) for c, _ in P_blocks])),
+                  np.concatenate([Q.ravel() for _, Q in P_blocks]))
     E = np.zeros((len(E_rows), nv))
-    e = np.zeros(len(E_rows))
-    for k, (cols, vals, rhs) in enumerate(E_rows):
-        np.add.at(E[k], cols, vals)
-        e[k] = rhs
+    e = np.array([rhs for _, _, rhs in E_rows], float)
+    if E_rows:
+        np.add.at(E, (np.repeat(np.arange(len(E_rows)), [len(c) for c, _, _ in E_rows]),
+                      np.concatenate([c for c, _, _ in E_rows])), np.concatenate([v for _, v, _ in E_rows]))
     return pieces, P, E, e, p0, L
 
 
