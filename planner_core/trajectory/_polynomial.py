@@ -8,6 +8,7 @@ derivative on each piece, not by sampling.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -225,11 +226,24 @@ def taylor_shift(coeffs: np.ndarray, s: np.ndarray) -> np.ndarray:
     coeffs = np.atleast_2d(coeffs)
     _, n = coeffs.shape
     out = np.zeros_like(coeffs)
-    binom = np.array([[math.comb(k, j) for k in range(n)] for j in range(n)], float)
+    binom, exponents, upper = _shift_tables(n)
+    # every power s^e once (the same pow calls as per column), then gathered per column
+    table = s[:, None] ** np.arange(n)
     for j in range(n):
-        powers = s[:, None] ** np.clip(np.arange(n) - j, 0, None)
-        out[:, j] = np.sum(coeffs * binom[j][None, :] * powers * (np.arange(n) >= j), axis=1)
+        out[:, j] = np.sum(coeffs * binom[j][None, :] * table[:, exponents[j]] * upper[j], axis=1)
     return out
+
+
+@functools.cache
+def _shift_tables(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(binomials C(k, j) as rows j, exponents max(k − j, 0), masks k ≥ j) for
+    :func:`taylor_shift` of n coefficients, built once per n."""
+    binom = np.array([[math.comb(k, j) for k in range(n)] for j in range(n)], float)
+    exponents = np.array([np.clip(np.arange(n) - j, 0, None) for j in range(n)])
+    upper = np.array([np.arange(n) >= j for j in range(n)])
+    for a in (binom, exponents, upper):
+        a.setflags(write=False)
+    return binom, exponents, upper
 
 
 def _self_convolve(c: np.ndarray) -> np.ndarray:
