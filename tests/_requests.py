@@ -9,6 +9,7 @@ itself, so a narrowed schema narrows the generator too:
 - waypoint steps log-uniform from 1 mm to 100 m in a random direction, 2–64 waypoints,
   yaws given (log-uniform turns), free, or unchanged;
 - start and end states: rest, random derivatives up to the limits, or a measured robot state;
+- the robot limits limits.lean and limits.base_speed, and the robot among the shipped ones;
 - every option: each velocity constraint, speed and accel limit, continuity order, fixed
   durations, weights, isotropic directions, sample rate, and (rarely) the cvxpy backend.
 
@@ -149,10 +150,11 @@ def _options(rng, n_wp: int) -> dict:
     return opts
 
 
-def wide_request(rng: np.random.Generator, *, max_waypoints: int = 64) -> dict:
+def wide_request(rng: np.random.Generator, *, max_waypoints: int = 64, robot_limits: bool = True) -> dict:
     """A schema-valid request drawn over the contract's whole range (most are; a few may
     fall outside a cross-field rule the schema cannot state, which the planner rejects).
-    ``max_waypoints`` caps the log-uniform waypoint count (the draws stay the same)."""
+    ``max_waypoints`` caps the log-uniform waypoint count (the draws stay the same);
+    ``robot_limits`` also draws limits.lean, limits.base_speed and the robot."""
     n = min(round(log_uniform(rng, 2, 64)), max_waypoints)
     limits = {
         k: _r(log_uniform(rng, *schema_range("Limits", k)), 4) for k in ("speed", "yaw_rate", "accel", "yaw_accel")
@@ -167,7 +169,34 @@ def wide_request(rng: np.random.Generator, *, max_waypoints: int = 64) -> dict:
         req["start"] = _robot_state(rng, limits)
     if rng.random() < 0.15:
         req["end"] = _derivative_state(rng, limits, keys=("velocity", "acceleration"))
+    if robot_limits:
+        _robot_limits_and_robot(np.random.default_rng([*_seed_of(rng), ROBOT_STREAM]), req)
     return req
+
+
+ROBOT_STREAM = 7
+"""Sub-stream of a request's seed for the robot-limit and robot draws: a stream of its own,
+so adding them left every earlier draw of every request as it was."""
+
+SHIPPED_ROBOTS = ("cmd_robot", "mini_cmd")
+"""The robots in robot_description/ (the default first)."""
+
+
+def _seed_of(rng: np.random.Generator) -> tuple[int, ...]:
+    """The entropy a request's generator was seeded with (``default_rng([seed, i])``)."""
+    ent = rng.bit_generator.seed_seq.entropy
+    return tuple(int(e) for e in ent) if isinstance(ent, (list, tuple)) else (int(ent),)
+
+
+def _robot_limits_and_robot(rng: np.random.Generator, req: dict) -> None:
+    """limits.lean and limits.base_speed log-uniform over the schema's range (each on about
+    a third of the requests), and the robot drawn among the shipped ones."""
+    if rng.random() < 0.35:
+        req["limits"]["lean"] = _r(log_uniform(rng, *schema_range("Limits", "lean")), 4)
+    if rng.random() < 0.3:
+        req["limits"]["base_speed"] = _r(log_uniform(rng, *schema_range("Limits", "base_speed")), 4)
+    if rng.random() < 0.3:
+        req["robot"] = str(rng.choice(SHIPPED_ROBOTS))
 
 
 def typical_request(rng: np.random.Generator) -> dict:

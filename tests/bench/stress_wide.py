@@ -26,6 +26,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the service runs: small
 
 import argparse
 import collections
+import functools
 import json
 import multiprocessing
 import pathlib
@@ -37,7 +38,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2]))
 import numpy as np
 
 import planner_core as pc
-from tests._requests import GENERATORS
+from tests._requests import GENERATORS, ROOT, SHIPPED_ROBOTS
 
 SERVICE_TIMEOUT_MS = 10_000.0
 """The service's default deadline when a request gives none."""
@@ -60,6 +61,13 @@ def _waypoint_tolerance(res, want) -> float:
     return WAYPOINT_TOL_M * extent + 1e-12 * terms
 
 
+@functools.cache
+def shipped_robots() -> pc.robot.RobotCatalog:
+    """The robots in robot_description/, as ``cmd-planner serve --robot`` would load them."""
+    extra = [ROOT / "robot_description" / name / f"{name}.params.json" for name in SHIPPED_ROBOTS[1:]]
+    return pc.robot.load_catalog(extra)
+
+
 def classify(req: dict, *, evaluate: bool = True) -> tuple[str, float]:
     """(outcome label, seconds) of one request, as the service would answer it."""
     errs = pc.schema_errors("PlanRequest", req)  # the contract's own JSON Schema validation
@@ -71,7 +79,7 @@ def classify(req: dict, *, evaluate: bool = True) -> tuple[str, float]:
         req["options"]["timeout_ms"] = SERVICE_TIMEOUT_MS
     t0 = time.perf_counter()
     try:
-        res = pc.plan(req)
+        res = pc.plan(req, model=shipped_robots().get(req.get("robot")))
         dt = time.perf_counter() - t0
         mode = req["options"].get("velocity_constraint", "box")
         if not res.diagnostics.certified and mode != "none":
