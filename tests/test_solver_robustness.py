@@ -105,7 +105,7 @@ def test_speed_too_small_for_the_distance_is_422_naming_speed():
 def test_a_stalled_time_allocation_falls_back_and_says_so():
     # IPOPT stops at its iteration limit on this one (seconds-long segments, mm/s speeds,
     # an isotropic limit); the rest-to-rest trapezoids stand in and the plan is certified
-    req = wide_request(np.random.default_rng([14, 27]))
+    req = wide_request(np.random.default_rng([14, 27]), robot_limits=False)
     res = pc.plan(req)
     _check_plan(req, res)
     assert any("time allocation: IPOPT" in w for w in res.diagnostics.warnings), res.diagnostics.warnings
@@ -123,7 +123,8 @@ def test_a_stalled_time_allocation_falls_back_and_says_so():
     ],
 )
 def test_wide_slice_requests_that_failed_get_a_certified_plan(index, rescue):
-    req = wide_request(np.random.default_rng([14, index]), max_waypoints=CI_MAX_WAYPOINTS)
+    # robot_limits=False: these requests as they failed, before the sweep drew limits.lean etc.
+    req = wide_request(np.random.default_rng([14, index]), max_waypoints=CI_MAX_WAYPOINTS, robot_limits=False)
     res = pc.plan(req)
     _check_plan(req, res)
     assert any(w.startswith(rescue) for w in res.diagnostics.warnings), res.diagnostics.warnings
@@ -133,7 +134,7 @@ def test_wide_slice_request_that_stalled_everywhere_is_a_422_naming_limits():
     # a start at 22 m/s² with 0.2 m/s of headroom, 0.5 s pieces beside 190 s ones: with
     # knot units only beyond a 30× span every rung stalled (500); the stalled axis's retry
     # beyond 10× lets Clarabel prove the program infeasible at every stretch
-    req = wide_request(np.random.default_rng([14, 297]), max_waypoints=CI_MAX_WAYPOINTS)
+    req = wide_request(np.random.default_rng([14, 297]), max_waypoints=CI_MAX_WAYPOINTS, robot_limits=False)
     with pytest.raises(pc.InfeasibleError) as exc:
         pc.plan(req)
     assert exc.value.errors[0].pointer == "/limits"
