@@ -229,31 +229,42 @@ def allocate(
     if fixed_durations is not None:
         T0 = np.asarray(fixed_durations, float)
 
+    # Per axis: the segments' (t1, t2, t3, d1, d3, vc) blocks and the knots' (p, v) pairs,
+    # as index arrays into x. Every entry is computed elementwise, with the operations (and
+    # their order) of a scalar loop over the segments, so the start point IPOPT gets is the
+    # same to the last bit (``np.float_power``: the scalar ``Tj**2`` is pow(), which differs
+    # from the array square x·x in ~0.1 % of the last bits).
+    seg_base = np.arange(n_seg) * _SEG_VARS
+    knot_base = n_seg * _SEG_VARS + np.arange(n_wp) * _KNOT_VARS
+    free_knot = np.isnan(knots)
     for a in range(3):
-        base = a * per_axis
-        for j in range(n_seg):
-            s = base + j * _SEG_VARS
-            lbx[s : s + 3] = 0.0
-            lbx[s + 5] = -v_max[a]
-            ubx[s + 5] = v_max[a]
-            # a feasible rest-to-rest trapezoid filling T0[j] (accel-limited, symmetric)
-            d = dp[j, a]
-            Tj = T0[j]
-            disc = max(0.0, 1.0 - 4.0 * abs(d) / (a_max[a] * Tj**2))
-            tau = max(0.5 * Tj * (1.0 - np.sqrt(disc)), 1e-6)
-            acc = np.sign(d) * abs(d) / (tau * (Tj - tau)) if abs(d) > 0 else 0.0
-            vc = acc * tau
-            x0[s : s + 6] = [tau, Tj - 2 * tau, tau, acc * tau, -acc * tau, vc]
-        for j in range(n_wp):
-            k = base + n_seg * _SEG_VARS + j * _KNOT_VARS
-            if not np.isnan(knots[j, a]):
-                lbx[k] = ubx[k] = knots[j, a]
-            x0[k] = filled[j, a]
-            x0[k + 1] = 0.0
-            lbx[k + 1] = -v_max[a]
-            ubx[k + 1] = v_max[a]
-        k0 = base + n_seg * _SEG_VARS
-        kn = base + n_seg * _SEG_VARS + n_seg * _KNOT_VARS
+        s = a * per_axis + seg_base
+        lbx[s[:, None] + np.arange(3)] = 0.0
+        lbx[s + 5] = -v_max[a]
+        ubx[s + 5] = v_max[a]
+        # a feasible rest-to-rest trapezoid filling T0[j] (accel-limited, symmetric)
+        d = dp[:, a]
+        ad = np.abs(d)
+        disc = 1.0 - 4.0 * ad / (a_max[a] * np.float_power(T0, 2.0))
+        disc = np.where(disc > 0.0, disc, 0.0)  # max(0.0, disc)
+        tau = 0.5 * T0 * (1.0 - np.sqrt(disc))
+        tau = np.where(tau < 1e-6, 1e-6, tau)  # max(tau, 1e-6), NaN kept as max() keeps it
+        with np.errstate(divide="ignore", invalid="ignore"):
+            acc = np.where(ad > 0, np.sign(d) * ad / (tau * (T0 - tau)), 0.0)
+        x0[s] = tau
+        x0[s + 1] = T0 - 2 * tau
+        x0[s + 2] = tau
+        x0[s + 3] = acc * tau
+        x0[s + 4] = -acc * tau
+        x0[s + 5] = acc * tau
+        k = a * per_axis + knot_base
+        fixed_k = k[~free_knot[:, a]]
+        lbx[fixed_k] = ubx[fixed_k] = knots[~free_knot[:, a], a]
+        x0[k] = filled[:, a]
+        x0[k + 1] = 0.0
+        lbx[k + 1] = -v_max[a]
+        ubx[k + 1] = v_max[a]
+        k0, kn = k[0], k[-1]
         lbx[k0 + 1] = ubx[k0 + 1] = start_velocity[a]
         lbx[kn + 1] = ubx[kn + 1] = end_velocity[a]
         x0[k0 + 1] = start_velocity[a]
@@ -292,19 +303,26 @@ def allocate(
     attempts = [(use, args)]
     if use is solver_warm:
         attempts.append((solver, {**args, "x0": x0}))
-    alt = x0.copy()
-    if fixed_durations is None:
-        alt[T_off:] = 2.0 * T0
-    for a in range(3):
-        base = a * per_axis
-        for j in range(n_seg):
-            sgi = base + j * _SEG_VARS
-            Tj = alt[T_off + j]
-            alt[sgi : sgi + 6] = [0.0, Tj, 0.0, 0.0, 0.0, float(np.clip(dp[j, a] / Tj, -v_max[a], v_max[a]))]
-    attempts.append((solver, {**{k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}, "x0": alt}))
+
+    def cruise_guess() -> dict:
+        """The last attempt's arguments (built only when the others failed)."""
+        alt = x0.copy()
+        if fixed_durations is None:
+            alt[T_off:] = 2.0 * T0
+        for a in range(3):
+            base = a * per_axis
+            for j in range(n_seg):
+                sgi = base + j * _SEG_VARS
+                Tj = alt[T_off + j]
+                alt[sgi : sgi + 6] = [0.0, Tj, 0.0, 0.0, 0.0, float(np.clip(dp[j, a] / Tj, -v_max[a], v_max[a]))]
+        return {**{k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}, "x0": alt}
+
+    attempts.append((solver, None))
     t0 = time.perf_counter()
     iters = 0
     for use, a_args in attempts:
+        if a_args is None:
+            a_args = cruise_guess()
         with _LOCK:  # casadi function objects are not re-entrant across threads
             sol = use(**a_args)
             stats = use.stats()
@@ -336,18 +354,12 @@ def allocate(
                           np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
                           fallback=fallback)
     xs = np.asarray(sol["x"]).ravel()
-    phases = np.zeros((3, n_seg, 3))
-    acc = np.zeros((3, n_seg, 2))
-    kv = np.zeros((3, n_wp))
-    for a in range(3):
-        base = a * per_axis
-        for j in range(n_seg):
-            s = base + j * _SEG_VARS
-            phases[a, j] = np.maximum(xs[s : s + 3], 0.0)
-            tt = phases[a, j, [0, 2]]
-            acc[a, j] = np.where(tt > 1e-9, xs[s + 3 : s + 5] / np.maximum(tt, 1e-300), 0.0)
-        for j in range(n_wp):
-            kv[a, j] = xs[base + n_seg * _SEG_VARS + j * _KNOT_VARS + 1]
+    per = xs[:T_off].reshape(3, per_axis)
+    seg = per[:, : n_seg * _SEG_VARS].reshape(3, n_seg, _SEG_VARS)
+    phases = np.maximum(seg[:, :, :3], 0.0)
+    tt = phases[:, :, [0, 2]]
+    acc = np.where(tt > 1e-9, seg[:, :, 3:5] / np.maximum(tt, 1e-300), 0.0)
+    kv = per[:, n_seg * _SEG_VARS :].reshape(3, n_wp, _KNOT_VARS)[:, :, 1].copy()
     T = xs[T_off:]
     return Allocation(
         segment_durations_s=T,
