@@ -34,3 +34,29 @@ def test_self_convolution_equals_numpy_convolve(n):
     c = rng.normal(size=(200, n)) * 10.0 ** rng.uniform(-6, 6, size=(200, 1))
     expected = np.array([np.convolve(r, r) for r in c])
     assert np.array_equal(_self_convolve(c), expected)
+
+
+def test_active_set_peaks_handed_to_certification_are_its_own(monkeypatch):
+    """The active set's last root finding seeds the axes' peak memo; certification must get
+    exactly the numbers it would compute itself (real planner, default mode, a few plans)."""
+    import planner_core as pc
+    import planner_core.pipeline._stretch as stretch
+    from planner_core.trajectory._polynomial import piece_abs_peaks
+    from tests.bench.bench_planner import random_request
+
+    seeded = []
+    certify = stretch.certify
+
+    def checking_certify(axes, limits, speed_limit):
+        for ax in axes:
+            for k, handed in list(ax._abs_peaks.items()):
+                fresh = piece_abs_peaks([PiecewisePolynomial(ax.breaks, ax.coeffs, ax.degrees)], k)[0]
+                assert fresh.tobytes() == handed.tobytes(), f"derivative {k}: handed-off peaks differ"
+                seeded.append(k)
+        return certify(axes, limits, speed_limit)
+
+    monkeypatch.setattr(stretch, "certify", checking_certify)
+    rng = np.random.default_rng(5)
+    for n in (3, 6):
+        pc.plan(random_request(rng, n))
+    assert 1 in seeded and 2 in seeded, "no plan handed its velocity and acceleration peaks over"

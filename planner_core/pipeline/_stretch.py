@@ -118,6 +118,7 @@ def _solve_stretch(ctx: PlanContext, probs: list[AxisProblem], ws: WarmStart | N
         statuses.append(res.status)
         sides[a] = res.certified_sides
         axes[a] = PiecewisePolynomial(breaks(prob.pieces), res.coeffs, prob.pieces.degrees)
+        axes[a]._abs_peaks.update(res.abs_peaks)  # the active set's last root finding, certify's numbers
     return StretchSolution(tuple(axes), tuple(statuses), tuple(sides), tuple(fallbacks))
 
 

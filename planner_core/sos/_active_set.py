@@ -19,6 +19,7 @@ import numpy as np
 
 from .._errors import DeadlineError, FieldError, InfeasibleError, SolverError
 from .._settings import PlannerSettings
+from ..trajectory._pieces import breaks
 from ..trajectory._polynomial import batch_extrema
 from ._axis_program import (
     ALL_PIECES,
@@ -58,6 +59,11 @@ class AxisSolution:
     """Wall time inside the solver, ms."""
     certified_sides: Sides
     """The final active set of (piece, side) velocity certificates, or ``ALL_PIECES``."""
+    abs_peaks: dict = dataclasses.field(default_factory=dict, compare=False)
+    """Derivative order (1: velocity, 2: acceleration) → (n,) exact max |p^(k)| per piece
+    over the pieces' intervals of ``breaks`` (the last round's root finding, for
+    :func:`~planner_core.trajectory._polynomial.piece_abs_peaks` to reuse); empty when the
+    last round found none."""
 
 
 def reference_time(prob: AxisProblem) -> float:
@@ -193,6 +199,11 @@ def _solve_axis(
             acc = frozenset()
     rounds = settings.active_set_rounds
     tol = settings.certify_tol
+    # The rounds' exact extrema are taken over the intervals of the plan's breakpoints (the
+    # cumulative sums' differences, which are T to the last bit in only ~1 piece of 6), so
+    # the last round's are the certification's own numbers and are handed to it.
+    T_breaks = np.diff(breaks(prob.pieces))
+    peaks: dict = {}
     n_stalled = len(stalled) if stalled is not None else 0
     for round_ in range(rounds + 2):
         if round_ >= rounds:
@@ -220,11 +231,12 @@ def _solve_axis(
             n_p = coeffs.shape[0]
             d2 = np.zeros((n_p, 9))
             d2[:, :8] = coeffs[:, 2:] * (np.arange(2, 10) * np.arange(1, 9))
-            both_lo, both_hi = batch_extrema(np.vstack([coeffs[:, 1:] * np.arange(1, 10), d2]), np.concatenate([T, T]))
+            both_lo, both_hi = batch_extrema(np.vstack([coeffs[:, 1:] * np.arange(1, 10), d2]),
+                                             np.concatenate([T_breaks, T_breaks]))
             lo, hi = both_lo[:n_p], both_hi[:n_p]
             a_ext = (both_lo[n_p:], both_hi[n_p:])
         else:
-            lo, hi = batch_extrema(coeffs[:, 1:] * np.arange(1, 10), T)
+            lo, hi = batch_extrema(coeffs[:, 1:] * np.arange(1, 10), T_breaks)
         # Done when no uncertified side passes the (margined) limit: the solution is then
         # feasible for the all-sides box program (on an interval a nonnegative polynomial
         # has a PSD certificate, Lukács) and optimal for a relaxation of it, hence optimal
@@ -241,6 +253,9 @@ def _solve_axis(
         else:
             a_grown = acc
         if done:
+            peaks = {1: np.maximum(np.abs(lo), np.abs(hi))}
+            if acc is not ALL_PIECES:
+                peaks[2] = np.maximum(np.abs(a_ext[0]), np.abs(a_ext[1]))
             break
         if grown == sos and a_grown == acc and round_ < rounds - 1:
             sos = acc = ALL_PIECES  # a certified side itself is over (solver accuracy): certify all next
@@ -254,7 +269,7 @@ def _solve_axis(
         del stalled[n_stalled:]
         raise SolverError(f"the SDP solver stalled ({backend}: {status}) at an iterate that breaks the limits",
                           solver=backend, solver_status=status)
-    return AxisSolution(coeffs, sol.solver_status, iterations, build_ms, solve_ms, sos)
+    return AxisSolution(coeffs, sol.solver_status, iterations, build_ms, solve_ms, sos, peaks)
 
 
 def _within_limits(coeffs, prob: AxisProblem, tol: float) -> bool:
