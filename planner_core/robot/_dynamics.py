@@ -190,7 +190,11 @@ class ReducedDynamics:
         zd = np.asarray(zeta_dot, dtype=float).reshape(-1, 4)
         zdd = np.asarray(zeta_ddot, dtype=float).reshape(-1, 4)
         basis = trig_basis(lean)
-        dbasis = trig_basis_derivative(lean)
+        dbasis = np.zeros_like(basis)  # trig_basis_derivative, its cos θ and sin θ taken from basis
+        dbasis[:, 1] = -basis[:, 2]
+        dbasis[:, 2] = basis[:, 1]
+        dbasis[:, 3] = -2.0 * np.sin(2 * lean)
+        dbasis[:, 4] = 2.0 * np.cos(2 * lean)
         qz = (zd @ self._w_quad_flat).reshape(-1, N_TRIG, 4)  # Q_b ζ̇  # type: ignore[attr-defined]
         per_basis = (zdd @ self._w_mass.T + self._w_gravity  # type: ignore[attr-defined]
                      + np.einsum("nbj,nj->nb", qz, zd))

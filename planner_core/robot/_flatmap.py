@@ -159,11 +159,6 @@ def _difference_stencils(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return d1, d2
 
 
-def _apply_stencil(weights: np.ndarray, v: np.ndarray) -> np.ndarray:
-    c = np.clip(np.arange(v.size), 1, v.size - 2)
-    return weights[:, 0] * v[c - 1] + weights[:, 1] * v[c] + weights[:, 2] * v[c + 1]
-
-
 def _solve_full_lean(dynamics: ReducedDynamics, fr: _FlatFrame, lam: float, t: np.ndarray, max_iterations: int,
                      lean0: np.ndarray, rate0: np.ndarray, accel0: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int] | None:
@@ -181,10 +176,20 @@ def _solve_full_lean(dynamics: ReducedDynamics, fr: _FlatFrame, lam: float, t: n
     inner = np.zeros(n, dtype=bool)
     inner[1:-1] = True
     lam_u = np.array([-lam, 0.0, 0.0, 1.0])  # ∂ζ̇_b/∂θ̇p = ∂ζ̈_b/∂θ̈p
+    # the stencils applied to v: row i weighs v[c_i − 1], v[c_i], v[c_i + 1] with
+    # c_i = clip(i, 1, N − 2); gathers and weight columns set up once for every iteration
+    c = np.clip(np.arange(n), 1, n - 2)
+    c_lo, c_hi = c - 1, c + 1
+    w1 = [np.ascontiguousarray(d1[:, k]) for k in range(3)]
+    w2 = [np.ascontiguousarray(d2[:, k]) for k in range(3)]
+
+    def stencil(w, v):
+        return w[0] * v[c_lo] + w[1] * v[c] + w[2] * v[c_hi]
+
     delta = np.zeros(n)
     for it in range(1, max_iterations + 1):
-        rate = rate0 + np.where(inner, _apply_stencil(d1, delta), 0.0)
-        accel = accel0 + np.where(inner, _apply_stencil(d2, delta), 0.0)
+        rate = rate0 + np.where(inner, stencil(w1, delta), 0.0)
+        accel = accel0 + np.where(inner, stencil(w2, delta), 0.0)
         lean = lean0 + delta
         zd, zdd = _body_rates(fr, lam, lean, rate, accel)
         r, dr_dlean, dr_dzd, dr_dzdd = dynamics.internal_jacobian(lean, zd, zdd)
@@ -208,8 +213,8 @@ def _solve_full_lean(dynamics: ReducedDynamics, fr: _FlatFrame, lam: float, t: n
         delta = delta + step
         if np.max(np.abs(step)) <= LEAN_NEWTON_TOL_RAD:
             lean = lean0 + delta
-            rate = rate0 + _apply_stencil(d1, delta)
-            accel = accel0 + _apply_stencil(d2, delta)
+            rate = rate0 + stencil(w1, delta)
+            accel = accel0 + stencil(w2, delta)
             return lean, rate, accel, it
     return None
 
