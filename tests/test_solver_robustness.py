@@ -172,10 +172,8 @@ def test_wide_sweep_slice_is_mostly_answered_with_plans(slice_outcome):
     assert plans > CI_SLICE // 10, slice_outcome.counts
 
 
-OPEN_SLICE_FAILURES = {104}
-"""Slice requests still open under issue 14 (docs/benchmarks.md): #104 (mm steps, a 0.016 rad/s
-yaw rate beside 267 rad/s² yaw accel, box mode) fails certification on the yaw rate (ratio 1.88)
-when it finishes inside the 10 s deadline; under load it is a 504."""
+OPEN_SLICE_FAILURES: frozenset[int] = frozenset()
+"""Slice requests still open under issue 14 (docs/benchmarks.md): none since #104 plans."""
 
 
 def test_wide_sweep_slice_has_no_solver_failures_beyond_the_open_ones(slice_outcome):
@@ -183,8 +181,72 @@ def test_wide_sweep_slice_has_no_solver_failures_beyond_the_open_ones(slice_outc
 
 
 def test_open_slice_failures_are_still_only_solver_failures():
-    # once #104 plans (or is a 422 naming a field), it leaves OPEN_SLICE_FAILURES
+    # a request that plans (or is a 422 naming a field) leaves OPEN_SLICE_FAILURES
     for index in OPEN_SLICE_FAILURES:
         req = wide_request(np.random.default_rng([14, index]), max_waypoints=CI_MAX_WAYPOINTS)
         label, _ = classify(req, evaluate=False)
         assert label.startswith(("FAIL", "504")), (index, label)
+
+
+def test_slice_request_104_gets_a_certified_plan():
+    # mm steps, a 0.016 rad/s yaw rate beside 267 rad/s² yaw accel: a 0.07 s cubic between
+    # nonics of 0.24 s and 80 s. The equality polish's least-norm step (E of condition 1e7)
+    # put the yaw rate at 1.88× its limit on every rung; polished in units of each piece's
+    # limit it stays within 3e-5 of it, and the last rung answers with the closed form
+    req = wide_request(np.random.default_rng([14, 104]), max_waypoints=CI_MAX_WAYPOINTS)
+    res = pc.plan(req)
+    _check_plan(req, res)
+    assert abs(res.diagnostics.max_yaw_rate_ratio - 1.0) < 1e-3  # the yaw rate is what binds
+
+
+def test_polish_keeps_each_piece_velocity_within_its_limit():
+    # slice request #104's yaw axis at ×4: Clarabel "solves" it; the least-norm polish of its
+    # 1e-7 equality residual moved the 80 s nonic's velocity to 1.88× the limit
+    from planner_core._settings import DEFAULT_SETTINGS
+    from planner_core.allocation import allocate
+    from planner_core.pipeline._context import PlanContext
+    from planner_core.pipeline._stretch import _axis_problems
+    from planner_core.sos import PieceConstraint, solve_axis
+
+    req = pc.PlanRequest.from_dict(wide_request(np.random.default_rng([14, 104]), max_waypoints=CI_MAX_WAYPOINTS))
+    alloc = allocate(req.positions(), req.limits.velocity_vector(), req.limits.accel_vector(),
+                     req.start.derivatives()[0], req.end.derivatives()[0])
+    ctx = PlanContext(req, DEFAULT_SETTINGS, 8.9, 0.0, None, None)
+    prob = _axis_problems(ctx, alloc, 4.0)[2]
+    sol = solve_axis(prob, PieceConstraint.BOX, "clarabel", None, DEFAULT_SETTINGS)
+    ax = pc.PiecewisePolynomial(np.concatenate([[0.0], np.cumsum(prob.pieces.durations_s)]), sol.coeffs,
+                                prob.pieces.degrees)
+    t = np.linspace(0.0, ax.breaks[-1], 200_001)
+    assert np.max(np.abs(ax.at_time(t, 1))) <= prob.v_max * (1 + 1e-4)
+
+
+LAST_RUNG_ONLY = pc.PlannerSettings(sos_rungs=False)
+"""Every SOS rung skipped, as if each had failed: what remains is the last rung."""
+
+
+@pytest.mark.parametrize("accel_limit", ["guaranteed", "allocation"])
+def test_last_rung_answers_with_a_plan_that_keeps_every_limit(accel_limit):
+    req = json.loads(REGRESSIONS[1])  # a moving start, accel 11.5 m/s²
+    req["options"]["accel_limit"] = accel_limit
+    res = pc.plan(req, settings=LAST_RUNG_ONLY)
+    _check_plan(req, res)  # limits by an independent dense check, waypoints, the start velocity
+    d = res.diagnostics
+    assert d.solver_status == "closed_form"
+    assert any(w.startswith("last rung:") for w in d.warnings), d.warnings
+    start = pc.PlanRequest.from_dict(req).start.derivatives()
+    for k in (1, 2):  # the start state's velocity and acceleration, not a time-scaled copy
+        np.testing.assert_allclose(res.at_time(np.array([0.0]), k)[0], start[k - 1], atol=1e-6)
+    if accel_limit == "guaranteed":
+        assert d.robot_limits is not None and d.robot_limits.held and d.robot_limits.ok
+
+
+def test_last_rung_with_fixed_durations_too_short_is_422_naming_durations():
+    req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 2.0, "y": 0.0, "yaw": 0.0}],
+           "limits": {"speed": 1.0}, "options": {"durations": [1.0]}}  # 2 m in 1 s at 1 m/s: impossible
+    with pytest.raises(pc.InfeasibleError) as exc:
+        pc.plan(req, settings=LAST_RUNG_ONLY)
+    assert exc.value.errors[0].pointer == "/options/durations"
+    req["options"]["durations"] = [6.0]  # the rest-to-rest nonic peaks at 2.46× its mean: 0.82 m/s
+    res = pc.plan(req, settings=LAST_RUNG_ONLY)
+    _check_plan(req, res)
+    np.testing.assert_allclose(res.duration, 6.0)

@@ -27,14 +27,28 @@ class PlanContext:
     """``time.perf_counter()`` by which the plan must end (None: no budget)."""
     model: Any = None
     """The :class:`~planner_core.RobotModel` whose limits the plan keeps (None: none checked)."""
+    reserve_s: float = 0.0
+    """Seconds before ``deadline`` kept for the last rung: the SOS rungs stop there."""
 
-    def time_left_s(self) -> float | None:
+    def ladder_deadline(self, hard: bool = False) -> float | None:
+        """``deadline`` less the last rung's reserve (``hard``: the deadline itself)."""
+        if self.deadline is None:
+            return None
+        return self.deadline if hard else self.deadline - self.reserve_s
+
+    def time_left_s(self, hard: bool = False) -> float | None:
         """What is left of the budget, s (at least 1 ms; None without one)."""
-        return None if self.deadline is None else max(1e-3, self.deadline - time.perf_counter())
+        end = self.ladder_deadline(hard)
+        return None if end is None else max(1e-3, end - time.perf_counter())
 
-    def check_deadline(self) -> None:
-        """Raise DeadlineError once the budget is spent."""
-        if self.deadline is not None and time.perf_counter() > self.deadline:
+    def out_of_time(self, hard: bool = False) -> bool:
+        """Whether the budget (``hard``: the deadline itself, else the SOS rungs') is spent."""
+        end = self.ladder_deadline(hard)
+        return end is not None and time.perf_counter() > end
+
+    def check_deadline(self, hard: bool = False) -> None:
+        """Raise DeadlineError once the budget is spent (``hard``: the deadline itself)."""
+        if self.out_of_time(hard):
             raise DeadlineError(f"no certified plan within options.timeout_ms = {self.request.options.timeout_ms:g} ms")
 
     def elapsed_ms(self) -> float:

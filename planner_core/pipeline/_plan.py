@@ -24,6 +24,7 @@ from ..contract._types import AccelLimit, PlanRequest, SpeedLimit, VelocityConst
 from ..robot import RobotLimits, RobotModel, default_model, resolve_start_state
 from ._context import PlanContext
 from ._guaranteed import plan_guaranteed, report_robot_limits, unmeetable_robot_limits
+from ._last_rung import plan_last_rung
 from ._stretch import plan_from_allocation
 from ._unconstrained import plan_unconstrained
 
@@ -63,7 +64,10 @@ def plan(
         _refuse_fallen_start(req, model)
         req = resolve_start_state(req, model.constants, model.dynamics)
     deadline = None if req.options.timeout_ms is None else t_start + req.options.timeout_ms / 1e3
-    ctx = PlanContext(req, settings, float(singular), t_start, deadline, model)
+    reserve = 0.0 if deadline is None else min(
+        max(settings.last_rung_reserve_fraction * req.options.timeout_ms / 1e3, settings.last_rung_reserve_min_s),
+        settings.last_rung_reserve_max_s, 0.5 * req.options.timeout_ms / 1e3)
+    ctx = PlanContext(req, settings, float(singular), t_start, deadline, model, reserve)
     if req.options.velocity_constraint == VelocityConstraint.NONE:
         result = plan_unconstrained(ctx)
     else:
@@ -184,13 +188,32 @@ def _plan_constrained(ctx: PlanContext, warm_start: Any) -> PlanResult:
         ws_warnings = [*ws_warnings, f"time allocation: {alloc.fallback}; the rest-to-rest trapezoid durations "
                                      "were used instead of the minimum-time allocation"]
     try:
+        if not settings.sos_rungs:
+            raise SolverError("the SOS rungs are off (PlannerSettings.sos_rungs)", solver=opts.solver)
+        return _sos_ladder(ctx, alloc, t_alloc, ws, ws_warnings)
+    except (SolverError, DeadlineError) as exc:
+        # the last rung: every SOS rung failed, or too little budget is left for another
+        if ctx.out_of_time(hard=True):
+            raise DeadlineError(f"no certified plan within options.timeout_ms = {opts.timeout_ms:g} ms "
+                                f"(last: {exc})") from exc
+        return plan_last_rung(dataclasses.replace(ctx, reserve_s=0.0), exc, t_alloc,
+                              alloc, ws_warnings)
+
+
+def _sos_ladder(ctx: PlanContext, alloc, t_alloc: float, ws: WarmStart | None, ws_warnings) -> PlanResult:
+    """The SOS rungs of the fallback order (``MODE_FALLBACK``); raises SolverError when every
+    one failed, DeadlineError when the SOS rungs' budget ran out."""
+    req = ctx.request
+    opts = req.options
+    guaranteed = opts.accel_limit == AccelLimit.GUARANTEED
+    try:
         if not guaranteed:
             return report_robot_limits(ctx, plan_from_allocation(ctx, alloc, t_alloc, ws, ws_warnings))
         return plan_guaranteed(ctx, alloc, t_alloc, ws, ws_warnings)
     except SolverError as exc:
-        # the last rung of the fallback order: the other certificate family (box ↔ monotone)
+        # the other certificate family (box ↔ monotone)
         other = MODE_FALLBACK.get(opts.velocity_constraint)
-        if ctx.deadline is not None and time.perf_counter() > ctx.deadline:
+        if ctx.out_of_time():
             # out of time before the fallback could run: a deadline, not a solver failure
             raise DeadlineError(f"no certified plan within options.timeout_ms = {opts.timeout_ms:g} ms "
                                 f"(last: {exc})") from exc
@@ -213,7 +236,7 @@ def _plan_coarse(ctx: PlanContext, alloc, t_alloc: float, ws_warnings, exc: Solv
     settings = ctx.settings
     if not np.isfinite(settings.min_piece_cap_s) or ctx.request.options.durations is not None:
         raise exc
-    if ctx.deadline is not None and time.perf_counter() > ctx.deadline:
+    if ctx.out_of_time():
         raise DeadlineError(f"no certified plan within options.timeout_ms = {ctx.request.options.timeout_ms:g} ms "
                             f"(last: {exc})") from exc
     coarse = dataclasses.replace(ctx, settings=dataclasses.replace(settings, min_piece_cap_s=float("inf")))

@@ -207,7 +207,7 @@ def _solve_axis(
         sol = solve_optimal(b, backend, time_limit_s, pointer, "the velocity-constrained program", stalled)
         solve_ms += sol.solve_ms
         iterations += sol.iterations
-        coeffs = extract_axis(sol.x, av, prob.pieces)
+        coeffs = extract_axis(sol.x, av, prob.pieces, prob.v_max)
         if mono is not ALL_PIECES:
             bad = _monotone_violations(coeffs, prob, mono)
             if not bad:

@@ -312,13 +312,15 @@ def _rest_order(bd: np.ndarray, order: int) -> int:
     return k
 
 
-def extract_axis(x: np.ndarray | None, av: AxisVariables, pieces: AxisPieces) -> np.ndarray:
+def extract_axis(x: np.ndarray | None, av: AxisVariables, pieces: AxisPieces,
+                 v_max: float | None = None) -> np.ndarray:
     """(n, 10) physical coefficients (ascending powers of t − t0, seconds), zero padded.
 
-    ``x=None`` gives the equality-constrained (unconstrained-velocity) optimum.
+    ``x=None`` gives the equality-constrained (unconstrained-velocity) optimum. ``v_max``
+    (units/s): lets the polish keep each piece's velocity change small in its own limit.
     """
     if x is not None and av.v_idx is not None and av.E is not None and av.E.shape[0]:
-        x = polish_equalities(x, av)
+        x = polish_equalities(x, av, None if v_max is None else v_max * pieces.durations_s / av.L)
     out = np.zeros((pieces.n, 10))
     for i, d in enumerate(pieces.degrees):
         q = av.q_unconstrained[i] if x is None else av.maps[i] @ x[av.piece_idx[i]]
@@ -327,19 +329,90 @@ def extract_axis(x: np.ndarray | None, av: AxisVariables, pieces: AxisPieces) ->
     return out
 
 
-def polish_equalities(x: np.ndarray, av: AxisVariables) -> np.ndarray:
+def polish_equalities(x: np.ndarray, av: AxisVariables, velocity_units: np.ndarray | None = None) -> np.ndarray:
     """x with its knot unknowns moved by the least-norm step onto ``E v = e``.
 
     An interior-point solution meets the equalities only to the solver's feasibility
     tolerance (1e-7 of the normalised problem): waypoints and the C⁴ joints of the cubic
-    pieces would be off by that much. The step is of that size too, far inside the
-    certified limits' margin; the exact certification runs on the polished plan.
+    pieces would be off by that much. The step is of that size too where E is well
+    conditioned; the exact certification runs on the polished plan. ``velocity_units``
+    ((n,) each piece's limit in normalised units, v_max·T_i/L): where the least-norm step
+    would move some piece's velocity by more than a tenth of ``MARGIN`` of its limit (an E
+    of condition 1e7, pieces of 0.07 s beside 80 s: slice request #104's 1e-7 residual
+    became a 0.02 step and a plan 1.88× over its yaw-rate limit), the step is the one that
+    moves the pieces' velocities least instead, in units of their limits; if that one moves
+    them too, only the rows with one unknown (waypoints, boundary derivatives) are met
+    exactly and a cubic's joints keep the solver's accuracy.
     """
     v = x[av.v_idx]
     r = av.E @ v - av.e
     if np.abs(r).max(initial=0.0) <= 1e-13:  # already exact (Clarabel's presolve often is)
         return x
     step = np.linalg.lstsq(av.E, r, rcond=None)[0]
+    if velocity_units is not None and _velocity_shift(step, av, velocity_units) > POLISH_SHIFT:
+        weighted = _limit_weighted_step(r, av, velocity_units)
+        if weighted is not None and _velocity_shift(weighted, av, velocity_units) <= POLISH_SHIFT:
+            step = weighted
+        else:
+            # no exact polish keeps the velocities: meet the one-unknown rows (waypoints,
+            # boundary derivatives) exactly and leave the cubic joints at the solver's accuracy
+            step = _single_unknown_step(r, av)
     out = np.array(x, float, copy=True)
     out[av.v_idx] = v - step
     return out
+
+
+POLISH_SHIFT = 0.1 * MARGIN
+"""Largest velocity change, in units of a piece's limit, that the equality polish may make."""
+
+
+def _single_unknown_step(r: np.ndarray, av: AxisVariables) -> np.ndarray:
+    """The step that meets exactly the rows of ``E`` with one unknown (and leaves the rest)."""
+    step = np.zeros(len(av.v_idx))
+    for k, row in enumerate(av.E):
+        nz = np.flatnonzero(row)
+        if len(nz) == 1:
+            step[nz[0]] = r[k] / row[nz[0]]
+    return step
+
+
+def _layout_pieces(av: AxisVariables) -> list[np.ndarray]:
+    """Per piece, the layout positions (indices into ``v``) of its knot unknowns."""
+    pos = {int(b): k for k, b in enumerate(av.v_idx)}
+    return [np.array([pos[int(b)] for b in idx], dtype=int) for idx in av.piece_idx]
+
+
+def _velocity_shift(step: np.ndarray, av: AxisVariables, units: np.ndarray) -> float:
+    """A bound on the largest change of any piece's velocity, in units of its limit, that
+    ``step`` (on the layout's unknowns) makes: Σ_k k·|Δq_k| / unit_i."""
+    worst = 0.0
+    for i, cols in enumerate(_layout_pieces(av)):
+        dq = av.maps[i] @ step[cols]
+        worst = max(worst, float(np.sum(np.arange(len(dq)) * np.abs(dq))) / units[i])
+    return worst
+
+
+def _limit_weighted_step(r: np.ndarray, av: AxisVariables, units: np.ndarray) -> np.ndarray | None:
+    """argmin Σ_i ‖maps_i Δ_i‖² / unit_i² subject to E Δ = r (a sparse KKT solve), or None
+    if that system is singular."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    nv = len(av.v_idx)
+    rows, cols, vals = [], [], []
+    for i, c in enumerate(_layout_pieces(av)):
+        A = av.maps[i] / units[i]
+        H = A.T @ A
+        rows.append(np.repeat(c, len(c)))
+        cols.append(np.tile(c, len(c)))
+        vals.append(H.ravel())
+    H = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(nv, nv)).tocsc()
+    ridge = 1e-12 * max(float(H.diagonal().max(initial=0.0)), 1e-300)
+    E = sp.csc_matrix(av.E)
+    K = sp.bmat([[H + ridge * sp.identity(nv), E.T], [E, None]], format="csc")
+    try:
+        sol = spla.splu(K).solve(np.concatenate([np.zeros(nv), r]))
+    except RuntimeError:  # singular
+        return None
+    step = sol[:nv]
+    return step if np.all(np.isfinite(step)) else None

@@ -100,8 +100,8 @@ def solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstraint
         sol = solve_optimal(b, backend, time_limit_s, pointer, "the isotropic speed limit", stalled)
         solve_ms += sol.solve_ms
         iterations += sol.iterations
-        c1 = extract_axis(sol.x, av1, p1.pieces)
-        c2 = extract_axis(sol.x, av2, p2.pieces)
+        c1 = extract_axis(sol.x, av1, p1.pieces, p1.v_max)
+        c2 = extract_axis(sol.x, av2, p2.pieces, p2.v_max)
         if round_ == rounds:
             break
         d1 = c1[:, 1:] * np.arange(1, 10)
