@@ -84,6 +84,43 @@ ACCEL_REGULARISER_EPS_S = 1e-3
 longer than ε: finite as a phase vanishes."""
 
 
+_DEADLINE_STOPS: dict = {}
+"""Per (n_seg, coupled_xy): the IPOPT iteration callback that stops a solve at its deadline."""
+
+
+def _deadline_stop(nx: int, ng: int, n_p: int):
+    """An IPOPT iteration callback that asks IPOPT to stop once ``time.perf_counter()`` passes
+    its ``deadline`` attribute (None: never); set under ``_LOCK`` before each solve."""
+    import casadi as ca
+
+    class DeadlineStop(ca.Callback):
+        def __init__(self):
+            ca.Callback.__init__(self)
+            self.deadline = None
+            self.construct("deadline_stop", {})
+
+        def get_n_in(self):
+            return ca.nlpsol_n_out()
+
+        def get_n_out(self):
+            return 1
+
+        def get_name_in(self, i):
+            return ca.nlpsol_out(i)
+
+        def get_name_out(self, i):
+            return "ret"
+
+        def get_sparsity_in(self, i):
+            size = {"f": 1, "x": nx, "lam_x": nx, "g": ng, "lam_g": ng, "lam_p": n_p}.get(ca.nlpsol_out(i))
+            return ca.Sparsity(0, 0) if size is None else ca.Sparsity.dense(size)
+
+        def eval(self, arg):
+            return [1 if self.deadline is not None and time.perf_counter() > self.deadline else 0]
+
+    return DeadlineStop()
+
+
 @functools.lru_cache(maxsize=64)
 def _solver(n_seg: int, coupled_xy: bool):
     """A compiled IPOPT solver for n_seg segments (coupled_xy: S1 and S2 share phase durations)."""
@@ -137,7 +174,9 @@ def _solver(n_seg: int, coupled_xy: bool):
     n_ineq = len(ineq)
     g.extend(ineq)
     nlp = {"x": x, "p": ka, "f": obj, "g": ca.vertcat(*g)}
+    stop = _DEADLINE_STOPS[(n_seg, coupled_xy)] = _deadline_stop(nx, len(g), 4)
     opts = {
+        "iteration_callback": stop,
         "ipopt.print_level": 0,
         "print_time": False,
         "ipopt.sb": "yes",
@@ -183,8 +222,12 @@ def allocate(
     planar_speed_factor: float = 1.0,
     warm_start=None,
     max_iter_s: float | None = None,
+    deadline: float | None = None,
 ) -> Allocation:
     """Solve eq. (15). ``knots``: (n_wp, 3) waypoint flat positions, NaN = free.
+
+    ``deadline``: ``time.perf_counter()`` at which IPOPT is stopped (then the rest-to-rest
+    trapezoids stand in, as for any IPOPT stall; None: no limit).
 
     ``warm_start``: anything with ``x``, ``lam_x``, ``lam_g`` of this NLP's sizes (an
     :class:`Allocation` or a :class:`~planner_core.WarmStart`); other sizes are ignored.
@@ -306,6 +349,7 @@ def allocate(
     iters = 0
     for use, a_args in attempts:
         with _LOCK:  # casadi function objects are not re-entrant across threads
+            _DEADLINE_STOPS[(n_seg, coupled_xy)].deadline = deadline
             sol = use(**a_args)
             stats = use.stats()
         iters += int(stats.get("iter_count", 0))

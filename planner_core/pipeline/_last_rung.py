@@ -19,6 +19,7 @@ import math
 import time
 
 import numpy as np
+import scipy.optimize  # noqa: F401  (eq. (13)'s L-BFGS-B: imported here, not 1 s into a budget)
 
 from .._certify import certify
 from .._errors import FieldError, InfeasibleError, PlanError
@@ -50,7 +51,7 @@ def start_durations(ctx: PlanContext) -> np.ndarray:
     req = ctx.request
     if req.options.durations is not None:
         return np.array(req.options.durations, float)
-    return unconstrained_durations(req)
+    return unconstrained_durations(req, ctx.ladder_deadline(hard=True))
 
 
 def plan_last_rung(ctx: PlanContext, why: PlanError, t_alloc_ms: float = 0.0,

@@ -170,6 +170,7 @@ def _plan_constrained(ctx: PlanContext, warm_start: Any) -> PlanResult:
                 coupled_xy=opts.speed_limit == SpeedLimit.ISOTROPIC,
                 planar_speed_factor=float(np.cos(np.pi / (2 * opts.isotropic_directions))),
                 warm_start=ws,
+                deadline=ctx.ladder_deadline(),
             )
         except (InfeasibleError, SolverError):
             if k == len(knobs) - 1:

@@ -99,6 +99,8 @@ def _solve_stretch(ctx: PlanContext, probs: list[AxisProblem], ws: WarmStart | N
         seed = None
         if ws is not None and ws.pieces_per_axis[a] == prob.pieces.n:
             seed = frozenset(ws.certified_sides[a])
+        ctx.check_deadline()
+        limit_s = ctx.time_left_s()  # what the axes before this one left of the budget
         try:
             res = solve_axis(prob, kind, opts.solver, limit_s, ctx.settings, seed, pointer, stalled)
         except (SolverError, InfeasibleError) as exc:

@@ -79,6 +79,39 @@ NumericalError, MaxIterations): the exact certification decides whether it is a 
 stall near the optimum is recovered from instead of failing the stretch."""
 
 
+@dataclasses.dataclass
+class RoundBudget:
+    """The time budget of one axis's (or the planar program's) active-set rounds."""
+
+    end: float | None
+    """``time.perf_counter()`` by which the rounds must end (None: no budget)."""
+    last_build_s: float = 0.0
+    """How long the last round's program took to build, s (the next one costs about as much)."""
+
+    @classmethod
+    def of(cls, time_limit_s: float | None) -> RoundBudget:
+        return cls(None if time_limit_s is None else time.perf_counter() + time_limit_s)
+
+    def next_round(self) -> float | None:
+        """The solver's time limit for the next round, s; DeadlineError when too little is
+        left to build and solve it (a round started without time only overruns)."""
+        if self.end is None:
+            return None
+        left = self.end - time.perf_counter()
+        if left <= self.last_build_s:
+            raise DeadlineError("the SDP's time budget ran out between active-set rounds")
+        return left
+
+    def solve_limit(self) -> float | None:
+        """What is left for the solve itself, s (after this round's build)."""
+        if self.end is None:
+            return None
+        left = self.end - time.perf_counter()
+        if left <= 0.0:
+            raise DeadlineError("the SDP's time budget ran out while its program was built")
+        return left
+
+
 def solve_optimal(b: ConicBuilder, backend: str, time_limit_s, pointer: str, what: str,
                   stalled: list[str] | None = None) -> ConicSolution:
     """Solve with ``backend``; anything but OPTIMAL raises the typed error it means, except
@@ -148,6 +181,7 @@ def _solve_axis(
     stalled: list[str] | None = None,
     span: float = KNOT_UNIT_SPAN,
 ) -> AxisSolution:
+    t_entry = time.perf_counter()
     if is_stationary(prob):  # the constant is optimal (zero crackle) and trivially within limits
         coeffs = np.zeros((prob.pieces.n, 10))
         coeffs[:, 0] = prob.knot_values[0]
@@ -194,17 +228,20 @@ def _solve_axis(
     rounds = settings.active_set_rounds
     tol = settings.certify_tol
     n_stalled = len(stalled) if stalled is not None else 0
+    budget = RoundBudget(None if time_limit_s is None else t_entry + time_limit_s)
     for round_ in range(rounds + 2):
         if round_ >= rounds:
             sos = acc = mono = ALL_PIECES  # give up on the active set: certify everything
+        budget.next_round()
         tb = time.perf_counter()
         b = ConicBuilder()
         av = build_axis(b, prob, kind, t_ref, prep=prep, sos_pieces=sos, accel_sides=acc, monotone_pieces=mono)
-        build_ms += (time.perf_counter() - tb) * 1e3
+        budget.last_build_s = time.perf_counter() - tb
+        build_ms += budget.last_build_s * 1e3
         # A stalled solve (numerical error, AlmostSolved) goes on with its last iterate
         # (``stalled``): the exact checks below and the final certification decide; if it
         # is no plan, the caller retries with longer durations.
-        sol = solve_optimal(b, backend, time_limit_s, pointer, "the velocity-constrained program", stalled)
+        sol = solve_optimal(b, backend, budget.solve_limit(), pointer, "the velocity-constrained program", stalled)
         solve_ms += sol.solve_ms
         iterations += sol.iterations
         coeffs = extract_axis(sol.x, av, prob.pieces, prob.v_max)

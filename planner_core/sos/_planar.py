@@ -17,7 +17,7 @@ import numpy as np
 from .._settings import PlannerSettings
 from ..trajectory._hermite import deriv_coeff_matrix, sample_rows
 from ..trajectory._polynomial import batch_extrema
-from ._active_set import reference_time, solve_optimal
+from ._active_set import RoundBudget, reference_time, solve_optimal
 from ._axis_program import MARGIN, RELAXATION_SAMPLES, build_axis, extract_axis
 from ._certificates import PieceConstraint, add_nonneg_poly
 from ._conic import ConicBuilder
@@ -44,6 +44,7 @@ def solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstraint
                  settings: PlannerSettings, pointer: str = "/limits/speed",
                  stalled: list[str] | None = None) -> PlanarSolution:
     """Solve S1 and S2 under the K-direction polygon (see the module docstring)."""
+    budget = RoundBudget.of(time_limit_s)
     pcs = p1.pieces
     T = pcs.durations_s
     t_ref = reference_time(p1)
@@ -72,6 +73,7 @@ def solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstraint
     for round_ in range(rounds + 1):
         if round_ == rounds:
             active = {(i, k, sd) for i in range(pcs.n) for k in range(K) for sd in (1, -1)}
+        budget.next_round()
         tb = time.perf_counter()
         b = ConicBuilder()
         av1 = build_axis(b, p1, PieceConstraint.KNOTS, t_ref, prep=prep1, sos_pieces=frozenset())
@@ -96,8 +98,9 @@ def solve_planar(p1: AxisProblem, p2: AxisProblem, K: int, kind: PieceConstraint
             c0 = np.zeros(Mw.shape[0])
             c0[0] = 1.0 - MARGIN  # in units of the piece's limit, limit·T_i
             add_nonneg_poly(b, idx, -sd * Mw / (limit * T[i]), c0, kind_i)
-        build_ms += (time.perf_counter() - tb) * 1e3
-        sol = solve_optimal(b, backend, time_limit_s, pointer, "the isotropic speed limit", stalled)
+        budget.last_build_s = time.perf_counter() - tb
+        build_ms += budget.last_build_s * 1e3
+        sol = solve_optimal(b, backend, budget.solve_limit(), pointer, "the isotropic speed limit", stalled)
         solve_ms += sol.solve_ms
         iterations += sol.iterations
         c1 = extract_axis(sol.x, av1, p1.pieces, p1.v_max)

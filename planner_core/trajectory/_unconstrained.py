@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -141,23 +142,40 @@ def _boundaries(req: PlanRequest):
     return req.positions(), req.start.derivatives(), req.end.derivatives()
 
 
-def eq13_durations(req: PlanRequest, K: float, T0: np.ndarray) -> np.ndarray:
-    """argmin_T Σ J*(T) + K Σ T, by L-BFGS-B on log T with the exact gradient."""
+class _OutOfTimeError(Exception):
+    """The deadline passed inside an optimisation (its best point so far is kept)."""
+
+
+def _past(deadline: float | None) -> bool:
+    return deadline is not None and time.perf_counter() > deadline
+
+
+def eq13_durations(req: PlanRequest, K: float, T0: np.ndarray, deadline: float | None = None) -> np.ndarray:
+    """argmin_T Σ J*(T) + K Σ T, by L-BFGS-B on log T with the exact gradient (``deadline``:
+    ``time.perf_counter()`` at which the best point so far is returned)."""
     from scipy.optimize import minimize
 
     knots, sd, ed = _boundaries(req)
 
     # durations stay within [T0/20, 20·T0]: beyond that the plan is degenerate anyway
     lo, hi = np.log(T0 / 20.0), np.log(T0 * 20.0)
+    best = [np.inf, np.log(T0)]
 
     def f(logT):
+        if _past(deadline):
+            raise _OutOfTimeError
         T = np.exp(np.clip(logT, lo, hi))
         J, g = crackle_and_gradient(T, knots, sd, ed)
+        if J + K * T.sum() < best[0]:
+            best[0], best[1] = J + K * T.sum(), np.array(logT, float)
         return J + K * T.sum(), T * (g + K)
 
     # unbounded (bounds made L-BFGS-B stop after one step here); the clip guards the range
-    res = minimize(f, np.log(T0), jac=True, method="L-BFGS-B", options={"maxiter": 300})
-    return np.exp(np.clip(res.x, lo, hi))
+    try:
+        x = minimize(f, np.log(T0), jac=True, method="L-BFGS-B", options={"maxiter": 300}).x
+    except _OutOfTimeError:
+        x = best[1]
+    return np.exp(np.clip(x, lo, hi))
 
 
 def peak_ratio(req: PlanRequest, T: np.ndarray) -> float:
@@ -173,14 +191,15 @@ def peak_ratio(req: PlanRequest, T: np.ndarray) -> float:
     return worst
 
 
-def unconstrained_durations(req: PlanRequest) -> np.ndarray:
-    """Eq. (13) durations; with ``time_weight`` omitted, scaled so the peak velocity meets the limits."""
+def unconstrained_durations(req: PlanRequest, deadline: float | None = None) -> np.ndarray:
+    """Eq. (13) durations; with ``time_weight`` omitted, scaled so the peak velocity meets the
+    limits (``deadline``: ``time.perf_counter()`` past which the searches stop where they are)."""
     knots, sd, ed = _boundaries(req)
     T0 = shape_durations(req)
     J0, _ = crackle_and_gradient(T0, knots, sd, ed)
     K = req.options.time_weight
     k_shape = K if K is not None else max(9.0 * J0 / T0.sum(), 1e-12)
-    T = eq13_durations(req, k_shape, T0)
+    T = eq13_durations(req, k_shape, T0, deadline)
     if K is not None:
         return T
     rest = req.start.is_rest and req.end.is_rest
@@ -191,7 +210,7 @@ def unconstrained_durations(req: PlanRequest) -> np.ndarray:
         # A start/end velocity or acceleration makes the peak non-monotone in the scale (long
         # plans overshoot from the boundary state), so bracket the first feasible scale.
         grid = np.geomspace(lo, hi, 41)
-        ratios = np.array([peak_ratio(req, T * s) for s in grid])
+        ratios = np.array([np.inf if _past(deadline) else peak_ratio(req, T * s) for s in grid])
         feasible = np.flatnonzero(ratios <= 1.0)
         if feasible.size == 0:  # the limits are unreachable: the least-violating scale
             return T * grid[int(np.argmin(ratios))]
@@ -200,6 +219,8 @@ def unconstrained_durations(req: PlanRequest) -> np.ndarray:
             return T * grid[0]
         lo, hi = float(grid[k - 1]), float(grid[k])
     for _ in range(50):
+        if _past(deadline):
+            break
         mid = math.sqrt(lo * hi)
         if peak_ratio(req, T * mid) > 1.0:
             lo = mid
