@@ -79,12 +79,12 @@ class PlannerSettings:
     sos_rungs: bool = True
     """False: skip the SOS program and answer with the last rung at once (the closed-form plan
     at grown durations: certified, not optimal; for tests and the cheapest answer)."""
-    last_rung_reserve_fraction: float = 0.15
+    last_rung_reserve_fraction: float = 0.2
     """With a deadline, the SOS rungs stop this fraction of ``timeout_ms`` early so the last
     rung (the closed-form plan at grown durations, docs/method.md) has time to answer..."""
     last_rung_reserve_min_s: float = 0.02
     """...at least this long, s..."""
-    last_rung_reserve_max_s: float = 1.0
+    last_rung_reserve_max_s: float = 2.5
     """...at most this long, s (and never more than half the budget)."""
     certify_tol: float = CERTIFY_TOL
     """Relative tolerance of the exact certification of every limit."""

@@ -15,6 +15,7 @@ warnings say so (docs/method.md, "The last rung").
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -22,10 +23,10 @@ import numpy as np
 import scipy.optimize  # noqa: F401  (eq. (13)'s L-BFGS-B: imported here, not 1 s into a budget)
 
 from .._certify import certify
-from .._errors import FieldError, InfeasibleError, PlanError
+from .._errors import DeadlineError, FieldError, InfeasibleError, PlanError
 from ..contract._result import PlanResult
 from ..contract._types import AccelLimit
-from ..robot._limits import broken_limit_errors, check_trajectory
+from ..robot._limits import broken_limit_errors, check_grid, check_trajectory
 from ..trajectory import Trajectory
 from ..trajectory._unconstrained import closed_form_axes, unconstrained_durations
 from ._context import PlanContext
@@ -51,7 +52,9 @@ def start_durations(ctx: PlanContext) -> np.ndarray:
     req = ctx.request
     if req.options.durations is not None:
         return np.array(req.options.durations, float)
-    return unconstrained_durations(req, ctx.ladder_deadline(hard=True))
+    end = ctx.ladder_deadline(hard=True)
+    # half of what is left at most: the growth rounds and the robot-limit check need the rest
+    return unconstrained_durations(req, None if end is None else 0.5 * (time.perf_counter() + end))
 
 
 def plan_last_rung(ctx: PlanContext, why: PlanError, t_alloc_ms: float = 0.0,
@@ -77,7 +80,7 @@ def plan_last_rung(ctx: PlanContext, why: PlanError, t_alloc_ms: float = 0.0,
         keeps = cert.velocity_ok(tol) and (not guaranteed or cert.accel_ratio <= 1 + tol)
         chk = None
         if keeps and limits is not None:
-            ctx.check_deadline(hard=True)
+            _check_fits_budget(ctx, float(T.sum()))
             tc = time.perf_counter()
             chk = check_trajectory(Trajectory(axes, np.concatenate([[0.0], np.cumsum(T)])), ctx.model, limits)[0]
             check_ms += (time.perf_counter() - tc) * 1e3
@@ -107,6 +110,21 @@ def plan_last_rung(ctx: PlanContext, why: PlanError, t_alloc_ms: float = 0.0,
     raise why
 
 
+CHECK_COST_S_PER_POINT = 1.5e-5
+"""What the robot-limit check costs per grid point, s (about 1e-5 on a loaded 2-core VM: the
+full flat map, torques and bounds), doubled: it cannot stop midway, so it starts only if it fits."""
+
+
+def _check_fits_budget(ctx: PlanContext, duration_s: float) -> bool:
+    """Raise DeadlineError when the robot-limit check of a plan this long would end past the
+    deadline (a 504 on time, not a plan late); True when it fits or there is no deadline."""
+    end = ctx.ladder_deadline(hard=True)
+    if end is not None and time.perf_counter() + len(check_grid(duration_s)) * CHECK_COST_S_PER_POINT > end:
+        raise DeadlineError(f"no certified plan within options.timeout_ms = {ctx.request.options.timeout_ms:g} ms "
+                            f"(the robot-limit check of the last rung's {duration_s:.4g} s plan would not end in time)")
+    return True
+
+
 def _result(ctx: PlanContext, axes, T: np.ndarray, T0: np.ndarray, cert, chk, limits, why: PlanError,
             t_alloc_ms: float, alloc, notes, rounds: int, check_ms: float) -> PlanResult:
     req = ctx.request
@@ -125,5 +143,10 @@ def _result(ctx: PlanContext, axes, T: np.ndarray, T0: np.ndarray, cert, chk, li
     )
     res = PlanResult(req, Trajectory(tuple(axes), np.concatenate([[0.0], np.cumsum(T)])), diag, alloc, None)
     if limits is None:  # accel_limit=allocation: the robot's limits reported, not held
+        try:
+            _check_fits_budget(ctx, float(T.sum()))
+        except DeadlineError:  # a report only: the plan goes without it rather than late
+            return dataclasses.replace(res, diagnostics=dataclasses.replace(diag, warnings=(
+                *diag.warnings, "robot limits: not checked (too little of the budget was left to check this plan)")))
         return report_robot_limits(ctx, res)
     return with_limit_report(ctx, res, chk, limits, held=True, extra_ms=check_ms)
