@@ -13,6 +13,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import json
+import time
 
 import numpy as np
 import pytest
@@ -29,6 +30,10 @@ REGRESSIONS = [
 
 TOL = 1e-6
 """Relative excess over a limit that counts as a violation (the planner's own acceptance)."""
+
+DEADLINE_MARGIN_MS = 25.0
+"""How late past ``timeout_ms`` an answer may come in these tests (the target is 10 ms; the
+rest is for a CI machine's scheduling)."""
 
 
 def _independent_peaks(res: pc.PlanResult, n_grid: int = 4001) -> tuple[np.ndarray, np.ndarray]:
@@ -194,10 +199,43 @@ def test_slice_request_104_gets_a_certified_plan():
     # nonics of 0.24 s and 80 s. The equality polish's least-norm step (E of condition 1e7)
     # put the yaw rate at 1.88× its limit on every rung; polished in units of each piece's
     # limit it stays within 3e-5 of it, and the last rung answers with the closed form
-    req = wide_request(np.random.default_rng([14, 104]), max_waypoints=CI_MAX_WAYPOINTS)
+    req = wide_request(np.random.default_rng([14, 104]), max_waypoints=CI_MAX_WAYPOINTS, robot_limits=False)
     res = pc.plan(req)
     _check_plan(req, res)
     assert abs(res.diagnostics.max_yaw_rate_ratio - 1.0) < 1e-3  # the yaw rate is what binds
+
+
+def test_wide_request_168_with_fixed_durations_is_a_plan_or_a_422_naming_durations():
+    # 18 fixed durations of 0.07-91 s at mm steps: Clarabel ended AlmostPrimalInfeasible at
+    # every attempt (500); now a certified plan or a 422 naming the durations
+    req = wide_request(np.random.default_rng([14, 168]), robot_limits=False)
+    assert req["options"]["durations"]
+    try:
+        res = pc.plan(req)
+    except pc.InfeasibleError as exc:
+        assert exc.errors[0].pointer == "/options/durations", exc
+        return
+    _check_plan(req, res)
+    np.testing.assert_allclose(np.diff(res.waypoint_times), req["options"]["durations"], rtol=1e-12)
+
+
+@pytest.mark.parametrize("index", [104, 169])
+def test_an_answer_comes_within_its_deadline(index):
+    # slice requests that take seconds (each SOS rung stalls or the allocation wanders): with
+    # a 300 ms budget the answer is a certified plan (the last rung) or a 504, on time
+    req = wide_request(np.random.default_rng([14, index]), max_waypoints=CI_MAX_WAYPOINTS, robot_limits=False)
+    req.setdefault("options", {})["timeout_ms"] = 300.0
+    answers = []
+    for _ in range(2):  # the first plan of a segment count also compiles its NLP (not interruptible)
+        t0 = time.perf_counter()
+        try:
+            answers.append(pc.plan(req))
+        except pc.DeadlineError as exc:
+            answers.append(exc)
+        elapsed_ms = (time.perf_counter() - t0) * 1e3
+    assert elapsed_ms <= 300.0 + DEADLINE_MARGIN_MS, elapsed_ms
+    if isinstance(answers[-1], pc.PlanResult):
+        _check_plan(req, answers[-1])
 
 
 def test_polish_keeps_each_piece_velocity_within_its_limit():
@@ -209,7 +247,8 @@ def test_polish_keeps_each_piece_velocity_within_its_limit():
     from planner_core.pipeline._stretch import _axis_problems
     from planner_core.sos import PieceConstraint, solve_axis
 
-    req = pc.PlanRequest.from_dict(wide_request(np.random.default_rng([14, 104]), max_waypoints=CI_MAX_WAYPOINTS))
+    req = pc.PlanRequest.from_dict(wide_request(np.random.default_rng([14, 104]), max_waypoints=CI_MAX_WAYPOINTS,
+                                                robot_limits=False))
     alloc = allocate(req.positions(), req.limits.velocity_vector(), req.limits.accel_vector(),
                      req.start.derivatives()[0], req.end.derivatives()[0])
     ctx = PlanContext(req, DEFAULT_SETTINGS, 8.9, 0.0, None, None)
