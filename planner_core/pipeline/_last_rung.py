@@ -36,6 +36,9 @@ from ._guaranteed import report_robot_limits, robot_limits_of, with_limit_report
 LAST_RUNG_ROUNDS = 60
 """Most growth rounds of the last rung's durations (each a closed-form solve and exact peaks)."""
 
+MAX_SEGMENT_S = 1e5
+"""The longest segment the last rung tries, s (past it, it gives up with the SOS rungs' error)."""
+
 LAST_RUNG_SLACK = 1.001
 """Growth beyond the ratio the peaks predict, so a round does not end just over a limit."""
 
@@ -54,7 +57,8 @@ def start_durations(ctx: PlanContext) -> np.ndarray:
         return np.array(req.options.durations, float)
     end = ctx.ladder_deadline(hard=True)
     # half of what is left at most: the growth rounds and the robot-limit check need the rest
-    return unconstrained_durations(req, None if end is None else 0.5 * (time.perf_counter() + end))
+    with np.errstate(all="ignore"):
+        return unconstrained_durations(req, None if end is None else 0.5 * (time.perf_counter() + end))
 
 
 def plan_last_rung(ctx: PlanContext, why: PlanError, t_alloc_ms: float = 0.0,
@@ -68,15 +72,26 @@ def plan_last_rung(ctx: PlanContext, why: PlanError, t_alloc_ms: float = 0.0,
     guaranteed = opts.accel_limit == AccelLimit.GUARANTEED
     fixed = opts.durations is not None
     limits = robot_limits_of(ctx) if guaranteed else None
-    T0 = start_durations(ctx)
+    try:
+        T0 = start_durations(ctx)
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+        raise why from exc
     T = T0.copy()
     worst_prev = math.inf
     check_ms = 0.0
     chk = None
     for round_ in range(LAST_RUNG_ROUNDS):
         ctx.check_deadline(hard=True)
-        axes = tuple(closed_form_axes(req, T))
-        cert = certify(axes, req.limits, opts.speed_limit)
+        if not (np.all(np.isfinite(T)) and np.all(T > 0.0) and float(T.max()) <= MAX_SEGMENT_S):
+            raise why  # the growth ran away (a moving boundary state whose peak grows with time)
+        try:
+            with np.errstate(all="ignore"):
+                axes = tuple(closed_form_axes(req, T))
+                cert = certify(axes, req.limits, opts.speed_limit)
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+            raise why from exc  # durations so far apart that the closed form is singular
+        if not all(np.isfinite(v) for v in (cert.speed_ratio, cert.yaw_rate_ratio, cert.accel_ratio)):
+            raise why
         keeps = cert.velocity_ok(tol) and (not guaranteed or cert.accel_ratio <= 1 + tol)
         chk = None
         if keeps and limits is not None:

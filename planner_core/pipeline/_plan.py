@@ -65,7 +65,8 @@ def plan(
         req = resolve_start_state(req, model.constants, model.dynamics)
     deadline = None if req.options.timeout_ms is None else t_start + req.options.timeout_ms / 1e3
     reserve = 0.0 if deadline is None else min(
-        max(settings.last_rung_reserve_fraction * req.options.timeout_ms / 1e3, settings.last_rung_reserve_min_s),
+        max(settings.last_rung_reserve_fraction * req.options.timeout_ms / 1e3, settings.last_rung_reserve_min_s,
+            settings.last_rung_reserve_per_segment_s * req.n_segments),
         settings.last_rung_reserve_max_s, 0.5 * req.options.timeout_ms / 1e3)
     ctx = PlanContext(req, settings, float(singular), t_start, deadline, model, reserve)
     if req.options.velocity_constraint == VelocityConstraint.NONE:

@@ -348,7 +348,7 @@ def polish_equalities(x: np.ndarray, av: AxisVariables, velocity_units: np.ndarr
     r = av.E @ v - av.e
     if np.abs(r).max(initial=0.0) <= 1e-13:  # already exact (Clarabel's presolve often is)
         return x
-    step = np.linalg.lstsq(av.E, r, rcond=None)[0]
+    step = _least_norm_step(av.E, r)
     if velocity_units is not None and _velocity_shift(step, av, velocity_units) > POLISH_SHIFT:
         weighted = _limit_weighted_step(r, av, velocity_units)
         if weighted is not None and _velocity_shift(weighted, av, velocity_units) <= POLISH_SHIFT:
@@ -360,6 +360,23 @@ def polish_equalities(x: np.ndarray, av: AxisVariables, velocity_units: np.ndarr
     out = np.array(x, float, copy=True)
     out[av.v_idx] = v - step
     return out
+
+
+def _least_norm_step(E: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """argmin ‖s‖ subject to E s = r: Eᵀ (E Eᵀ)⁻¹ r by a sparse LU (E is a few nonzeros per
+    row; a dense least-squares SVD of a 64-waypoint axis took 2 s), else least squares
+    (dependent rows)."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    Es = sp.csr_matrix(E)
+    try:
+        step = Es.T @ spla.splu((Es @ Es.T).tocsc()).solve(r)
+        if np.all(np.isfinite(step)) and np.abs(Es @ step - r).max() <= 1e-6 * np.abs(r).max():
+            return np.asarray(step)
+    except RuntimeError:  # singular: dependent equalities
+        pass
+    return np.linalg.lstsq(E, r, rcond=None)[0]
 
 
 POLISH_SHIFT = 0.1 * MARGIN
