@@ -84,9 +84,9 @@ class PlannerSettings:
     rung (the closed-form plan at grown durations, docs/method.md) has time to answer..."""
     last_rung_reserve_min_s: float = 0.02
     """...at least this long, s, and at least ``last_rung_reserve_per_segment_s`` per segment..."""
-    last_rung_reserve_per_segment_s: float = 0.01
+    last_rung_reserve_per_segment_s: float = 0.015
     """...(eq. (13)'s closed-form solves, the exact peaks and the check grow with the
-    segments: about 5 ms per segment on a loaded 2-core VM, doubled)..."""
+    segments: about 6 ms per segment on a loaded 2-core VM, and the check 10 µs per 10 ms of plan)..."""
     last_rung_reserve_max_s: float = 2.5
     """...at most this long, s (and never more than half the budget)."""
     certify_tol: float = CERTIFY_TOL

@@ -76,6 +76,7 @@ def test_issue14_regression_request_gets_a_certified_plan(case):
     req = json.loads(REGRESSIONS[case])
     res = pc.plan(req)
     _check_plan(req, res)
+    assert res.diagnostics.certificate == "sos"
     # any rescue the planner needed is reported, not silent
     if res.diagnostics.time_stretch > 1.1:
         assert any("stretched" in w for w in res.diagnostics.warnings)
@@ -271,7 +272,7 @@ def test_last_rung_answers_with_a_plan_that_keeps_every_limit(accel_limit):
     res = pc.plan(req, settings=LAST_RUNG_ONLY)
     _check_plan(req, res)  # limits by an independent dense check, waypoints, the start velocity
     d = res.diagnostics
-    assert d.solver_status == "closed_form"
+    assert d.solver_status == "closed_form" and d.certificate == "exact_peaks"
     assert any(w.startswith("last rung:") for w in d.warnings), d.warnings
     start = pc.PlanRequest.from_dict(req).start.derivatives()
     for k in (1, 2):  # the start state's velocity and acceleration, not a time-scaled copy

@@ -102,6 +102,10 @@ class Diagnostics:
     """Per waypoint segment, the binding constraint."""
     robot_limits: RobotLimitsReport | None = None
     """The robot-limit check (None: not run, e.g. ``velocity_constraint=none``)."""
+    certificate: str = "sos"
+    """How the limits were established: ``sos`` (the SOS program, then exact root finding),
+    ``exact_peaks`` (root finding only: the last rung, or mode none within its limits),
+    ``none`` (not certified)."""
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)

@@ -29,6 +29,16 @@ class PlanContext:
     """The :class:`~planner_core.RobotModel` whose limits the plan keeps (None: none checked)."""
     reserve_s: float = 0.0
     """Seconds before ``deadline`` kept for the last rung: the SOS rungs stop there."""
+    last_cost_s: dict = dataclasses.field(default_factory=dict, compare=False)
+    """What the last run of each stage took, s (``"axis"``, ``"stretch"``): a stage does not
+    start with less of the budget left than its last run took (it would only overrun)."""
+
+    def check_room(self, stage: str) -> None:
+        """Raise DeadlineError when less of the SOS rungs' budget is left than ``stage`` last took."""
+        end = self.ladder_deadline()
+        if end is not None and time.perf_counter() + self.last_cost_s.get(stage, 0.0) > end:
+            raise DeadlineError(f"no certified plan within options.timeout_ms = {self.request.options.timeout_ms:g} ms "
+                                f"(too little time left for another {stage})")
 
     def ladder_deadline(self, hard: bool = False) -> float | None:
         """``deadline`` less the last rung's reserve (``hard``: the deadline itself)."""

@@ -20,6 +20,7 @@ def diagnostics(
     sdp_iterations: tuple[int, ...],
     timings_ms: dict[str, float],
     warnings: tuple[str, ...],
+    certificate: str = "sos",
 ) -> Diagnostics:
     """Diagnostics of a plan from its certification and the figures of its stages."""
     limits = ctx.request.limits
@@ -40,4 +41,5 @@ def diagnostics(
         yaw_rate_margin=float(1.0 - cert.yaw_rate_ratio * limits.yaw_rate / ctx.singularity_yaw_rate_rad_s),
         timings_ms=timings_ms,
         warnings=tuple(warnings),
+        certificate=certificate if certified else "none",
     )

@@ -154,7 +154,7 @@ def _result(ctx: PlanContext, axes, T: np.ndarray, T0: np.ndarray, cert, chk, li
         allocation_iterations=getattr(alloc, "iterations", 0) if alloc is not None else 0, sdp_iterations=(),
         timings_ms={"time_allocation": t_alloc_ms, "sdp_build": 0.0, "sdp_solve": 0.0, "certification": 0.0,
                     "total": ctx.elapsed_ms()},
-        warnings=(*notes, warning),
+        warnings=(*notes, warning), certificate="exact_peaks",
     )
     res = PlanResult(req, Trajectory(tuple(axes), np.concatenate([[0.0], np.cumsum(T)])), diag, alloc, None)
     if limits is None:  # accel_limit=allocation: the robot's limits reported, not held

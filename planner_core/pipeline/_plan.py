@@ -88,7 +88,8 @@ fallback order as a whole: a stalled solve's last iterate, certified exactly
 (``sos._active_set.STALLED_STATUSES``); the next stretch (``time_stretches``, then
 ``rescue_stretches``; ``accel_limit=guaranteed``: its scale search, then the rescue scales);
 per axis, sdsos/dsos → box's PSD cones; this mode (not with ``accel_limit=guaranteed``);
-last, a coarser piece structure (:func:`_plan_coarse`)."""
+a coarser piece structure (:func:`_plan_coarse`); last, the closed-form plan at grown
+durations (:func:`._last_rung.plan_last_rung`), also when the SOS rungs' budget runs out."""
 
 
 def _refuse_fallen_start(req: PlanRequest, model: RobotModel) -> None:

@@ -99,8 +99,9 @@ def _solve_stretch(ctx: PlanContext, probs: list[AxisProblem], ws: WarmStart | N
         seed = None
         if ws is not None and ws.pieces_per_axis[a] == prob.pieces.n:
             seed = frozenset(ws.certified_sides[a])
-        ctx.check_deadline()
+        ctx.check_room("axis")
         limit_s = ctx.time_left_s()  # what the axes before this one left of the budget
+        t_axis = time.perf_counter()
         try:
             res = solve_axis(prob, kind, opts.solver, limit_s, ctx.settings, seed, pointer, stalled)
         except (SolverError, InfeasibleError) as exc:
@@ -114,6 +115,7 @@ def _solve_stretch(ctx: PlanContext, probs: list[AxisProblem], ws: WarmStart | N
             limit_s = ctx.time_left_s()  # what is left of the budget, not the stretch's
             res = solve_axis(prob, PieceConstraint.BOX, opts.solver, limit_s, ctx.settings, seed, pointer, stalled)
             fallbacks.append((AXES[a], isinstance(exc, InfeasibleError), getattr(exc, "solver_status", "")))
+        ctx.last_cost_s["axis"] = time.perf_counter() - t_axis
         tally.build_ms += res.build_ms
         tally.solve_ms += res.solve_ms
         tally.iterations.append(res.iterations)
@@ -153,13 +155,16 @@ def plan_from_allocation(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float,
     tally = SolveTally()
     cert_ms = 0.0
     for stretch in stretches:
-        ctx.check_deadline()
+        ctx.check_room("stretch")
         stalled: list[str] = []
+        t_stretch = time.perf_counter()
         try:
             sol = _solve_stretch(ctx, _axis_problems(ctx, alloc, stretch), ws, pointer, tally, stalled)
         except (SolverError, InfeasibleError) as exc:
             last_err = exc
             continue
+        finally:
+            ctx.last_cost_s["stretch"] = time.perf_counter() - t_stretch
         tc = time.perf_counter()
         cert = certify(sol.axes, req.limits, opts.speed_limit)
         cert_ms += (time.perf_counter() - tc) * 1e3

@@ -49,5 +49,6 @@ def plan_unconstrained(ctx: PlanContext) -> PlanResult:
         timings_ms={"time_allocation": t_alloc, "sdp_build": 0.0, "sdp_solve": qp_ms,
                     "certification": cert_ms, "total": ctx.elapsed_ms()},
         warnings=() if certified else ("unconstrained mode: the velocity limits are not enforced and are exceeded",),
+        certificate="exact_peaks",
     )
     return PlanResult(req, Trajectory(tuple(axes), np.concatenate([[0.0], np.cumsum(T)])), diag, None)
