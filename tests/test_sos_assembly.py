@@ -11,7 +11,12 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from planner_core.sos._certificates import PieceConstraint, _matching_transform, add_nonneg_poly, certificate_matrices
+from planner_core.sos._certificates import (
+    PieceConstraint,
+    _matching_transform,
+    add_nonneg_poly,
+    certificate_matrices,
+)
 from planner_core.sos._conic import SQRT2, ConicBuilder, _csc
 from planner_core.trajectory._polynomial import taylor_shift
 
@@ -77,3 +82,16 @@ def test_taylor_shift_is_the_shifted_polynomial(seed):
         want = np.array([np.polynomial.polynomial.polyval(t + si, ci) for ci, si in zip(c, s, strict=True)])
         got = np.array([np.polynomial.polynomial.polyval(t, ci) for ci in shifted])
         np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11 * np.abs(c).sum())
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_block_positions_equal_repeat_and_tile_per_block(seed):
+    """The crackle Hessian's scatter positions, all blocks at once, against the per-block
+    ``np.repeat`` / ``np.tile`` it replaces (same order, so np.add.at sums in the same order)."""
+    from planner_core.sos._layout import _block_positions
+
+    rng = np.random.default_rng(seed)
+    cols = [rng.choice(300, size=int(rng.integers(1, 12)), replace=False) for _ in range(int(rng.integers(1, 40)))]
+    rows, columns = _block_positions(cols)
+    np.testing.assert_array_equal(rows, np.concatenate([np.repeat(c, len(c)) for c in cols]))
+    np.testing.assert_array_equal(columns, np.concatenate([np.tile(c, len(c)) for c in cols]))

@@ -124,15 +124,28 @@ def _hermite_layout(prob: AxisProblem, t_ref: float, span: float = KNOT_UNIT_SPA
     nv = extra
     P = np.zeros((nv, nv))
     if P_blocks:  # one np.add.at in piece order: each entry sums its blocks in that order, as += did
-        np.add.at(P, (np.concatenate([np.repeat(c, len(c)) for c, _ in P_blocks]),
-                      np.concatenate([np.tile(c, len(c)) for c, _ in P_blocks])),
-                  np.concatenate([Q.ravel() for _, Q in P_blocks]))
+        np.add.at(P, _block_positions([c for c, _ in P_blocks]), np.concatenate([Q.ravel() for _, Q in P_blocks]))
     E = np.zeros((len(E_rows), nv))
     e = np.array([rhs for _, _, rhs in E_rows], float)
     if E_rows:
         np.add.at(E, (np.repeat(np.arange(len(E_rows)), [len(c) for c, _, _ in E_rows]),
                       np.concatenate([c for c, _, _ in E_rows])), np.concatenate([v for _, v, _ in E_rows]))
     return pieces, P, E, e, p0, L
+
+
+def _block_positions(cols: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, columns) of the square blocks ``cols[b] × cols[b]`` in row-major order, block
+    after block: ``np.repeat(c, len(c))`` and ``np.tile(c, len(c))`` per block, concatenated,
+    by integer index arithmetic over all blocks at once (two numpy calls per block were the
+    layout's largest cost on 11-waypoint plans)."""
+    k = np.array([len(c) for c in cols])
+    flat = np.concatenate(cols)
+    rows = np.repeat(flat, np.repeat(k, k))
+    block = np.repeat(np.arange(len(cols)), k * k)
+    start = np.concatenate([[0], np.cumsum(k * k)[:-1]])
+    offset = np.concatenate([[0], np.cumsum(k)[:-1]])
+    within = np.arange(len(rows)) - start[block]
+    return rows, flat[offset[block] + within % k[block]]
 
 
 @dataclasses.dataclass(frozen=True)
