@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from .._errors import FieldError, InfeasibleError
+from .._errors import DeadlineError, FieldError, InfeasibleError
 from ..allocation import Allocation
 from ..contract._result import PlanResult, RobotLimitsReport, SegmentLimit
 from ..contract._types import SpeedLimit, WarmStart
@@ -167,7 +167,7 @@ def plan_guaranteed(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float, ws: 
 
     def check(res: PlanResult) -> RobotLimitCheck:
         tc = time.perf_counter()
-        out = check_trajectory(res.trajectory, ctx.model, limits)[0]
+        out = check_trajectory(res.trajectory, ctx.model, limits, deadline=ctx.ladder_deadline())[0]
         check_ms[0] += (time.perf_counter() - tc) * 1e3
         return out
 
@@ -193,7 +193,12 @@ def report_robot_limits(ctx: PlanContext, res: PlanResult) -> PlanResult:
     """``accel_limit=allocation``: the same check and binding constraints, reported only."""
     limits = robot_limits_of(ctx)
     tc = time.perf_counter()
-    chk = None if limits is None else check_trajectory(res.trajectory, ctx.model, limits)[0]
+    try:
+        chk = None if limits is None else check_trajectory(res.trajectory, ctx.model, limits,
+                                                           deadline=ctx.ladder_deadline(hard=True))[0]
+    except DeadlineError:  # a report only: the plan goes without it rather than late
+        return dataclasses.replace(res, diagnostics=dataclasses.replace(res.diagnostics, warnings=(
+            *res.diagnostics.warnings, "robot limits: not checked (too little of the budget was left to check this plan)")))
     return with_limit_report(ctx, res, chk, limits, held=False, extra_ms=(time.perf_counter() - tc) * 1e3)
 
 

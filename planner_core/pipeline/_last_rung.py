@@ -8,7 +8,11 @@ grown until its *exact* peaks (root finding) keep the velocity limits (and, with
 grid). Each round re-solves the closed form at the new durations, so a moving start or end
 keeps its state: durations grow, nothing is time-scaled. With fixed ``options.durations`` it
 is one evaluation: it keeps the limits at those durations or the request is a 422 naming
-``/options/durations``. The plan is certified in the sense of ``diagnostics.certified``
+``/options/durations``. Where that plan cannot keep the limits (its growth runs away, or
+its closed form is singular: durations many decades apart), the plan that stops at every
+waypoint does: rest-to-rest nonic smoothsteps, whose peaks are closed forms (velocity
+315/128 · Δ/T, acceleration 9.37 · Δ/T²), so each segment's duration is known at once; only
+a segment at a moving start or end is searched on a grid. The plan is certified in the sense of ``diagnostics.certified``
 (exact peaks within 1 + 1e-6 of every limit), not optimal for the SOS program: the
 warnings say so (docs/method.md, "The last rung").
 """
@@ -28,7 +32,13 @@ from ..contract._result import PlanResult
 from ..contract._types import AccelLimit
 from ..robot._limits import broken_limit_errors, check_grid, check_trajectory
 from ..trajectory import Trajectory
-from ..trajectory._unconstrained import closed_form_axes, unconstrained_durations
+from ..trajectory._polynomial import PiecewisePolynomial
+from ..trajectory._unconstrained import (
+    closed_form_axes,
+    stop_axes,
+    stop_durations,
+    unconstrained_durations,
+)
 from ._context import PlanContext
 from ._diagnostics import diagnostics
 from ._guaranteed import report_robot_limits, robot_limits_of, with_limit_report
@@ -63,9 +73,53 @@ def start_durations(ctx: PlanContext) -> np.ndarray:
 
 def plan_last_rung(ctx: PlanContext, why: PlanError, t_alloc_ms: float = 0.0,
                    alloc=None, notes: tuple[str, ...] | list[str] = ()) -> PlanResult:
-    """The closed-form plan at durations grown until it keeps every limit (module docstring).
-    Raises InfeasibleError (fixed durations that break a limit), DeadlineError (the budget
-    ran out) or ``why`` (no durations found within ``LAST_RUNG_ROUNDS``)."""
+    """The closed-form plan at durations grown until it keeps every limit, else the plan that
+    stops at every waypoint (module docstring). Raises InfeasibleError (fixed durations that
+    break a limit), DeadlineError (the budget ran out) or ``why`` (neither found a plan)."""
+    # the stops are cheap but for their robot check: the smooth plan gets only what is left
+    # beyond that, so a smooth plan that fails late still leaves the stops their time
+    smooth = ctx
+    if ctx.deadline is not None:
+        smooth = dataclasses.replace(ctx, deadline=ctx.deadline - _stops_cost_s(ctx), reserve_s=0.0)
+    try:
+        if smooth.out_of_time(hard=True):
+            raise DeadlineError("no time left for the smooth closed-form plan")
+        res = _plan_smooth(smooth, why, t_alloc_ms, alloc, notes)
+        return _shorter_stops(ctx, res, why, t_alloc_ms, alloc, notes)
+    except DeadlineError as exc:
+        if exc is not why and ctx.out_of_time(hard=True):
+            raise
+    except InfeasibleError as exc:
+        if ctx.request.options.durations is None:
+            raise
+        try:  # fixed durations: the stops may keep the limits where the smooth plan does not
+            return _plan_stops(ctx, why, t_alloc_ms, alloc, notes)
+        except PlanError:
+            raise exc from None
+    except PlanError as exc:
+        if exc is not why:
+            raise  # out of time
+    return _plan_stops(ctx, why, t_alloc_ms, alloc, notes)
+
+
+def _shorter_stops(ctx: PlanContext, res: PlanResult, why: PlanError, t_alloc_ms: float, alloc, notes) -> PlanResult:
+    """``res`` or, when shorter, the plan that stops at every waypoint: where eq. (13) meets
+    durations decades apart, its smooth plan can be 100× longer than the stops' closed forms."""
+    req = ctx.request
+    if req.options.durations is not None or not (req.start.is_rest and req.end.is_rest):
+        return res
+    if float(stop_durations(req, req.options.accel_limit == AccelLimit.GUARANTEED).sum()) >= res.duration:
+        return res
+    try:
+        stops = _plan_stops(ctx, why, t_alloc_ms, alloc, notes)
+    except PlanError:
+        return res  # out of time, or the robot check grew the stops: the smooth plan stands
+    return stops if stops.duration < res.duration else res
+
+
+def _plan_smooth(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, notes) -> PlanResult:
+    """The closed-form minimum-crackle plan at eq. (13)'s durations, grown uniformly until its
+    exact peaks (and the robot check) keep every limit; raises ``why`` when it cannot."""
     req = ctx.request
     opts = req.options
     tol = ctx.settings.certify_tol
@@ -95,12 +149,15 @@ def plan_last_rung(ctx: PlanContext, why: PlanError, t_alloc_ms: float = 0.0,
         keeps = cert.velocity_ok(tol) and (not guaranteed or cert.accel_ratio <= 1 + tol)
         chk = None
         if keeps and limits is not None:
-            _check_fits_budget(ctx, float(T.sum()))
             tc = time.perf_counter()
-            chk = check_trajectory(Trajectory(axes, np.concatenate([[0.0], np.cumsum(T)])), ctx.model, limits)[0]
+            chk = check_trajectory(Trajectory(axes, np.concatenate([[0.0], np.cumsum(T)])), ctx.model, limits,
+                                   deadline=ctx.ladder_deadline(hard=True))[0]
             check_ms += (time.perf_counter() - tc) * 1e3
         if keeps and (chk is None or chk.ok):
-            return _result(ctx, axes, T, T0, cert, chk, limits, why, t_alloc_ms, alloc, notes, round_, check_ms)
+            what = ("the closed-form minimum-crackle plan at the fixed durations" if fixed else
+                    f"the closed-form minimum-crackle plan at eq. (13)'s durations grown ×{(T / T0).max():.4g} "
+                    f"in {round_} rounds")
+            return _result(ctx, axes, T, T0, cert, chk, limits, why, t_alloc_ms, alloc, notes, what, check_ms)
         if fixed:
             if not keeps:
                 names = [("speed", cert.speed_ratio), ("yaw_rate", cert.yaw_rate_ratio)]
@@ -126,27 +183,101 @@ def plan_last_rung(ctx: PlanContext, why: PlanError, t_alloc_ms: float = 0.0,
 
 
 CHECK_COST_S_PER_POINT = 1.5e-5
-"""What the robot-limit check costs per grid point, s (about 1e-5 on a loaded 2-core VM: the
-full flat map, torques and bounds), doubled: it cannot stop midway, so it starts only if it fits."""
+"""A prior for what the robot-limit check costs per grid point, s (about 1e-5 on a loaded
+2-core VM: the full flat map, torques and bounds): what the stops' budget is sized by."""
 
 
-def _check_fits_budget(ctx: PlanContext, duration_s: float) -> bool:
-    """Raise DeadlineError when the robot-limit check of a plan this long would end past the
-    deadline (a 504 on time, not a plan late); True when it fits or there is no deadline."""
-    end = ctx.ladder_deadline(hard=True)
-    if end is not None and time.perf_counter() + len(check_grid(duration_s)) * CHECK_COST_S_PER_POINT > end:
-        raise DeadlineError(f"no certified plan within options.timeout_ms = {ctx.request.options.timeout_ms:g} ms "
-                            f"(the robot-limit check of the last rung's {duration_s:.4g} s plan would not end in time)")
-    return True
+MOVING_END_GRID = np.geomspace(1e-3, 1e3, 73)
+"""Durations tried for a segment at a moving start or end, × its rest-to-rest duration (the
+peak is not monotone in the duration there: a start acceleration overshoots more the longer
+the segment, a short one must cover its distance fast)."""
+
+
+def _stops_cost_s(ctx: PlanContext) -> float:
+    """What :func:`_plan_stops` is expected to take, s: its robot check (two rounds with
+    ``accel_limit=guaranteed``, the report's one otherwise) and 5 ms for the rest."""
+    req = ctx.request
+    guaranteed = req.options.accel_limit == AccelLimit.GUARANTEED
+    T = np.array(req.options.durations, float) if req.options.durations is not None else stop_durations(req, guaranteed)
+    return 5e-3 + len(check_grid(float(T.sum()))) * CHECK_COST_S_PER_POINT * (2 if guaranteed else 1)
+
+
+def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, notes) -> PlanResult:
+    """The plan that stops at every waypoint (:func:`~planner_core.trajectory._unconstrained.stop_axes`):
+    rest-to-rest segments at the closed-form durations that keep the velocity (and, with
+    ``accel_limit=guaranteed``, acceleration) limits exactly, a segment at a moving start or
+    end at the shortest duration of ``MOVING_END_GRID`` that keeps them, then the segments
+    that break a robot limit on the check grid grown, re-checked. Raises ``why`` when no
+    durations keep every limit, DeadlineError when the budget runs out."""
+    req = ctx.request
+    tol = ctx.settings.certify_tol
+    guaranteed = req.options.accel_limit == AccelLimit.GUARANTEED
+    limits = robot_limits_of(ctx) if guaranteed else None
+    fixed = req.options.durations is not None
+
+    def keeps(cert) -> bool:
+        return cert.velocity_ok(tol) and (not guaranteed or cert.accel_ratio <= 1 + tol)
+
+    T = np.array(req.options.durations, float) if fixed else stop_durations(req, accel=guaranteed)
+    if not fixed:
+        for j in {0, len(T) - 1}:
+            if (j == 0 and not req.start.is_rest) or (j == len(T) - 1 and not req.end.is_rest):
+                try:
+                    T[j] = _moving_end_duration(ctx, T, j, keeps)
+                except ValueError as exc:
+                    raise why from exc
+    T0 = T.copy()
+    check_ms = 0.0
+    for round_ in range(LAST_RUNG_ROUNDS):
+        ctx.check_deadline(hard=True)
+        if not (np.all(np.isfinite(T)) and float(T.max()) <= MAX_SEGMENT_S):
+            raise why
+        with np.errstate(all="ignore"):
+            axes = tuple(stop_axes(req, T))
+            cert = certify(axes, req.limits, req.options.speed_limit)
+        if not keeps(cert):
+            raise why  # a moving end's segment broke a limit once grown for the robot
+        chk = None
+        if limits is not None:
+            tc = time.perf_counter()
+            chk = check_trajectory(Trajectory(axes, np.concatenate([[0.0], np.cumsum(T)])), ctx.model, limits,
+                                   deadline=ctx.ladder_deadline(hard=True))[0]
+            check_ms += (time.perf_counter() - tc) * 1e3
+        if chk is None or chk.ok:
+            at = "the fixed durations" if fixed else "their closed-form durations"
+            if round_:
+                at += f", grown up to ×{(T / T0).max():.4g} for the robot"
+            what = f"the plan that stops at every waypoint (rest-to-rest nonics at {at})"
+            return _result(ctx, axes, T, T0, cert, chk, limits, why, t_alloc_ms, alloc, notes, what, check_ms)
+        if fixed:
+            raise why
+        T = T * chk.growth(max_growth=4.0, min_growth=1.05)
+    raise why
+
+
+def _moving_end_duration(ctx: PlanContext, T: np.ndarray, j: int, keeps) -> float:
+    """The shortest duration of ``MOVING_END_GRID`` × ``T[j]`` at which segment j alone (at a
+    moving start or end, the other end at rest unless it is the plan's moving end too) keeps
+    the limits; raises DeadlineError past the deadline, ValueError when none does."""
+    req = ctx.request
+    for g in MOVING_END_GRID:
+        ctx.check_deadline(hard=True)
+        Tj = T.copy()
+        Tj[j] = T[j] * g
+        with np.errstate(all="ignore"):
+            axes = stop_axes(req, Tj)
+            one = tuple(PiecewisePolynomial(np.array([0.0, Tj[j]]), ax.coeffs[j : j + 1], (9,)) for ax in axes)
+            cert = certify(one, req.limits, req.options.speed_limit)
+        if keeps(cert):
+            return float(Tj[j])
+    raise ValueError(f"no duration keeps the limits on segment {j} from its moving boundary state")
 
 
 def _result(ctx: PlanContext, axes, T: np.ndarray, T0: np.ndarray, cert, chk, limits, why: PlanError,
-            t_alloc_ms: float, alloc, notes, rounds: int, check_ms: float) -> PlanResult:
+            t_alloc_ms: float, alloc, notes, what: str, check_ms: float) -> PlanResult:
     req = ctx.request
     growth = T / T0
-    what = ("at the fixed durations" if req.options.durations is not None else
-            f"at eq. (13)'s durations grown ×{growth.max():.4g} in {rounds} rounds")
-    warning = (f"last rung: no SOS plan ({why}); this is the closed-form minimum-crackle plan {what}, whose exact "
+    warning = (f"last rung: no SOS plan ({why}); this is {what}, whose exact "
                "peaks (root finding) keep every limit: certified, but not the SOS program's optimum")
     diag = diagnostics(
         ctx, cert, certified=True, time_stretch=float(growth.max()),
@@ -158,10 +289,5 @@ def _result(ctx: PlanContext, axes, T: np.ndarray, T0: np.ndarray, cert, chk, li
     )
     res = PlanResult(req, Trajectory(tuple(axes), np.concatenate([[0.0], np.cumsum(T)])), diag, alloc, None)
     if limits is None:  # accel_limit=allocation: the robot's limits reported, not held
-        try:
-            _check_fits_budget(ctx, float(T.sum()))
-        except DeadlineError:  # a report only: the plan goes without it rather than late
-            return dataclasses.replace(res, diagnostics=dataclasses.replace(diag, warnings=(
-                *diag.warnings, "robot limits: not checked (too little of the budget was left to check this plan)")))
         return report_robot_limits(ctx, res)
     return with_limit_report(ctx, res, chk, limits, held=True, extra_ms=check_ms)

@@ -20,10 +20,11 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import time
 
 import numpy as np
 
-from .._errors import FieldError
+from .._errors import DeadlineError, FieldError
 from ._samples import ModelSamples
 
 CHECK_STEP_S = 0.01
@@ -194,11 +195,36 @@ def evaluate_limits(samples: ModelSamples, t: np.ndarray, waypoint_times: np.nda
     return RobotLimitCheck(h, ratio, peak, peak_ratio)
 
 
-def check_trajectory(trajectory, model, limits: RobotLimits) -> tuple[RobotLimitCheck, ModelSamples]:
-    """The full flat map of ``trajectory`` on the check grid, checked: (check, ModelSamples)."""
+CHECK_PILOT_POINTS = 4096
+"""Grid points of the pilot evaluation that times the flat map, when the check has a deadline
+and a longer grid (the machine's load sets the rate: a fixed constant misjudged it 2×)."""
+
+CHECK_COST_MARGIN = 2.0
+"""The check starts only if its predicted time × this fits before the deadline (a pilot runs
+faster per point than a 10⁵-point grid, and the load varies)."""
+
+
+def check_trajectory(trajectory, model, limits: RobotLimits,
+                     deadline: float | None = None) -> tuple[RobotLimitCheck, ModelSamples]:
+    """The full flat map of ``trajectory`` on the check grid, checked: (check, ModelSamples).
+
+    ``deadline`` (``time.perf_counter()``): DeadlineError instead of a check that would end
+    past it, predicted from a pilot evaluation's rate (the full map solves the lean along the
+    whole grid at once, so it cannot stop midway)."""
     t = check_grid(trajectory.duration)
-    flat = trajectory.derivatives(t, 5)
-    ms = model.evaluate(flat, t_s=t)
+    if deadline is not None:
+        t0 = time.perf_counter()
+        if len(t) > CHECK_PILOT_POINTS:
+            tp = t[:: max(len(t) // CHECK_PILOT_POINTS, 1)]
+            model.evaluate(trajectory.derivatives(tp, 5), t_s=tp)
+            now = time.perf_counter()
+            predicted = (now - t0) / len(tp) * len(t) * CHECK_COST_MARGIN
+        else:
+            now, predicted = t0, 0.0
+        if now + predicted > deadline:
+            raise DeadlineError(f"the robot-limit check of this {trajectory.duration:.4g} s plan "
+                                f"({len(t)} grid points) would end past the deadline")
+    ms = model.evaluate(trajectory.derivatives(t, 5), t_s=t)
     return evaluate_limits(ms, t, np.asarray(trajectory.waypoint_times), limits), ms
 
 

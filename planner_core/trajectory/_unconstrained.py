@@ -237,3 +237,56 @@ def closed_form_axes(req: PlanRequest, T: np.ndarray) -> list[PiecewisePolynomia
     d, _ = solve_axes(T, knots, sd, ed)
     breaks = np.concatenate([[0.0], np.cumsum(T)])
     return [PiecewisePolynomial(breaks, coefficients(T, d, a), (9,) * len(T)) for a in range(3)]
+
+
+def filled_knots(req: PlanRequest) -> np.ndarray:
+    """(n+1, 3) waypoint positions with each free yaw interpolated from its neighbours by index."""
+    filled = req.positions().copy()
+    idx = np.arange(len(filled))
+    for a in range(3):
+        col = filled[:, a]
+        good = ~np.isnan(col)
+        col[~good] = np.interp(idx[~good], idx[good], col[good])
+    return filled
+
+
+def stop_axes(req: PlanRequest, T: np.ndarray) -> list[PiecewisePolynomial]:
+    """The three flat outputs of the plan that stops at every waypoint: one nonic per segment
+    with derivatives 1..4 zero at each interior waypoint (the start and end states kept), so
+    a rest-to-rest segment is the nonic smoothstep, whose exact peaks are closed forms."""
+    _, sd, ed = _boundaries(req)
+    d = np.zeros((len(T) + 1, ORDERS, 3))
+    d[:, 0] = filled_knots(req)
+    d[0, 1:], d[-1, 1:] = sd, ed
+    breaks = np.concatenate([[0.0], np.cumsum(T)])
+    return [PiecewisePolynomial(breaks, coefficients(T, d, a), (9,) * len(T)) for a in range(3)]
+
+
+def _smoothstep_peaks() -> tuple[float, float]:
+    """(max s', max |s''|) of the nonic smoothstep s(τ) on [0, 1] (s' = 630 τ⁴ (1 − τ)⁴)."""
+    ds = np.polynomial.Polynomial([0, 0, 0, 0, 1]) * np.polynomial.Polynomial([1, -1]) ** 4 * 630.0
+    d2, d3 = ds.deriv(), ds.deriv(2)
+    crit = [r.real for r in d3.roots() if abs(r.imag) < 1e-12 and 0.0 <= r.real <= 1.0]
+    return float(ds(0.5)), float(max(abs(d2(r)) for r in crit))
+
+
+SMOOTHSTEP_VELOCITY_PEAK, SMOOTHSTEP_ACCEL_PEAK = _smoothstep_peaks()
+"""A rest-to-rest nonic over distance Δ in time T peaks at c_v Δ / T (c_v = 315/128) in
+velocity and at c_a Δ / T² in acceleration."""
+
+
+def stop_durations(req: PlanRequest, accel: bool) -> np.ndarray:
+    """(n,) the shortest durations at which every rest-to-rest segment of :func:`stop_axes`
+    keeps the velocity limits (``accel``: and the acceleration limits), per axis or, with
+    ``speed_limit=isotropic``, as a planar norm (the segment is a straight line); at least
+    1 ms. Segments at a moving start or end are not covered by these closed forms."""
+    from ..contract._types import SpeedLimit
+
+    dp = np.abs(np.diff(filled_knots(req), axis=0))  # (n, 3)
+    vmax, amax = req.limits.velocity_vector(), req.limits.accel_vector()
+    if req.options.speed_limit == SpeedLimit.ISOTROPIC:
+        dp = np.column_stack([np.hypot(dp[:, 0], dp[:, 1]), np.zeros(len(dp)), dp[:, 2]])
+    T = (SMOOTHSTEP_VELOCITY_PEAK * dp / vmax).max(axis=1)
+    if accel:
+        T = np.maximum(T, np.sqrt(SMOOTHSTEP_ACCEL_PEAK * dp / amax).max(axis=1))
+    return np.maximum(T * (1.0 + 1e-9), 1e-3)
