@@ -125,14 +125,7 @@ def crackle_and_gradient(T: np.ndarray, knots, start, end) -> tuple[float, np.nd
 
 def shape_durations(req: PlanRequest) -> np.ndarray:
     """Initial durations: per segment, the slowest axis's rest-to-rest trapezoid."""
-    knots = req.positions()
-    filled = knots.copy()
-    idx = np.arange(len(knots))
-    for a in range(3):
-        col = filled[:, a]
-        good = ~np.isnan(col)
-        col[~good] = np.interp(idx[~good], idx[good], col[good])
-    dp = np.abs(np.diff(filled, axis=0))
+    dp = np.abs(np.diff(filled_knots(req), axis=0))
     vmax, amax = req.limits.velocity_vector(), req.limits.accel_vector()
     t = np.where(dp < vmax**2 / amax, 2.0 * np.sqrt(dp / amax), dp / vmax + vmax / amax)
     return np.maximum(t.max(axis=1), 1e-2)
