@@ -360,9 +360,11 @@ def extract_axis(x: np.ndarray | None, av: AxisVariables, pieces: AxisPieces,
     if x is not None and av.v_idx is not None and av.E is not None and av.E.shape[0]:
         x = polish_equalities(x, av, None if v_max is None else v_max * pieces.durations_s / av.L)
     out = np.zeros((pieces.n, 10))
+    # T_i^k for every piece at once: the same elementwise pow() as T_i ** arange(d + 1)
+    powers = pieces.durations_s[:, None] ** np.arange(10)
     for i, d in enumerate(pieces.degrees):
         q = av.q_unconstrained[i] if x is None else av.maps[i] @ x[av.piece_idx[i]]
-        out[i, : d + 1] = av.L * q / pieces.durations_s[i] ** np.arange(d + 1)
+        out[i, : d + 1] = av.L * q / powers[i, : d + 1]
     out[:, 0] += av.p0
     return out
 
