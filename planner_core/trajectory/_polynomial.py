@@ -80,11 +80,13 @@ class PiecewisePolynomial:
             raise ValueError(f"orders must be 1..{MAX_DERIVATIVE + 1}")
         tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), self.breaks[0], self.breaks[-1])
         idx = self.piece_index(tt)
-        c = np.stack([self.derivative_coeffs(k) for k in range(orders)])[:, idx]  # (orders, N, d + 1)
+        # (d + 1, orders, N): the power index first, so each Horner step reads a contiguous slab
+        c = np.ascontiguousarray(np.stack([self.derivative_coeffs(k) for k in range(orders)]).transpose(2, 0, 1))
+        c = c[:, :, idx]
         dt = tt - self.breaks[idx]
-        out = c[:, :, -1].copy()
-        for j in range(c.shape[2] - 2, -1, -1):
-            out = out * dt + c[:, :, j]
+        out = c[-1].copy()
+        for j in range(c.shape[0] - 2, -1, -1):
+            out = out * dt + c[j]
         return out
 
     def extrema(self, derivative: int = 0) -> tuple[float, float, float, float]:
