@@ -124,3 +124,26 @@ def test_robot_check_refuses_to_start_past_its_deadline():
     assert free.ratio.keys() == timed.ratio.keys()
     for kind in free.ratio:  # the same check, bit for bit, with a deadline it meets
         np.testing.assert_array_equal(free.ratio[kind], timed.ratio[kind])
+
+
+@pytest.mark.parametrize("accel_limit", ["allocation", "guaranteed"])
+def test_stops_brake_from_a_moving_start_that_its_segment_cannot_absorb(accel_limit):
+    # moving away from waypoint 1 at 0.9 of the speed limit and accelerating away: no single
+    # nonic from this state to rest at waypoint 1 keeps the limits, so the plan brakes first
+    req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 0.01, "y": 0.3, "yaw": 0}, {"x": 1.0, "y": 0.3, "yaw": 0.5}],
+           "limits": {"speed": 1.0, "accel": 2.0}, "options": {"accel_limit": accel_limit},
+           "start": {"velocity": [-0.54, -0.72, 0.0], "acceleration": [-1.5, 0.0, 0.0]}}
+    ctx = _ctx(req)
+    with pytest.raises(ValueError):
+        _last_rung._moving_end_duration(ctx, stop_durations(ctx.request, True), 0,
+                                        lambda c: c.velocity_ok(1e-6) and c.accel_ratio <= 1 + 1e-6)
+    res = _last_rung._plan_stops(ctx, WHY, 0.0, None, ())
+    _check_plan(req, res)  # velocity, acceleration, waypoints, start velocity: independently
+    assert any("brake from the start state" in w for w in res.diagnostics.warnings), res.diagnostics.warnings
+    np.testing.assert_allclose(res.at_time(np.array([0.0]), 2)[0], [-1.5, 0.0, 0.0], atol=1e-9)
+    brake_end = res.trajectory.axes[0].breaks[1]  # the brake's own piece ends at rest, before waypoint 1
+    assert 0.0 < brake_end < res.waypoint_times[1]
+    for k in (1, 2, 3, 4):
+        np.testing.assert_allclose(res.at_time(np.array([brake_end]), k)[0], 0.0, atol=1e-9)
+    acc = _segment_peaks(res.trajectory.axes, 2)  # the brake keeps accel in either mode
+    assert acc[:, :2].max() <= 2.0 * (1 + 1e-6)

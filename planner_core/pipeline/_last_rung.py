@@ -35,8 +35,8 @@ from ..trajectory import Trajectory
 from ..trajectory._polynomial import PiecewisePolynomial
 from ..trajectory._unconstrained import (
     closed_form_axes,
-    stop_axes,
     stop_durations,
+    stop_plan,
     unconstrained_durations,
 )
 from ._context import PlanContext
@@ -108,7 +108,7 @@ def _shorter_stops(ctx: PlanContext, res: PlanResult, why: PlanError, t_alloc_ms
     req = ctx.request
     if req.options.durations is not None or not (req.start.is_rest and req.end.is_rest):
         return res
-    if float(stop_durations(req, req.options.accel_limit == AccelLimit.GUARANTEED).sum()) >= res.duration:
+    if float(stop_durations(req, accel=True).sum()) >= res.duration:
         return res
     try:
         stops = _plan_stops(ctx, why, t_alloc_ms, alloc, notes)
@@ -157,7 +157,8 @@ def _plan_smooth(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, not
             what = ("the closed-form minimum-crackle plan at the fixed durations" if fixed else
                     f"the closed-form minimum-crackle plan at eq. (13)'s durations grown ×{(T / T0).max():.4g} "
                     f"in {round_} rounds")
-            return _result(ctx, axes, T, T0, cert, chk, limits, why, t_alloc_ms, alloc, notes, what, check_ms)
+            return _result(ctx, axes, np.concatenate([[0.0], np.cumsum(T)]), float((T / T0).max()), float(T0.sum()),
+                           cert, chk, limits, why, t_alloc_ms, alloc, notes, what, check_ms)
         if fixed:
             if not keeps:
                 names = [("speed", cert.speed_ratio), ("yaw_rate", cert.yaw_rate_ratio)]
@@ -198,96 +199,167 @@ def _stops_cost_s(ctx: PlanContext) -> float:
     ``accel_limit=guaranteed``, the report's one otherwise) and 5 ms for the rest."""
     req = ctx.request
     guaranteed = req.options.accel_limit == AccelLimit.GUARANTEED
-    T = np.array(req.options.durations, float) if req.options.durations is not None else stop_durations(req, guaranteed)
+    T = np.array(req.options.durations, float) if req.options.durations is not None else stop_durations(req, True)
     return 5e-3 + len(check_grid(float(T.sum()))) * CHECK_COST_S_PER_POINT * (2 if guaranteed else 1)
 
 
+STOP_ROUNDS = 8
+"""Most robot-limit rounds of the stops (each grows the offending segments and re-checks)."""
+
+BRAKE_GRID_S = np.geomspace(1e-4, 1e4, 97)
+"""Brake (launch) durations tried, s, when a moving start's (end's) segment cannot keep the
+limits on its own."""
+
+
 def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, notes) -> PlanResult:
-    """The plan that stops at every waypoint (:func:`~planner_core.trajectory._unconstrained.stop_axes`):
-    rest-to-rest segments at the closed-form durations that keep the velocity (and, with
-    ``accel_limit=guaranteed``, acceleration) limits exactly, a segment at a moving start or
-    end at the shortest duration of ``MOVING_END_GRID`` that keeps them, then the segments
-    that break a robot limit on the check grid grown, re-checked. Raises ``why`` when no
-    durations keep every limit, DeadlineError when the budget runs out."""
+    """The plan that stops at every waypoint (:func:`~planner_core.trajectory._unconstrained.stop_plan`):
+    rest-to-rest segments at the closed-form durations that keep the velocity and
+    acceleration limits exactly (in either ``accel_limit`` mode); a segment at a moving start or
+    end at the shortest duration of ``MOVING_END_GRID`` that keeps them, else a brake to rest
+    (a launch from rest) at the shortest duration of ``BRAKE_GRID_S`` that does; then the
+    segments that break a robot limit on the check grid grown, re-checked. Raises ``why`` when
+    no durations keep every limit, DeadlineError when the budget runs out."""
     req = ctx.request
     tol = ctx.settings.certify_tol
     guaranteed = req.options.accel_limit == AccelLimit.GUARANTEED
     limits = robot_limits_of(ctx) if guaranteed else None
     fixed = req.options.durations is not None
 
-    def keeps(cert) -> bool:
-        return cert.velocity_ok(tol) and (not guaranteed or cert.accel_ratio <= 1 + tol)
+    def keeps_accel(cert) -> bool:
+        return cert.velocity_ok(tol) and cert.accel_ratio <= 1 + tol
 
-    T = np.array(req.options.durations, float) if fixed else stop_durations(req, accel=guaranteed)
-    if not fixed:
-        for j in {0, len(T) - 1}:
-            if (j == 0 and not req.start.is_rest) or (j == len(T) - 1 and not req.end.is_rest):
-                try:
-                    T[j] = _moving_end_duration(ctx, T, j, keeps)
-                except ValueError as exc:
+    def keeps_velocity(cert) -> bool:
+        return cert.velocity_ok(tol)
+
+    # the acceleration limit first in either mode: without it a brake from a moving start can
+    # take 0.1 ms (no robot could follow); with accel_limit=allocation, velocity alone after
+    keeps = keeps_accel
+    brake = launch = 0.0
+    if fixed:
+        T = np.array(req.options.durations, float)
+        keeps = keeps_accel if guaranteed else keeps_velocity
+    else:
+        for keeps in (keeps_accel,) if guaranteed else (keeps_accel, keeps_velocity):
+            try:
+                T, brake, launch = _stop_durations(ctx, keeps, accel=keeps is keeps_accel)
+                break
+            except ValueError as exc:
+                if keeps is keeps_velocity or guaranteed:
                     raise why from exc
     T0 = T.copy()
     check_ms = 0.0
-    for round_ in range(LAST_RUNG_ROUNDS):
+    for round_ in range(STOP_ROUNDS):
         ctx.check_deadline(hard=True)
         if not (np.all(np.isfinite(T)) and float(T.max()) <= MAX_SEGMENT_S):
             raise why
         with np.errstate(all="ignore"):
-            axes = tuple(stop_axes(req, T))
-            cert = certify(axes, req.limits, req.options.speed_limit)
+            sp = stop_plan(req, T, brake, launch)
+            cert = certify(sp.axes, req.limits, req.options.speed_limit)
         if not keeps(cert):
             raise why  # a moving end's segment broke a limit once grown for the robot
         chk = None
         if limits is not None:
             tc = time.perf_counter()
-            chk = check_trajectory(Trajectory(axes, np.concatenate([[0.0], np.cumsum(T)])), ctx.model, limits,
+            chk = check_trajectory(Trajectory(sp.axes, sp.waypoint_times), ctx.model, limits,
                                    deadline=ctx.ladder_deadline(hard=True))[0]
             check_ms += (time.perf_counter() - tc) * 1e3
         if chk is None or chk.ok:
             at = "the fixed durations" if fixed else "their closed-form durations"
             if round_:
                 at += f", grown up to ×{(T / T0).max():.4g} for the robot"
-            what = f"the plan that stops at every waypoint (rest-to-rest nonics at {at})"
-            return _result(ctx, axes, T, T0, cert, chk, limits, why, t_alloc_ms, alloc, notes, what, check_ms)
+            ends = [f"a {d:.4g} s {k}" for k, d in (("brake from the start state", brake),
+                                                     ("launch into the end state", launch)) if d > 0]
+            what = (f"the plan that stops at every waypoint (rest-to-rest nonics at {at}"
+                    + "".join(f", {e}" for e in ends) + ")")
+            return _result(ctx, sp.axes, sp.waypoint_times, float((T / T0).max()), float(T0.sum()), cert, chk,
+                           limits, why, t_alloc_ms, alloc, notes, what, check_ms)
         if fixed:
             raise why
         T = T * chk.growth(max_growth=4.0, min_growth=1.05)
     raise why
 
 
-def _moving_end_duration(ctx: PlanContext, T: np.ndarray, j: int, keeps) -> float:
+def _stop_durations(ctx: PlanContext, keeps, accel: bool) -> tuple[np.ndarray, float, float]:
+    """(T, brake_s, launch_s) of the stops: closed forms for the rest-to-rest segments, a moving
+    end's segment searched (``_moving_end_duration``), else a brake or launch (``_brake_duration``)
+    and the closed forms again from its free point. ValueError when neither keeps the limits."""
+    req = ctx.request
+    moving = [(j, side) for j, side in ((0, "start"), (req.n_segments - 1, "end"))
+              if not (req.start if side == "start" else req.end).is_rest]
+    brake = launch = 0.0
+    for _ in range(3):  # each pass may switch one side to a brake or launch
+        # the brake's and launch's free points do not depend on the segments' durations
+        T = stop_durations(req, accel, stop_plan(req, np.ones(req.n_segments), brake, launch).segment_knots())
+        switched = False
+        for j, side in moving:
+            if (brake if side == "start" else launch) > 0:
+                continue
+            try:
+                T[j] = _moving_end_duration(ctx, T, j, keeps, brake, launch)
+            except ValueError:
+                if side == "start":
+                    brake = _brake_duration(ctx, "start", keeps)
+                else:
+                    launch = _brake_duration(ctx, "end", keeps)
+                switched = True
+                break
+        if not switched:
+            return T, brake, launch
+    raise ValueError("no stop durations keep the limits")
+
+
+def _moving_end_duration(ctx: PlanContext, T: np.ndarray, j: int, keeps, brake: float = 0.0,
+                         launch: float = 0.0) -> float:
     """The shortest duration of ``MOVING_END_GRID`` × ``T[j]`` at which segment j alone (at a
     moving start or end, the other end at rest unless it is the plan's moving end too) keeps
     the limits; raises DeadlineError past the deadline, ValueError when none does."""
     req = ctx.request
+    k = j + (1 if brake > 0 else 0)  # segment j's piece
     for g in MOVING_END_GRID:
         ctx.check_deadline(hard=True)
         Tj = T.copy()
         Tj[j] = T[j] * g
         with np.errstate(all="ignore"):
-            axes = stop_axes(req, Tj)
-            one = tuple(PiecewisePolynomial(np.array([0.0, Tj[j]]), ax.coeffs[j : j + 1], (9,)) for ax in axes)
+            sp = stop_plan(req, Tj, brake, launch)
+            one = tuple(PiecewisePolynomial(np.array([0.0, Tj[j]]), ax.coeffs[k : k + 1], (9,)) for ax in sp.axes)
             cert = certify(one, req.limits, req.options.speed_limit)
         if keeps(cert):
             return float(Tj[j])
     raise ValueError(f"no duration keeps the limits on segment {j} from its moving boundary state")
 
 
-def _result(ctx: PlanContext, axes, T: np.ndarray, T0: np.ndarray, cert, chk, limits, why: PlanError,
-            t_alloc_ms: float, alloc, notes, what: str, check_ms: float) -> PlanResult:
+def _brake_duration(ctx: PlanContext, side: str, keeps) -> float:
+    """The shortest duration of ``BRAKE_GRID_S`` at which the brake from the start state to
+    rest (``side="end"``: the launch from rest into the end state) keeps the limits;
+    DeadlineError past the deadline, ValueError when none does."""
     req = ctx.request
-    growth = T / T0
+    T = np.ones(req.n_segments)
+    for Tb in BRAKE_GRID_S:
+        ctx.check_deadline(hard=True)
+        with np.errstate(all="ignore"):
+            sp = stop_plan(req, T, Tb if side == "start" else 0.0, Tb if side == "end" else 0.0)
+            k = 0 if side == "start" else sp.axes[0].n_pieces - 1
+            one = tuple(PiecewisePolynomial(np.array([0.0, Tb]), ax.coeffs[k : k + 1], (9,)) for ax in sp.axes)
+            cert = certify(one, req.limits, req.options.speed_limit)
+        if keeps(cert):
+            return float(Tb)
+    raise ValueError(f"no brake keeps the limits from the {side} state")
+
+
+def _result(ctx: PlanContext, axes, waypoint_times: np.ndarray, growth: float, start_duration_s: float, cert,
+            chk, limits, why: PlanError, t_alloc_ms: float, alloc, notes, what: str, check_ms: float) -> PlanResult:
+    req = ctx.request
     warning = (f"last rung: no SOS plan ({why}); this is {what}, whose exact "
                "peaks (root finding) keep every limit: certified, but not the SOS program's optimum")
     diag = diagnostics(
-        ctx, cert, certified=True, time_stretch=float(growth.max()),
-        allocation_duration_s=float(T0.sum()), pieces_per_axis=(len(T),) * 3, solver_status="closed_form",
+        ctx, cert, certified=True, time_stretch=growth,
+        allocation_duration_s=start_duration_s, pieces_per_axis=(axes[0].n_pieces,) * 3, solver_status="closed_form",
         allocation_iterations=getattr(alloc, "iterations", 0) if alloc is not None else 0, sdp_iterations=(),
         timings_ms={"time_allocation": t_alloc_ms, "sdp_build": 0.0, "sdp_solve": 0.0, "certification": 0.0,
                     "total": ctx.elapsed_ms()},
         warnings=(*notes, warning), certificate="exact_peaks",
     )
-    res = PlanResult(req, Trajectory(tuple(axes), np.concatenate([[0.0], np.cumsum(T)])), diag, alloc, None)
+    res = PlanResult(req, Trajectory(tuple(axes), np.asarray(waypoint_times, float)), diag, alloc, None)
     if limits is None:  # accel_limit=allocation: the robot's limits reported, not held
         return report_robot_limits(ctx, res)
     return with_limit_report(ctx, res, chk, limits, held=True, extra_ms=check_ms)

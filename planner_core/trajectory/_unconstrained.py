@@ -16,6 +16,7 @@ the scale at which the exact peak velocity meets the limits.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import time
@@ -243,16 +244,68 @@ def filled_knots(req: PlanRequest) -> np.ndarray:
     return filled
 
 
-def stop_axes(req: PlanRequest, T: np.ndarray) -> list[PiecewisePolynomial]:
-    """The three flat outputs of the plan that stops at every waypoint: one nonic per segment
-    with derivatives 1..4 zero at each interior waypoint (the start and end states kept), so
-    a rest-to-rest segment is the nonic smoothstep, whose exact peaks are closed forms."""
+@dataclasses.dataclass(frozen=True)
+class StopPlan:
+    """The plan that stops at every waypoint (the last rung's second strategy)."""
+
+    axes: tuple[PiecewisePolynomial, PiecewisePolynomial, PiecewisePolynomial]
+    """S1 (m), S2 (m), S3 (rad): one nonic per piece."""
+    waypoint_times: np.ndarray
+    """(n + 1,) time at which each waypoint is passed, s."""
+    knots: np.ndarray
+    """(m + 1, 3) the flat outputs at every piece boundary (m, m, rad): the start, the brake's
+    free point, the waypoints, the launch's free point, the end."""
+    brake_s: float
+    """The brake's duration from the start state to rest, s (0: none)."""
+    launch_s: float
+    """The launch's duration from rest into the end state, s (0: none)."""
+
+    def segment_knots(self) -> np.ndarray:
+        """(n + 1, 3) where the rest-to-rest segments begin and end (a brake's free point in
+        place of the start, a launch's in place of the end)."""
+        return self.knots[(1 if self.brake_s > 0 else 0) : len(self.knots) - (1 if self.launch_s > 0 else 0)]
+
+
+def brake_position(start: np.ndarray, p0: np.ndarray, T: float) -> np.ndarray:
+    """(3,) where the minimum-crackle nonic from ``p0`` with ``start`` (derivatives 1..4, (4, 3))
+    comes to rest after T seconds, its end position free: the brake before the first stop."""
+    d, _ = solve_axes(np.array([T]), np.vstack([p0, np.full(3, np.nan)]), start, np.zeros((4, 3)))
+    return d[1, 0]
+
+
+def stop_plan(req: PlanRequest, T: np.ndarray, brake_s: float = 0.0, launch_s: float = 0.0) -> StopPlan:
+    """The plan that stops at every waypoint: one nonic per segment with derivatives 1..4 zero
+    at each interior waypoint, so a rest-to-rest segment is the nonic smoothstep, whose exact
+    peaks are closed forms. The start and end states are kept: at the segment's own end, or,
+    with ``brake_s`` (``launch_s``) > 0, by a brake from the start state to rest at the free
+    point :func:`brake_position` before the first segment (a launch from rest to the end state
+    after the last, its start free), T then timing the segments from and to those points."""
     _, sd, ed = _boundaries(req)
-    d = np.zeros((len(T) + 1, ORDERS, 3))
-    d[:, 0] = filled_knots(req)
+    knots = filled_knots(req)
+    n = len(T)
+    pts = [knots[0]]
+    if brake_s > 0:
+        pts.append(brake_position(sd, knots[0], brake_s))
+    pts.extend(knots[1:-1])
+    if launch_s > 0:  # the brake of the reversed end: from rest at a free point to the end state
+        rev = ed * np.array([-1.0, 1.0, -1.0, 1.0])[:, None]  # d^k/dt^k flips sign with odd k
+        pts.append(brake_position(rev, knots[-1], launch_s))
+    pts.append(knots[-1])
+    dur = np.concatenate([[brake_s] if brake_s > 0 else [], T, [launch_s] if launch_s > 0 else []])
+    d = np.zeros((len(pts), ORDERS, 3))
+    d[:, 0] = pts
     d[0, 1:], d[-1, 1:] = sd, ed
-    breaks = np.concatenate([[0.0], np.cumsum(T)])
-    return [PiecewisePolynomial(breaks, coefficients(T, d, a), (9,) * len(T)) for a in range(3)]
+    breaks = np.concatenate([[0.0], np.cumsum(dur)])
+    axes = tuple(PiecewisePolynomial(breaks, coefficients(dur, d, a), (9,) * len(dur)) for a in range(3))
+    first = 1 if brake_s > 0 else 0
+    wt = np.concatenate([[0.0], breaks[first + 1 : first + n + 1]])
+    wt[-1] = breaks[-1]
+    return StopPlan(axes, wt, np.array(pts), brake_s, launch_s)
+
+
+def stop_axes(req: PlanRequest, T: np.ndarray) -> list[PiecewisePolynomial]:
+    """The three flat outputs of :func:`stop_plan` with no brake or launch."""
+    return list(stop_plan(req, T).axes)
 
 
 def _smoothstep_peaks() -> tuple[float, float]:
@@ -268,14 +321,15 @@ SMOOTHSTEP_VELOCITY_PEAK, SMOOTHSTEP_ACCEL_PEAK = _smoothstep_peaks()
 velocity and at c_a Δ / T² in acceleration."""
 
 
-def stop_durations(req: PlanRequest, accel: bool) -> np.ndarray:
-    """(n,) the shortest durations at which every rest-to-rest segment of :func:`stop_axes`
-    keeps the velocity limits (``accel``: and the acceleration limits), per axis or, with
-    ``speed_limit=isotropic``, as a planar norm (the segment is a straight line); at least
-    1 ms. Segments at a moving start or end are not covered by these closed forms."""
+def stop_durations(req: PlanRequest, accel: bool, knots: np.ndarray | None = None) -> np.ndarray:
+    """(n,) the shortest durations at which every rest-to-rest segment of :func:`stop_plan`
+    between ``knots`` (default: the waypoints, free yaws filled) keeps the velocity limits
+    (``accel``: and the acceleration limits), per axis or, with ``speed_limit=isotropic``, as
+    a planar norm (the segment is a straight line); at least 1 ms. Segments at a moving start
+    or end are not covered by these closed forms."""
     from ..contract._types import SpeedLimit
 
-    dp = np.abs(np.diff(filled_knots(req), axis=0))  # (n, 3)
+    dp = np.abs(np.diff(filled_knots(req) if knots is None else knots, axis=0))  # (n, 3)
     vmax, amax = req.limits.velocity_vector(), req.limits.accel_vector()
     if req.options.speed_limit == SpeedLimit.ISOTROPIC:
         dp = np.column_stack([np.hypot(dp[:, 0], dp[:, 1]), np.zeros(len(dp)), dp[:, 2]])
