@@ -88,7 +88,8 @@ class PlannerSettings:
     """...(eq. (13)'s closed-form solves, the exact peaks and the check grow with the
     segments: about 6 ms per segment on a loaded 2-core VM, and the check 10 µs per 10 ms of plan)..."""
     last_rung_reserve_max_s: float = 2.5
-    """...at most this long, s (and never more than half the budget)."""
+    """...at most this long, s, unless the stops' robot check is predicted to need more (a long
+    plan: ``pipeline._last_rung.stops_cost_s``), and never more than half the budget."""
     certify_tol: float = CERTIFY_TOL
     """Relative tolerance of the exact certification of every limit."""
 

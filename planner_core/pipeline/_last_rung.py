@@ -80,7 +80,7 @@ def plan_last_rung(ctx: PlanContext, why: PlanError, t_alloc_ms: float = 0.0,
     # beyond that, so a smooth plan that fails late still leaves the stops their time
     smooth = ctx
     if ctx.deadline is not None:
-        smooth = dataclasses.replace(ctx, deadline=ctx.deadline - _stops_cost_s(ctx), reserve_s=0.0)
+        smooth = dataclasses.replace(ctx, deadline=ctx.deadline - stops_cost_s(ctx.request), reserve_s=0.0)
     try:
         if smooth.out_of_time(hard=True):
             raise DeadlineError("no time left for the smooth closed-form plan")
@@ -194,12 +194,18 @@ peak is not monotone in the duration there: a start acceleration overshoots more
 the segment, a short one must cover its distance fast)."""
 
 
-def _stops_cost_s(ctx: PlanContext) -> float:
-    """What :func:`_plan_stops` is expected to take, s: its robot check (two rounds with
-    ``accel_limit=guaranteed``, the report's one otherwise) and 5 ms for the rest."""
-    req = ctx.request
+def stops_cost_s(req) -> float:
+    """What the plan that stops at every waypoint is expected to take, s: its robot check (two
+    rounds with ``accel_limit=guaranteed``, the report's one otherwise) and 5 ms for the rest."""
     guaranteed = req.options.accel_limit == AccelLimit.GUARANTEED
-    T = np.array(req.options.durations, float) if req.options.durations is not None else stop_durations(req, True)
+    try:
+        with np.errstate(all="ignore"):
+            T = (np.array(req.options.durations, float) if req.options.durations is not None
+                 else stop_durations(req, True))
+    except (ValueError, FloatingPointError):
+        return 5e-3
+    if not np.all(np.isfinite(T)):
+        return 5e-3
     return 5e-3 + len(check_grid(float(T.sum()))) * CHECK_COST_S_PER_POINT * (2 if guaranteed else 1)
 
 

@@ -24,7 +24,7 @@ from ..contract._types import AccelLimit, PlanRequest, SpeedLimit, VelocityConst
 from ..robot import RobotLimits, RobotModel, default_model, resolve_start_state
 from ._context import PlanContext
 from ._guaranteed import plan_guaranteed, report_robot_limits, unmeetable_robot_limits
-from ._last_rung import plan_last_rung
+from ._last_rung import plan_last_rung, stops_cost_s
 from ._stretch import plan_from_allocation
 from ._unconstrained import plan_unconstrained
 
@@ -65,9 +65,11 @@ def plan(
         req = resolve_start_state(req, model.constants, model.dynamics)
     deadline = None if req.options.timeout_ms is None else t_start + req.options.timeout_ms / 1e3
     reserve = 0.0 if deadline is None else min(
-        max(settings.last_rung_reserve_fraction * req.options.timeout_ms / 1e3, settings.last_rung_reserve_min_s,
-            settings.last_rung_reserve_per_segment_s * req.n_segments),
-        settings.last_rung_reserve_max_s, 0.5 * req.options.timeout_ms / 1e3)
+        max(min(max(settings.last_rung_reserve_fraction * req.options.timeout_ms / 1e3,
+                    settings.last_rung_reserve_min_s, settings.last_rung_reserve_per_segment_s * req.n_segments),
+                settings.last_rung_reserve_max_s),
+            stops_cost_s(req)),  # a long plan's robot check: the stops must still fit after the SOS rungs
+        0.5 * req.options.timeout_ms / 1e3)
     ctx = PlanContext(req, settings, float(singular), t_start, deadline, model, reserve)
     if req.options.velocity_constraint == VelocityConstraint.NONE:
         result = plan_unconstrained(ctx)
