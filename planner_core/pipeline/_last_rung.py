@@ -11,10 +11,11 @@ is one evaluation: it keeps the limits at those durations or the request is a 42
 ``/options/durations``. Where that plan cannot keep the limits (its growth runs away, or
 its closed form is singular: durations many decades apart), the plan that stops at every
 waypoint does: rest-to-rest nonic smoothsteps, whose peaks are closed forms (velocity
-315/128 · Δ/T, acceleration 9.37 · Δ/T²), so each segment's duration is known at once; only
-a segment at a moving start or end is searched on a grid. The plan is certified in the sense of ``diagnostics.certified``
-(exact peaks within 1 + 1e-6 of every limit), not optimal for the SOS program: the
-warnings say so (docs/method.md, "The last rung").
+315/128 · Δ/T, acceleration 9.37 · Δ/T²), so each segment's duration is known at once; a
+segment at a moving start or end is searched on a grid, else a brake to rest at a free point
+comes first (a launch into a moving end last). Either plan is certified in the sense of
+``diagnostics.certified`` (exact peaks within 1 + 1e-6 of every limit), not optimal for the
+SOS program: the warnings say so (docs/method.md §6, "The last rung").
 """
 
 from __future__ import annotations
