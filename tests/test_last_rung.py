@@ -136,7 +136,7 @@ def test_stops_brake_from_a_moving_start_that_its_segment_cannot_absorb(accel_li
     ctx = _ctx(req)
     with pytest.raises(ValueError):
         _last_rung._moving_end_duration(ctx, stop_durations(ctx.request, True), 0,
-                                        lambda c: c.velocity_ok(1e-6) and c.accel_ratio <= 1 + 1e-6)
+                                        lambda v, a: (v <= 1 + 1e-6) & (a <= 1 + 1e-6))
     res = _last_rung._plan_stops(ctx, WHY, 0.0, None, ())
     _check_plan(req, res)  # velocity, acceleration, waypoints, start velocity: independently
     assert any("brake from the start state" in w for w in res.diagnostics.warnings), res.diagnostics.warnings
@@ -147,3 +147,33 @@ def test_stops_brake_from_a_moving_start_that_its_segment_cannot_absorb(accel_li
         np.testing.assert_allclose(res.at_time(np.array([brake_end]), k)[0], 0.0, atol=1e-9)
     acc = _segment_peaks(res.trajectory.axes, 2)  # the brake keeps accel in either mode
     assert acc[:, :2].max() <= 2.0 * (1 + 1e-6)
+
+
+@pytest.mark.parametrize("speed_limit", ["per_axis", "isotropic"])
+def test_batched_candidate_peaks_match_certify(speed_limit):
+    # the stops' grid searches rate every candidate in one batch: the same exact peaks as
+    # certify() on each candidate alone
+    from planner_core._certify import certify
+    from planner_core.trajectory import PiecewisePolynomial
+    from planner_core.trajectory._unconstrained import nonic_peak_ratios, nonic_pieces
+
+    rng = np.random.default_rng(3)
+    K = 12
+    T = np.exp(rng.uniform(-3, 3, K))
+    start, end = rng.normal(size=(K, 5, 3)), rng.normal(size=(K, 5, 3))
+    req = pc.PlanRequest.from_dict({"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 1, "y": 0, "yaw": 0}],
+                                    "limits": {"speed": 0.7, "yaw_rate": 1.3, "accel": 2.1, "yaw_accel": 3.4},
+                                    "options": {"speed_limit": speed_limit}})
+    C = nonic_pieces(T, start, end)
+    v, a = nonic_peak_ratios(T, C, req.limits.velocity_vector(), req.limits.accel_vector(),
+                             speed_limit == "isotropic")
+    for k in range(K):
+        axes = [PiecewisePolynomial(np.array([0.0, T[k]]), C[ax, k : k + 1], (9,)) for ax in range(3)]
+        cert = certify(axes, req.limits, req.options.speed_limit)
+        assert v[k] == pytest.approx(max(cert.speed_ratio, cert.yaw_rate_ratio), rel=1e-9)
+        assert a[k] == pytest.approx(cert.accel_ratio, rel=1e-9)
+        for ax in range(3):  # and the pieces meet their end data
+            np.testing.assert_allclose(axes[ax].derivatives_at(np.array([0.0, T[k]]), 5)[:, 0], start[k, :, ax],
+                                       rtol=1e-8, atol=1e-8)
+            np.testing.assert_allclose(axes[ax].derivatives_at(np.array([0.0, T[k]]), 5)[:, 1], end[k, :, ax],
+                                       rtol=1e-4, atol=1e-5)  # powers of t up to 20⁹ s⁹: rounding

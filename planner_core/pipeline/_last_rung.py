@@ -30,12 +30,15 @@ import scipy.optimize  # noqa: F401  (eq. (13)'s L-BFGS-B: imported here, not 1 
 from .._certify import certify
 from .._errors import DeadlineError, FieldError, InfeasibleError, PlanError
 from ..contract._result import PlanResult
-from ..contract._types import AccelLimit
-from ..robot._limits import broken_limit_errors, check_grid, check_trajectory
+from ..contract._types import AccelLimit, SpeedLimit
+from ..robot._limits import CHECK_COST_MARGIN, broken_limit_errors, check_grid, check_trajectory
 from ..trajectory import Trajectory
-from ..trajectory._polynomial import PiecewisePolynomial
 from ..trajectory._unconstrained import (
+    brake_position,
     closed_form_axes,
+    filled_knots,
+    nonic_peak_ratios,
+    nonic_pieces,
     stop_durations,
     stop_plan,
     unconstrained_durations,
@@ -207,7 +210,8 @@ def stops_cost_s(req) -> float:
         return 5e-3
     if not np.all(np.isfinite(T)):
         return 5e-3
-    return 5e-3 + len(check_grid(float(T.sum()))) * CHECK_COST_S_PER_POINT * (2 if guaranteed else 1)
+    # the check starts only if its pilot's prediction × CHECK_COST_MARGIN fits
+    return 5e-3 + len(check_grid(float(T.sum()))) * CHECK_COST_S_PER_POINT * CHECK_COST_MARGIN * (2 if guaranteed else 1)
 
 
 STOP_ROUNDS = 8
@@ -232,11 +236,11 @@ def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, note
     limits = robot_limits_of(ctx) if guaranteed else None
     fixed = req.options.durations is not None
 
-    def keeps_accel(cert) -> bool:
-        return cert.velocity_ok(tol) and cert.accel_ratio <= 1 + tol
+    def keeps_accel(v_ratio, a_ratio):
+        return (v_ratio <= 1 + tol) & (a_ratio <= 1 + tol)
 
-    def keeps_velocity(cert) -> bool:
-        return cert.velocity_ok(tol)
+    def keeps_velocity(v_ratio, a_ratio):
+        return v_ratio <= 1 + tol
 
     # the acceleration limit first in either mode: without it a brake from a moving start can
     # take 0.1 ms (no robot could follow); with accel_limit=allocation, velocity alone after
@@ -262,7 +266,7 @@ def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, note
         with np.errstate(all="ignore"):
             sp = stop_plan(req, T, brake, launch)
             cert = certify(sp.axes, req.limits, req.options.speed_limit)
-        if not keeps(cert):
+        if not keeps(max(cert.speed_ratio, cert.yaw_rate_ratio), cert.accel_ratio):
             raise why  # a moving end's segment broke a limit once grown for the robot
         chk = None
         if limits is not None:
@@ -315,24 +319,31 @@ def _stop_durations(ctx: PlanContext, keeps, accel: bool) -> tuple[np.ndarray, f
     raise ValueError("no stop durations keep the limits")
 
 
+def _first_keeping(ctx: PlanContext, T: np.ndarray, C: np.ndarray, keeps) -> int:
+    """Index of the first of the candidate nonics ``C`` (3, K, 10) over ``T`` (K,) that keeps
+    the limits (exact peaks, one batch); ValueError when none does."""
+    req = ctx.request
+    ctx.check_deadline(hard=True)
+    with np.errstate(all="ignore"):
+        v, a = nonic_peak_ratios(T, C, req.limits.velocity_vector(), req.limits.accel_vector(),
+                                 req.options.speed_limit == SpeedLimit.ISOTROPIC)
+    ok = np.flatnonzero(keeps(v, a))
+    if ok.size == 0:
+        raise ValueError("no candidate duration keeps the limits")
+    return int(ok[0])
+
+
 def _moving_end_duration(ctx: PlanContext, T: np.ndarray, j: int, keeps, brake: float = 0.0,
                          launch: float = 0.0) -> float:
     """The shortest duration of ``MOVING_END_GRID`` × ``T[j]`` at which segment j alone (at a
     moving start or end, the other end at rest unless it is the plan's moving end too) keeps
     the limits; raises DeadlineError past the deadline, ValueError when none does."""
-    req = ctx.request
+    d = stop_plan(ctx.request, T, brake, launch).knot_derivatives
     k = j + (1 if brake > 0 else 0)  # segment j's piece
-    for g in MOVING_END_GRID:
-        ctx.check_deadline(hard=True)
-        Tj = T.copy()
-        Tj[j] = T[j] * g
-        with np.errstate(all="ignore"):
-            sp = stop_plan(req, Tj, brake, launch)
-            one = tuple(PiecewisePolynomial(np.array([0.0, Tj[j]]), ax.coeffs[k : k + 1], (9,)) for ax in sp.axes)
-            cert = certify(one, req.limits, req.options.speed_limit)
-        if keeps(cert):
-            return float(Tj[j])
-    raise ValueError(f"no duration keeps the limits on segment {j} from its moving boundary state")
+    Tg = T[j] * MOVING_END_GRID
+    K = len(Tg)
+    C = nonic_pieces(Tg, np.repeat(d[k : k + 1], K, axis=0), np.repeat(d[k + 1 : k + 2], K, axis=0))
+    return float(Tg[_first_keeping(ctx, Tg, C, keeps)])
 
 
 def _brake_duration(ctx: PlanContext, side: str, keeps) -> float:
@@ -340,17 +351,17 @@ def _brake_duration(ctx: PlanContext, side: str, keeps) -> float:
     rest (``side="end"``: the launch from rest into the end state) keeps the limits;
     DeadlineError past the deadline, ValueError when none does."""
     req = ctx.request
-    T = np.ones(req.n_segments)
-    for Tb in BRAKE_GRID_S:
-        ctx.check_deadline(hard=True)
-        with np.errstate(all="ignore"):
-            sp = stop_plan(req, T, Tb if side == "start" else 0.0, Tb if side == "end" else 0.0)
-            k = 0 if side == "start" else sp.axes[0].n_pieces - 1
-            one = tuple(PiecewisePolynomial(np.array([0.0, Tb]), ax.coeffs[k : k + 1], (9,)) for ax in sp.axes)
-            cert = certify(one, req.limits, req.options.speed_limit)
-        if keeps(cert):
-            return float(Tb)
-    raise ValueError(f"no brake keeps the limits from the {side} state")
+    knots = filled_knots(req)
+    state = (req.start.derivatives() if side == "start"
+             else req.end.derivatives() * np.array([-1.0, 1.0, -1.0, 1.0])[:, None])  # the reversed end
+    p0 = knots[0] if side == "start" else knots[-1]
+    K = len(BRAKE_GRID_S)
+    start = np.zeros((K, 5, 3))
+    end = np.zeros((K, 5, 3))
+    start[:, 0], start[:, 1:] = p0, state
+    end[:, 0] = [brake_position(state, p0, float(Tb)) for Tb in BRAKE_GRID_S]
+    # the launch is the reversed brake: its peaks are the same, so the brake's pieces serve both
+    return float(BRAKE_GRID_S[_first_keeping(ctx, BRAKE_GRID_S, nonic_pieces(BRAKE_GRID_S, start, end), keeps)])
 
 
 def _result(ctx: PlanContext, axes, waypoint_times: np.ndarray, growth: float, start_duration_s: float, cert,

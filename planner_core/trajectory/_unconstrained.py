@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ._hermite import crackle_gram, hermite_inverse
-from ._polynomial import PiecewisePolynomial, batch_abs_max
+from ._polynomial import PiecewisePolynomial, _self_convolve, batch_abs_max
 
 if TYPE_CHECKING:
     from ..contract._types import PlanRequest
@@ -252,9 +252,10 @@ class StopPlan:
     """S1 (m), S2 (m), S3 (rad): one nonic per piece."""
     waypoint_times: np.ndarray
     """(n + 1,) time at which each waypoint is passed, s."""
-    knots: np.ndarray
-    """(m + 1, 3) the flat outputs at every piece boundary (m, m, rad): the start, the brake's
-    free point, the waypoints, the launch's free point, the end."""
+    knot_derivatives: np.ndarray
+    """(m + 1, 5, 3) derivative orders 0..4 of the flat outputs at every piece boundary (m, m,
+    rad, per s^k): the start, the brake's free point, the waypoints, the launch's free point,
+    the end."""
     brake_s: float
     """The brake's duration from the start state to rest, s (0: none)."""
     launch_s: float
@@ -263,7 +264,8 @@ class StopPlan:
     def segment_knots(self) -> np.ndarray:
         """(n + 1, 3) where the rest-to-rest segments begin and end (a brake's free point in
         place of the start, a launch's in place of the end)."""
-        return self.knots[(1 if self.brake_s > 0 else 0) : len(self.knots) - (1 if self.launch_s > 0 else 0)]
+        k = self.knot_derivatives[:, 0]
+        return k[(1 if self.brake_s > 0 else 0) : len(k) - (1 if self.launch_s > 0 else 0)]
 
 
 def brake_position(start: np.ndarray, p0: np.ndarray, T: float) -> np.ndarray:
@@ -300,7 +302,7 @@ def stop_plan(req: PlanRequest, T: np.ndarray, brake_s: float = 0.0, launch_s: f
     first = 1 if brake_s > 0 else 0
     wt = np.concatenate([[0.0], breaks[first + 1 : first + n + 1]])
     wt[-1] = breaks[-1]
-    return StopPlan(axes, wt, np.array(pts), brake_s, launch_s)
+    return StopPlan(axes, wt, d, brake_s, launch_s)
 
 
 def stop_axes(req: PlanRequest, T: np.ndarray) -> list[PiecewisePolynomial]:
@@ -337,3 +339,31 @@ def stop_durations(req: PlanRequest, accel: bool, knots: np.ndarray | None = Non
     if accel:
         T = np.maximum(T, np.sqrt(SMOOTHSTEP_ACCEL_PEAK * dp / amax).max(axis=1))
     return np.maximum(T * (1.0 + 1e-9), 1e-3)
+
+
+def nonic_pieces(T: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """(3, K, 10) coefficients (powers of t − t0) of K independent nonics, one per axis, with
+    durations T (K,) and end data ``start``, ``end`` (K, 5, 3): derivative orders 0..4."""
+    Hinv, _ = _hermite9()
+    s = T[:, None] ** _ORDER_OF[None, :]
+    u = np.concatenate([start, end], axis=1) * s[:, :, None]  # (K, 10, 3)
+    q = np.einsum("kia,ji->akj", u, Hinv)
+    return q / (T[None, :, None] ** np.arange(10)[None, None, :])
+
+
+def nonic_peak_ratios(T: np.ndarray, C: np.ndarray, velocity: np.ndarray, accel: np.ndarray,
+                      isotropic: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(K,) exact peak velocity / limit and (K,) peak acceleration / limit of the nonics
+    ``C`` (3, K, 10) over [0, T_k], as :func:`planner_core._certify.certify` measures them
+    (the planar norm with ``isotropic``; acceleration per axis), in one batch per derivative."""
+    k = np.arange(1, 10)
+    d1 = C[:, :, 1:] * k
+    d2 = d1[:, :, 1:] * k[:-1]
+    vel = np.stack([batch_abs_max(d1[a], T) for a in range(3)])  # (3, K)
+    acc = np.stack([batch_abs_max(d2[a], T) for a in range(3)])
+    if isotropic:
+        planar = np.sqrt(batch_abs_max(_self_convolve(d1[0]) + _self_convolve(d1[1]), T))
+        v_ratio = np.maximum(planar / velocity[0], vel[2] / velocity[2])
+    else:
+        v_ratio = np.max(vel / velocity[:, None], axis=0)
+    return v_ratio, np.max(acc / accel[:, None], axis=0)
