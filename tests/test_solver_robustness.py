@@ -136,14 +136,16 @@ def test_wide_slice_requests_that_failed_get_a_certified_plan(index, rescue):
     assert any(w.startswith(rescue) for w in res.diagnostics.warnings), res.diagnostics.warnings
 
 
-def test_wide_slice_request_that_stalled_everywhere_is_a_422_naming_limits():
+def test_wide_slice_request_that_every_sos_rung_calls_infeasible_gets_the_last_rung():
     # a start at 22 m/s² with 0.2 m/s of headroom, 0.5 s pieces beside 190 s ones: with
-    # knot units only beyond a 30× span every rung stalled (500); the stalled axis's retry
-    # beyond 10× lets Clarabel prove the program infeasible at every stretch
+    # knot units only beyond a 30× span every rung stalled (500); then Clarabel proved the
+    # program infeasible at every stretch (a 422 /limits: at the durations the planner
+    # chose). The last rung grows them: the plan that stops at every waypoint, braking first
     req = wide_request(np.random.default_rng([14, 297]), max_waypoints=CI_MAX_WAYPOINTS, robot_limits=False)
-    with pytest.raises(pc.InfeasibleError) as exc:
-        pc.plan(req)
-    assert exc.value.errors[0].pointer == "/limits"
+    res = pc.plan(req)
+    _check_plan(req, res)
+    assert res.diagnostics.certificate == "exact_peaks"
+    assert any(w.startswith("last rung:") and "infeasible" in w for w in res.diagnostics.warnings)
 
 
 CI_SLICE = 300

@@ -94,6 +94,8 @@ def plan_last_rung(ctx: PlanContext, why: PlanError, t_alloc_ms: float = 0.0,
         if exc is not why and ctx.out_of_time(hard=True):
             raise
     except InfeasibleError as exc:
+        if exc is why:  # the smooth plan gave up (the SOS rungs' own 422 stands for now)
+            return _plan_stops(ctx, why, t_alloc_ms, alloc, notes)
         if ctx.request.options.durations is None:
             raise
         try:  # fixed durations: the stops may keep the limits where the smooth plan does not

@@ -16,7 +16,14 @@ from typing import Any
 
 import numpy as np
 
-from .._errors import DeadlineError, FieldError, InfeasibleError, RequestError, SolverError
+from .._errors import (
+    DeadlineError,
+    FieldError,
+    InfeasibleError,
+    PlanError,
+    RequestError,
+    SolverError,
+)
 from .._settings import DEFAULT_SETTINGS, PlannerSettings
 from ..allocation import allocate
 from ..contract._result import PlanResult
@@ -203,6 +210,16 @@ def _plan_constrained(ctx: PlanContext, warm_start: Any) -> PlanResult:
                                 f"(last: {exc})") from exc
         return plan_last_rung(dataclasses.replace(ctx, reserve_s=0.0), exc, t_alloc,
                               alloc, ws_warnings)
+    except InfeasibleError as exc:
+        # "infeasible at these durations" from a conic solve is no proof that no plan exists
+        # (the planner chose the durations): the last rung grows them; the 422 stands if it
+        # finds none in the budget
+        if opts.durations is not None or ctx.out_of_time(hard=True):
+            raise
+        try:
+            return plan_last_rung(dataclasses.replace(ctx, reserve_s=0.0), exc, t_alloc, alloc, ws_warnings)
+        except PlanError:
+            raise exc from None
 
 
 def _sos_ladder(ctx: PlanContext, alloc, t_alloc: float, ws: WarmStart | None, ws_warnings) -> PlanResult:
