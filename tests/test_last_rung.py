@@ -177,3 +177,18 @@ def test_batched_candidate_peaks_match_certify(speed_limit):
                                        rtol=1e-8, atol=1e-8)
             np.testing.assert_allclose(axes[ax].derivatives_at(np.array([0.0, T[k]]), 5)[:, 1], end[k, :, ax],
                                        rtol=1e-4, atol=1e-5)  # powers of t up to 20⁹ s⁹: rounding
+
+
+def test_last_rung_takes_the_stops_when_the_smooth_plan_is_far_longer():
+    # 0.2 mm steps beside a 3 rad turn at 0.02 rad/s: eq. (13) stretches the smooth plan to
+    # about 68 000 s where the stops need about 370 s
+    req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 0.0002, "y": 0, "yaw": 0},
+                         {"x": 0.0004, "y": 0, "yaw": -3.0}, {"x": 0.0006, "y": 0, "yaw": -3.0}],
+           "limits": {"speed": 1.5, "yaw_rate": 0.02, "accel": 40, "yaw_accel": 0.16},
+           "options": {"accel_limit": "allocation"}}
+    ctx = _ctx(req)
+    smooth = _last_rung._plan_smooth(ctx, WHY, 0.0, None, ())
+    res = _last_rung.plan_last_rung(ctx, WHY)
+    _check_plan(req, res)
+    assert any("stops at every waypoint" in w for w in res.diagnostics.warnings)
+    assert res.duration < _last_rung.STOPS_PREFERRED_BELOW * smooth.duration

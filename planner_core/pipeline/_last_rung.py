@@ -114,13 +114,20 @@ def _shorter_stops(ctx: PlanContext, res: PlanResult, why: PlanError, t_alloc_ms
     req = ctx.request
     if req.options.durations is not None or not (req.start.is_rest and req.end.is_rest):
         return res
-    if float(stop_durations(req, accel=True).sum()) >= res.duration:
+    if float(stop_durations(req, accel=True).sum()) >= STOPS_PREFERRED_BELOW * res.duration:
         return res
     try:
         stops = _plan_stops(ctx, why, t_alloc_ms, alloc, notes)
     except PlanError:
-        return res  # out of time, or the robot check grew the stops: the smooth plan stands
-    return stops if stops.duration < res.duration else res
+        stops = None  # out of time: the smooth plan stands
+    best = stops if stops is not None and stops.duration < STOPS_PREFERRED_BELOW * res.duration else res
+    timings = {**best.diagnostics.timings_ms, "total": ctx.elapsed_ms()}  # the try counts
+    return dataclasses.replace(best, diagnostics=dataclasses.replace(best.diagnostics, timings_ms=timings))
+
+
+STOPS_PREFERRED_BELOW = 0.5
+"""The stops replace a smooth last-rung plan only when shorter than this fraction of it (a
+stop at every waypoint is a worse motion than a smooth pass: only a large gain pays for it)."""
 
 
 def _plan_smooth(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, notes) -> PlanResult:
