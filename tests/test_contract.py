@@ -320,3 +320,41 @@ def test_responses_conform_to_the_schema_and_it_names_every_diagnostic():
     bad = json.loads(json.dumps(pc.plan({"waypoints": wps}).to_json()))
     bad["diagnostics"]["segments"][0]["binding"] = "gravity"
     assert [e.pointer for e in _validate.contract_errors("PlanResponse", bad)] == ["/diagnostics/segments/0/binding"]
+
+
+def test_base64_samples_are_the_list_samples_bit_for_bit():
+    """``sample_encoding: base64`` packs each sample array; unpacked, every value equals the
+    list form's exactly, both forms validate against PlanResponse, and nothing else differs."""
+    from planner_core.contract._result import unpack_f64
+
+    request = {"waypoints": EVERY_FIELD["waypoints"], "sample_encoding": "base64"}
+    res = pc.plan(request)  # the member is the response's form only: the request plans as without it
+    assert res.request == pc.PlanRequest.from_dict({"waypoints": EVERY_FIELD["waypoints"]})
+    lists = json.loads(json.dumps(res.to_json()))
+    packed = json.loads(json.dumps(res.to_json(sample_encoding="base64")))
+    for body in (lists, packed):
+        assert _validate.contract_errors("PlanResponse", body) == []
+        assert _stock_validator("PlanResponse").is_valid(body)
+    a, b = lists["samples"], packed["samples"]
+    n = len(a["t"])
+    assert b["encoding"] == "base64-f64le" and b["count"] == n > 10
+    assert np.array_equal(unpack_f64(b["t"]), np.array(a["t"]))
+    assert set(b["flat"]) == set(a["flat"]) and set(b["state"]) == set(a["state"])
+    for k in a["flat"]:
+        assert np.array_equal(unpack_f64(b["flat"][k], 3), np.array(a["flat"][k])), k
+    for k in a["state"]:
+        assert np.array_equal(unpack_f64(b["state"][k]), np.array(a["state"][k])), k
+    assert b["torque_columns"] == len(a["torque"][0])
+    assert np.array_equal(unpack_f64(b["torque"], b["torque_columns"]), np.array(a["torque"]))
+    strip = ("samples", "diagnostics")
+    assert {k: v for k, v in lists.items() if k not in strip} == {k: v for k, v in packed.items() if k not in strip}
+    # without the robot model: flat samples only, packed the same way
+    flat_only = res.to_json(model=None, sample_encoding="base64")["samples"]
+    assert set(flat_only) == {"encoding", "count", "t", "flat"}
+    bad = {**packed, "samples": {**b, "t": [0.0]}}
+    assert _validate.contract_errors("PlanResponse", bad) != []
+    with pytest.raises(ValueError, match="sample_encoding"):
+        res.to_json(sample_encoding="msgpack")
+    with pytest.raises(pc.RequestError) as ei:
+        pc.PlanRequest.from_dict({**request, "sample_encoding": "hex"})
+    assert [e.pointer for e in ei.value.errors] == ["/sample_encoding"]

@@ -251,3 +251,30 @@ def test_previous_warm_start_over_http(server, openapi):
     assert st == 400 and h["content-type"] == "application/problem+json"
     pointers = [e["pointer"] for e in json.loads(body)["errors"]]
     assert any(p.startswith("/previous") for p in pointers), pointers
+
+
+def test_base64_samples_over_http(server, openapi):
+    """``sample_encoding: base64`` (issue 15): the same plan, its samples packed; unpacked
+    they equal the default response's lists bit for bit, and the body is smaller."""
+    from planner_core.contract._result import unpack_f64
+
+    st, _, body_lists = server.request("POST", "/v1/plan", NARROW_GAP)
+    st2, h, body_packed = server.request("POST", "/v1/plan", {**NARROW_GAP, "sample_encoding": "base64"})
+    assert st == st2 == 200 and h["content-type"] == "application/json"
+    a, b = json.loads(body_lists), json.loads(body_packed)
+    _conforms(openapi, "PlanResponse", b)
+    assert b["duration"] == a["duration"] and b["waypoint_times"] == a["waypoint_times"] and b["flat"] == a["flat"]
+    sa, sb = a["samples"], b["samples"]
+    assert sb["encoding"] == "base64-f64le" and sb["count"] == len(sa["t"])
+    assert np.array_equal(unpack_f64(sb["t"]), np.array(sa["t"]))
+    for k, rows in sa["flat"].items():
+        assert np.array_equal(unpack_f64(sb["flat"][k], 3), np.array(rows)), k
+    for k, col in sa["state"].items():
+        assert np.array_equal(unpack_f64(sb["state"][k]), np.array(col)), k
+    assert np.array_equal(unpack_f64(sb["torque"], sb["torque_columns"]), np.array(sa["torque"]))
+    assert len(body_packed) < 0.75 * len(body_lists)
+    # simulate packs the plan's samples the same way; a bad value is a 400 naming the field
+    st, _, body = server.request("POST", "/v1/simulate", {**NARROW_GAP, "sample_encoding": "base64"})
+    assert st == 200 and json.loads(body)["samples"]["encoding"] == "base64-f64le"
+    st, _, body = server.request("POST", "/v1/plan", {**NARROW_GAP, "sample_encoding": "floats"})
+    assert st == 400 and json.loads(body)["errors"][0]["pointer"] == "/sample_encoding"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import base64
 import dataclasses
 import time
 from typing import Any
@@ -15,6 +16,29 @@ from ._validate import contract_limits
 
 MAX_SAMPLES: int = contract_limits()["max_samples"]
 """Most samples one plan returns (duration × sample_rate + 1); more is a request error."""
+
+SAMPLE_ENCODINGS = ("lists", "base64")
+"""How ``samples`` is written: ``lists`` of JSON numbers (the default), or ``base64``: each
+array its float64 values, little-endian, row-major, in one base64 string (RFC 4648)."""
+
+PACKED_SAMPLES = "base64-f64le"
+"""``samples.encoding`` of the packed form."""
+
+_STATE_ARRAYS = {"x": "x_m", "y": "y_m", "yaw": "yaw_rad", "lean": "lean_rad", "vx": "vx_m_s",
+                 "vy": "vy_m_s", "yaw_rate": "yaw_rate_rad_s", "lean_rate": "lean_rate_rad_s"}
+"""``samples.state`` member → the :class:`~planner_core.robot.ModelSamples` array it carries."""
+
+
+def pack_f64(a: np.ndarray) -> str:
+    """``a`` as base64 of its float64 values, little-endian, row-major: the values bit for bit
+    (``np.frombuffer(base64.b64decode(s), "<f8")`` undoes it), without a Python float each."""
+    return base64.b64encode(np.ascontiguousarray(a, dtype="<f8").data).decode("ascii")
+
+
+def unpack_f64(text: str, columns: int | None = None) -> np.ndarray:
+    """:func:`pack_f64` undone: (N,) or, with ``columns``, (N, columns) float64."""
+    a = np.frombuffer(base64.b64decode(text, validate=True), dtype="<f8")
+    return a if columns is None else a.reshape(-1, columns)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,14 +197,19 @@ class PlanResult:
         t = self.trajectory.sample_times(rate)
         return FlatSamples(t, self.trajectory.derivatives(t))
 
-    def to_json(self, trajectory: Any = None, *, include_samples: bool = True, model: Any = "default") -> dict:
+    def to_json(self, trajectory: Any = None, *, include_samples: bool = True, model: Any = "default",
+                sample_encoding: str = "lists") -> dict:
         """The contract's response (docs/conventions.md §9).
 
         ``trajectory``: this plan evaluated on its robot (:func:`planner_core.evaluate`), whose
         states, torques and peaks the response carries. Without it the plan is evaluated here
         on ``model`` (a RobotModel, ``"default"``: the one it was planned for, or None: flat
         samples only). ``include_samples=False`` gives the flat pieces and diagnostics only.
+        ``sample_encoding`` (:data:`SAMPLE_ENCODINGS`): ``base64`` packs each sample array
+        into one string (:func:`pack_f64`; ~40 % of the bytes, no float formatting).
         """
+        if sample_encoding not in SAMPLE_ENCODINGS:
+            raise ValueError(f"sample_encoding must be one of {SAMPLE_ENCODINGS}, got {sample_encoding!r}")
         t0 = time.perf_counter()
         timings = dict(self.diagnostics.timings_ms)
         # the time an evaluation passed in took counts in the total, as one made here does
@@ -205,10 +234,20 @@ class PlanResult:
                 t, flat = s.t, s.derivatives
                 timings["sampling"] = (time.perf_counter() - t0) * 1e3
             names = ("position", "velocity", "acceleration", "jerk", "snap")
-            samples: dict[str, Any] = {"t": t.tolist(), "flat": {n: flat[k].tolist() for k, n in enumerate(names)}}
+            if sample_encoding == "base64":
+                robot = trajectory.robot if trajectory is not None else None
+                samples = {"encoding": PACKED_SAMPLES, "count": int(t.shape[0]), "t": pack_f64(t),
+                           "flat": {n: pack_f64(flat[k]) for k, n in enumerate(names)}}
+                if robot is not None:
+                    samples["state"] = {k: pack_f64(getattr(robot, a)) for k, a in _STATE_ARRAYS.items()}
+                    samples["torque"] = pack_f64(robot.torque_Nm)
+                    samples["torque_columns"] = int(robot.torque_Nm.shape[1])
+            else:
+                samples = {"t": t.tolist(), "flat": {n: flat[k].tolist() for k, n in enumerate(names)}}
+                if trajectory is not None:
+                    samples["state"] = trajectory.robot.state_json()
+                    samples["torque"] = trajectory.robot.torque_Nm.tolist()
             if trajectory is not None:
-                samples["state"] = trajectory.robot.state_json()
-                samples["torque"] = trajectory.robot.torque_Nm.tolist()
                 diag.update(trajectory.summary.to_json())
                 diag["warnings"] = [*diag["warnings"], *trajectory.warnings]
             out["samples"] = samples

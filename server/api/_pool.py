@@ -36,7 +36,7 @@ from typing import Any
 
 from ._fair_queue import FairQueue, Job, QueueFullError
 from ._problem import PROBLEM_JSON, problem_bytes
-from ._solver_process import JobMessage, decode_answer, solver_process_main
+from ._solver_process import JobMessage, decode_answer, encode_job, solver_process_main
 
 KILL_GRACE_S = 0.25
 """Time past the deadline before a silent process is killed (lets the planner's own
@@ -145,7 +145,7 @@ class _Slot:
         conn = self.conn
         if conn is not None:
             with contextlib.suppress(OSError, ValueError):
-                conn.send(None)
+                conn.send_bytes(b"")  # the stop frame
         if self.proc is not None:
             self.proc.join(2)
         self._kill()
@@ -169,7 +169,7 @@ class _Slot:
             return None
         job_id = next(self._job_ids)
         try:
-            self.conn.send(tuple(JobMessage(job_id, job.kind, job.payload, job.deadline, job.fault)))
+            self.conn.send_bytes(encode_job(JobMessage(job_id, job.kind, job.payload, job.deadline, job.fault)))
         except (OSError, ValueError, AttributeError):
             if not job.retried and self.pool.size > 1:
                 job.retried = True

@@ -351,7 +351,7 @@ class ApiServer:
             return refused
         req.timings["validate"] = (time.perf_counter() - t1) * 1e3
         req.timings["verdict_cpu"] = (time.thread_time() - cpu0) * 1e3  # issue 14: accepted within 50 ms
-        return CheckedRequest(parsed, sim)
+        return CheckedRequest(parsed, sim, data.get("sample_encoding") or "lists")
 
     def _dispatch(self, req: Request, kind: str, t0: float, checked: CheckedRequest) -> Response:
         parsed = checked.request

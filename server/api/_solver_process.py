@@ -7,7 +7,10 @@ Protocol over a :func:`multiprocessing.Pipe`:
 
 - child → parent, once after warm-up: ``("ready", info)`` with ``info`` a dict
   (``pid``, ``warm_ms``, ``warm_ok``, ``robot``).
-- parent → child: a :class:`JobMessage` tuple; ``None`` asks the child to exit.
+- parent → child: one frame per job with ``send_bytes`` (:func:`encode_job`): the
+  :class:`JobMessage` as msgpack, the typed request included (msgspec builds the frozen
+  dataclasses back: about 40 µs against 130 µs for pickle); an empty frame asks the child
+  to exit.
 - child → parent: one frame per answer with ``send_bytes`` (:func:`encode_answer`): the
   length of a msgpack header ``[job_id, http_status, content_type, info]``, the header,
   then the response body as it goes on the wire (never pickled, one write and one read).
@@ -17,11 +20,13 @@ Nothing here imports HTTP code; a solver process never sees a socket.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import gc
 import json
 import math
 import os
+import pickle
 import signal
 import sys
 import time
@@ -29,6 +34,7 @@ import traceback
 from typing import Any, NamedTuple
 
 import msgspec
+import numpy as np
 
 import planner_core as pc
 from planner_core.robot import RobotCatalog, load_catalog
@@ -68,6 +74,8 @@ class CheckedRequest:
     """The typed plan request."""
     simulation: pc.SimulationOptions | None = None
     """Simulation options of ``/v1/simulate`` (None for ``/v1/plan``)."""
+    sample_encoding: str = "lists"
+    """The request's ``sample_encoding``: how the response writes ``samples``."""
 
 
 class JobMessage(NamedTuple):
@@ -88,6 +96,49 @@ class JobMessage(NamedTuple):
 
 
 _HEAD_ENCODER = msgspec.msgpack.Encoder(enc_hook=str)  # an odd value in ``info`` must not kill the process
+
+
+class _JobFrame(msgspec.Struct, array_like=True):
+    """:class:`JobMessage` on the wire (msgpack array) when its payload is a CheckedRequest."""
+
+    job_id: int
+    kind: str
+    payload: CheckedRequest
+    deadline: float
+    fault: str | None
+
+
+def _enc_array(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):  # the warm start's multipliers
+        return obj.tolist()
+    raise NotImplementedError(type(obj).__name__)
+
+
+def _dec_array(tp: Any, obj: Any) -> Any:
+    if tp is np.ndarray:
+        return np.asarray(obj, dtype=float)
+    raise NotImplementedError(tp)
+
+
+_JOB_ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_array)
+_JOB_DECODER = msgspec.msgpack.Decoder(_JobFrame, dec_hook=_dec_array)
+_MSGPACK, _PICKLE = b"M", b"P"
+
+
+def encode_job(msg: JobMessage) -> bytes:
+    """One job frame: ``M`` + msgpack of ``msg`` for a CheckedRequest payload, else ``P`` + pickle."""
+    if isinstance(msg.payload, CheckedRequest):
+        with contextlib.suppress(TypeError, NotImplementedError, msgspec.EncodeError):
+            return _MSGPACK + _JOB_ENCODER.encode(_JobFrame(*msg))
+    return _PICKLE + pickle.dumps(tuple(msg), protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def decode_job(frame: bytes) -> JobMessage:
+    """:func:`encode_job` undone."""
+    if frame[:1] == _MSGPACK:
+        f = _JOB_DECODER.decode(memoryview(frame)[1:])
+        return JobMessage(f.job_id, f.kind, f.payload, f.deadline, f.fault)
+    return JobMessage(*pickle.loads(memoryview(frame)[1:]))
 
 
 def encode_answer(job_id: int, status: int, ctype: str, info: dict, body: bytes) -> bytes:
@@ -170,9 +221,10 @@ def run_job(kind: str, payload: Any, deadline: float, fault: str | None = None,
     try:
         _inject(fault, "before")
         if isinstance(payload, CheckedRequest):
-            request, sim_options = payload.request, payload.simulation
+            request, sim_options, encoding = payload.request, payload.simulation, payload.sample_encoding
         else:
             sim_options = None
+            encoding = payload.get("sample_encoding") or "lists"
             if kind == "simulate":
                 sim_options = payload.get("simulation")
                 payload = {k: v for k, v in payload.items() if k != "simulation"}
@@ -199,9 +251,9 @@ def run_job(kind: str, payload: Any, deadline: float, fault: str | None = None,
         if kind == "simulate":
             sim = pc.simulate(result, sim_options, model=result.model)
             t1 = time.perf_counter()
-            doc = {**result.to_json(), "simulation": sim.to_json()}
+            doc = {**result.to_json(sample_encoding=encoding), "simulation": sim.to_json()}
         else:
-            doc = result.to_json()  # evaluates the samples (flat map, torques)
+            doc = result.to_json(sample_encoding=encoding)  # evaluates the samples (flat map, torques)
         t2 = time.perf_counter()
         body = dumps(doc)
         t3 = time.perf_counter()
@@ -265,12 +317,12 @@ def solver_process_main(conn, warm: bool = True, robots: tuple[str, ...] = (),
     keep: list = []
     while True:
         try:
-            msg = conn.recv()
+            frame = conn.recv_bytes()
         except (EOFError, OSError):
             return
-        if msg is None:
+        if not frame:
             return
-        job = JobMessage(*msg)
+        job = decode_job(frame)
         status, ctype, body, info = run_job(job.kind, job.payload, job.deadline, job.fault, catalog, keep)
         try:
             conn.send_bytes(encode_answer(job.job_id, status, ctype, info, body))

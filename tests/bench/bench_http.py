@@ -6,6 +6,7 @@
     python tests/bench/bench_http.py --suite attack [--duration 60] [--baseline COMMIT]
     python tests/bench/bench_http.py --suite hostile [--n 60] [--reps 5] [--baseline COMMIT]
     python tests/bench/bench_http.py --suite overload [--duration 20] [--baseline COMMIT]
+    python tests/bench/bench_http.py --suite refusal [--duration 10] [--repeat 3] [--baseline COMMIT]
 
 The three hostile-client suites (issue 14; figures in docs/service.md) are in
 ``bench_http_attacks.py``: fair sharing under 200 slow-drip + 64 never-reading clients,
@@ -181,13 +182,13 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=30, help="rounds (1 client) and requests per client (4 clients)")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--suite", choices=["latency", "attack", "hostile", "overload"], default="latency")
+    ap.add_argument("--suite", choices=["latency", "attack", "hostile", "overload", "refusal"], default="latency")
     ap.add_argument("--duration", type=float, default=60.0, help="attack / overload: seconds per phase")
     ap.add_argument("--baseline", default=None,
                     help="attack, hostile, overload: also run against this commit; latency: the overhead A/B against it")
     ap.add_argument("--pin", action="store_true",
                     help="attack: the server on the last core, the attackers and the probe on the others")
-    ap.add_argument("--repeat", type=int, default=1, help="attack: rounds (each target once per round)")
+    ap.add_argument("--repeat", type=int, default=1, help="attack, refusal: rounds (each target once per round)")
     ap.add_argument("--reps", type=int, default=5, help="hostile: requests per body and server")
     args = ap.parse_args()
     if args.suite != "latency":

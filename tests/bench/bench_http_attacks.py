@@ -18,6 +18,8 @@ their own processes so they never share the measuring client's GIL.
 - ``overload`` (F11): the server and its solver processes pinned to one core, this load
   generator to the other (``taskset``); 8 and then 128 keep-alive clients (on 32 loopback
   addresses) post narrow-gap plans and retry at once on 503, phases interleaved; 200s/s.
+- ``refusal`` (issue 14 item 7): the HTTP process's CPU per 503 answered on a kept-alive
+  connection (a full queue; clients that honour ``Retry-After``).
 """
 
 from __future__ import annotations
@@ -351,5 +353,121 @@ def overload(args) -> None:
         print(f"{label}: 128-client goodput / 8-client goodput: {r128 / r8:.2f}")
 
 
+# -- the refusal path (issue 14 item 7) -------------------------------------------------------
+
+def _refusal_phase(port: int, pid: int, clients: int, duration_s: float, body: bytes) -> tuple[collections.Counter, float, float]:
+    """``clients`` keep-alive connections (16 loopback addresses) that post ``body``, read the
+    answer and wait its ``Retry-After`` before the next request on the same connection:
+    (status counts, the HTTP process's CPU s, wall s), both counted after a 2 s ramp (every
+    connection open and past its first request)."""
+    stop = threading.Event()
+    counts: collections.Counter = collections.Counter()
+    lock = threading.Lock()
+
+    def client(i: int) -> None:
+        conn = http.client.HTTPConnection("127.0.0.1", port, timeout=30, source_address=(f"127.0.0.{10 + i % 16}", 0))
+        first = True
+        while not stop.is_set():
+            try:
+                conn.request("POST", "/v1/plan", body=body, headers={"Content-Type": "application/json"})
+                r = conn.getresponse()
+                r.read()
+                with lock:
+                    counts[("first " if first else "") + str(r.status)] += 1
+                first = False
+                if r.getheader("Connection") == "close":
+                    conn.close()
+                    first = True
+                stop.wait(float(r.getheader("Retry-After") or 1))
+            except (OSError, http.client.HTTPException):
+                conn.close()
+                first = True
+                with lock:
+                    counts["error"] += 1
+                stop.wait(0.1)
+        conn.close()
+
+    threads = [threading.Thread(target=client, args=(i,), daemon=True) for i in range(clients)]
+    for t in threads:
+        t.start()
+    stop.wait(2.0)
+    with lock:
+        counts.clear()
+        c0, t0 = _process_cpu_s(pid), time.monotonic()
+    stop.wait(duration_s)
+    with lock:
+        snap = collections.Counter(counts)
+        cpu_s, wall_s = _process_cpu_s(pid) - c0, time.monotonic() - t0
+    stop.set()
+    for t in threads:
+        t.join(35)
+    return snap, cpu_s, wall_s
+
+
+def refusal(args) -> None:
+    """Issue 14 item 7: the HTTP process's CPU per 503 on a kept-alive connection. Each server
+    runs one solver process and a queue of one, kept full by two blocking clients (fault
+    injection: each job sleeps 3 s); 64 keep-alive clients then post narrow-gap plans and
+    wait the 503's Retry-After before the next. CPU per refusal = (the HTTP process's CPU
+    with the refusers − without them) / refusals, phases interleaved across the servers."""
+    targets = {"this tree": REPO}
+    if args.baseline:
+        targets[f"baseline {args.baseline}"] = _baseline_checkout(args.baseline)
+    env = {"CMD_PLANNER_FAULT_INJECTION": "1"}
+    servers = {label: ServerProcess("--queue", "1", "--no-warm", workers=1, repo=repo, env=env).start()
+               for label, repo in targets.items()}
+    stop = threading.Event()
+    blocker_body = json.dumps({**NARROW_GAP, "options": {"velocity_constraint": "none", "sample_rate": 1}}).encode()
+
+    def blocker(port: int) -> None:
+        while not stop.is_set():
+            try:
+                c = http.client.HTTPConnection("127.0.0.1", port, timeout=30, source_address=("127.0.0.3", 0))
+                c.request("POST", "/v1/plan", body=blocker_body,
+                          headers={"Content-Type": "application/json", "X-Fault-Inject": "sleep:3000"})
+                r = c.getresponse()
+                r.read()
+                c.close()
+                if r.status == 503:
+                    stop.wait(0.2)
+            except (OSError, http.client.HTTPException):
+                stop.wait(0.05)
+
+    blockers = [threading.Thread(target=blocker, args=(srv.port,), daemon=True)  # one running, one queued, one ready
+                for srv in servers.values() for _ in range(3)]
+    for t in blockers:
+        t.start()
+    body = json.dumps(NARROW_GAP).encode()
+    rows: dict[str, list] = {label: [] for label in servers}
+    try:
+        time.sleep(2.0)
+        for rnd in range(args.repeat):
+            order = list(servers) if rnd % 2 == 0 else list(servers)[::-1]
+            for label in order:
+                pid = servers[label].proc.pid
+                c0, t0 = _process_cpu_s(pid), time.monotonic()
+                time.sleep(args.duration)
+                idle_cpu_s = (_process_cpu_s(pid) - c0) / (time.monotonic() - t0)
+                counts, cpu_s, wall = _refusal_phase(servers[label].port, pid, 64, args.duration, body)
+                busy_cpu_s = cpu_s / wall
+                n = counts.get("503", 0)
+                per = (busy_cpu_s - idle_cpu_s) * wall / n * 1e6 if n else float("nan")
+                rows[label].append((per, n, dict(counts), idle_cpu_s, busy_cpu_s))
+                print(f"  {label}: {per:.0f} us per kept-alive 503 ({n} of them; {dict(counts)}); "
+                      f"process CPU {idle_cpu_s * 100:.1f} % idle, {busy_cpu_s * 100:.1f} % refusing", flush=True)
+    finally:
+        stop.set()
+        for srv in servers.values():
+            srv.stop()
+    print(f"refusal: 64 keep-alive clients honouring Retry-After against a full queue, {args.duration:.0f} s per "
+          f"phase, {args.repeat} rounds; {_load()}")
+    print("| server | kept-alive 503s | HTTP process CPU per 503, median of rounds, us | per round, us |")
+    print("|---|---:|---:|---|")
+    for label, rs in rows.items():
+        pers = [r[0] for r in rs]
+        print(f"| {label} | {sum(r[1] for r in rs)} | {statistics.median(pers):.0f} | "
+              f"{' / '.join(f'{p:.0f}' for p in pers)} |")
+
+
 def run(args) -> None:
-    {"attack": attack, "hostile": hostile, "overload": overload}[args.suite](args)
+    {"attack": attack, "hostile": hostile, "overload": overload, "refusal": refusal}[args.suite](args)
