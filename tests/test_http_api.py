@@ -218,6 +218,22 @@ def test_metrics(server):
             assert name.startswith("cmd_planner_")
 
 
+def test_the_latency_histogram_is_cumulative():
+    """Each observation lands in one bucket and the rendered buckets are cumulative (``le``
+    counts every observation at or below its bound, a bound itself included); one past the
+    last bound is only in ``+Inf``."""
+    from server.api._metrics import LATENCY_BUCKETS_S, Metrics
+
+    m = Metrics()
+    seconds = [0.0005, 0.001, 0.003, 0.003, 0.2, 31.0]
+    for s in seconds:
+        m.observe_request("/v1/plan", "POST", 200, s)
+    got = dict(re.findall(r'duration_seconds_bucket\{route="/v1/plan",le="([^"]+)"\} (\d+)', m.render()))
+    for b in LATENCY_BUCKETS_S:
+        assert int(got[repr(b)]) == sum(1 for s in seconds if s <= b), (b, got)
+    assert int(got["+Inf"]) == len(seconds)
+
+
 def test_previous_warm_start_over_http(server, openapi):
     """A response's warm_start sent back as `previous` replans the same optimum; one from
     another segment count is ignored with a warning; a malformed one is a 400 naming the field."""

@@ -321,6 +321,88 @@ def test_a_retry_that_ignores_retry_after_waits_it_out():
         assert srv.stop() == 0
 
 
+def test_a_repeated_refused_head_is_refused_without_a_parse():
+    """Issue 14 item 7: on a kept-alive connection, a request that repeats byte for byte the
+    head of one refused with 503 is refused again from a pre-built answer (no parse, no log
+    line of its own): the same status, headers and body as the full path gives (date and
+    request id aside), each one counted in the metrics, the Retry-After hold kept; a repeat
+    that the queue could take now is planned (200)."""
+    import concurrent.futures as cf
+    import re
+
+    srv = ServerProcess("--queue", "1", "--idle-timeout", "30", env=FAULTS, workers=1).start()
+    body = json.dumps(SIMPLE).encode()
+    head = (b"POST /v1/plan HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+            b"Content-Length: %d\r\n\r\n" % len(body))
+
+    def answer(sock: socket.socket) -> tuple[bytes, bytes]:
+        data = b""
+        while b"\r\n\r\n" not in data:
+            more = sock.recv(65536)
+            assert more, data  # closed
+            data += more
+        h, _, rest = data.partition(b"\r\n\r\n")
+        n = int(re.search(rb"Content-Length: (\d+)", h).group(1))
+        while len(rest) < n:
+            more = sock.recv(65536)
+            assert more, rest
+            rest += more
+        return h, rest
+
+    def norm(h: bytes, b: bytes, rid: bytes) -> tuple[bytes, bytes]:
+        h = re.sub(rb"Date: [^\r]*", b"Date: -", h).replace(rid, b"RID")
+        h = re.sub(rb"Content-Length: \d+", b"Content-Length: -", h)
+        return h, b.replace(rid, b"RID")
+
+    try:
+        with cf.ThreadPoolExecutor(2) as ex:
+            busy = [ex.submit(srv.request, "POST", "/v1/plan", body,
+                              {"Content-Type": "application/json", "X-Fault-Inject": "sleep:4000"}) for _ in range(2)]
+            end = time.monotonic() + 10
+            while time.monotonic() < end:  # until one job runs and one is queued
+                text = srv.request("GET", "/metrics")[2].decode()
+                if "cmd_planner_queue_depth 1\n" in text and "cmd_planner_workers_busy 1\n" in text:
+                    break
+                time.sleep(0.05)
+            before = srv.request("GET", "/metrics")[2].decode()
+            sock = socket.create_connection(("127.0.0.1", srv.port), timeout=30)
+            seen = []
+            for _ in range(3):
+                sock.sendall(head + body)
+                h, b = answer(sock)
+                seen.append((h, b, time.monotonic()))
+            rids = [re.search(rb"X-Request-Id: (\w+)", h).group(1) for h, _, _ in seen]
+            assert len(set(rids)) == 3, rids  # a fresh id each, in the header and the body
+            first = norm(seen[0][0], seen[0][1], rids[0])
+            for (h, b, _), rid in zip(seen, rids, strict=True):
+                assert h.startswith(b"HTTP/1.1 503 ") and b"Retry-After: 1\r\n" in h and b"Connection: keep-alive" in h
+                assert json.loads(b)["request_id"] == rid.decode() and int(
+                    re.search(rb"Content-Length: (\d+)", h).group(1)) == len(b)
+                assert norm(h, b, rid) == first  # the repeat path answers as the full path did
+            assert seen[1][2] - seen[0][2] >= 0.9 and seen[2][2] - seen[1][2] >= 0.9  # held as before
+            after = srv.request("GET", "/metrics")[2].decode()
+            assert [f.result()[0] for f in busy] == [200, 200]
+            sock.sendall(head + body)  # the queue has room now: the same head is planned
+            h, b = answer(sock)
+            assert h.startswith(b"HTTP/1.1 200 ") and json.loads(b)["status"] == "ok"
+            sock.close()
+
+        def count(text: str, line: str) -> int:
+            m = re.search(re.escape(line) + r" (\d+)", text)
+            return int(m.group(1)) if m else 0
+
+        line = 'cmd_planner_http_requests_total{route="/v1/plan",method="POST",status="503"}'
+        assert count(after, line) - count(before, line) == 3
+        line = 'cmd_planner_solver_outcomes_total{outcome="overloaded"}'
+        assert count(after, line) - count(before, line) == 3
+        time.sleep(0.3)
+        recs = [r for r in srv.records() if r.get("event") == "access" and r.get("status") == 503]
+        assert sum(1 for r in recs if r.get("repeated_head")) >= 1  # summarised: one line a second
+        assert all(r.get("rejected_since_last", 0) >= 1 for r in recs if r.get("repeated_head"))
+    finally:
+        assert srv.stop() == 0
+
+
 def test_the_last_request_a_connection_may_carry_says_close(server):
     """After 1000 requests a keep-alive connection is closed, and the 1000th response says
     so (``Connection: close``) instead of the client finding out from a reset."""

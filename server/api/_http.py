@@ -61,11 +61,18 @@ class HttpServer(RequestReader):
         access_log: Callable[[dict], None] | None = None,
         on_connection: Callable[[str], None] | None = None,
         precheck: Callable[[Request, Route], Response | None] | None = None,
+        refuse_repeat: Callable[[str, Route], tuple[str, str] | None] | None = None,
+        count_request: Callable[[str, str, int, float], None] | None = None,
     ):
         self.limits = limits or HttpLimits()
         self.handler = handler
         self.routes = routes
         self.precheck = precheck or (lambda req, route: None)
+        self.refuse_repeat = refuse_repeat
+        """(peer, route) → (problem kind, detail) of a 503 the precheck would give now, or None:
+        asked for a request that repeats a refused head on its connection (no parse)."""
+        self.count_request = count_request or (lambda path, method, status, seconds: None)
+        """(path, method, status, s): a request answered without its own access-log line."""
         self.access_log = access_log or (lambda rec: None)
         self.on_connection = on_connection or (lambda event: None)
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
@@ -89,7 +96,9 @@ class HttpServer(RequestReader):
         self._rid_prefix = os.urandom(8).hex()  # + a 16-digit counter: 32 hex digits, as a uuid4 hex
         self._rid_counter = itertools.count()
         self._reject_log: dict[str, list] = {}
+        self._reject_log_lock = threading.Lock()
         self._reject_templates: dict[str, tuple[bytes, bytes, bytes, bytes]] = {}
+        self._repeat_templates: dict[tuple[str, str, bool], tuple[bytes, ...]] = {}
 
     # -- lifecycle ------------------------------------------------------------------------
     @property
@@ -197,14 +206,20 @@ class HttpServer(RequestReader):
         except OSError:
             pass
         conn.close()
-        # One log line per reason and second, with a count: a flood must not become a log flood.
+        self._log_refusal({"event": "access", "request_id": rid, "remote": peer, "status": 503, "outcome": reason},
+                          reason)
+
+    def _log_refusal(self, rec: dict, key: str) -> None:
+        """One log line per kind of refusal and second, with a count: a flood must not become a
+        log flood (the metrics count every one)."""
         now = time.monotonic()
-        entry = self._reject_log.setdefault(reason, [0.0, 0])
-        entry[1] += 1
-        if now - entry[0] >= 1.0:
-            self.access_log({"event": "access", "request_id": rid, "remote": peer, "status": 503,
-                             "outcome": reason, "rejected_since_last": entry[1]})
-            entry[0], entry[1] = now, 0
+        with self._reject_log_lock:  # connection threads refuse repeats concurrently
+            entry = self._reject_log.setdefault(key, [0.0, 0])
+            entry[1] += 1
+            if now - entry[0] < 1.0:
+                return
+            count, entry[0], entry[1] = entry[1], now, 0
+        self.access_log({**rec, "rejected_since_last": count})
 
     def _release(self, peer: str) -> None:
         with self._lock:
@@ -251,13 +266,20 @@ class HttpServer(RequestReader):
 
     def _serve_one(self, conn: socket.socket, addr, buf: bytearray, state: _ConnectionState | None = None) -> bool:
         state = state or _ConnectionState()
+        repeat = state.refused_head
+        state.refused_head = None
+        if repeat is not None and self.refuse_repeat is not None:
+            kept = self._refuse_repeat(conn, addr, buf, state, repeat)
+            if kept is not None:
+                return kept
         t_first = time.perf_counter()
         t_mono = time.monotonic()
         rid = self.new_request_id()
         log: dict = {"event": "access", "request_id": rid, "remote": addr[0]}
         timings: dict[str, float] = {}
+        seen: list = []
         try:
-            req, keep, resp = self._read_request(conn, addr, buf, t_mono, rid, t_first, timings, log)
+            req, keep, resp = self._read_request(conn, addr, buf, t_mono, rid, t_first, timings, log, seen)
         except _ClosedError:
             return False
         except HttpError as err:
@@ -273,6 +295,8 @@ class HttpServer(RequestReader):
             log["timings_ms"] = _round(timings)
             self.access_log(log)
             return not err.close
+        if resp is not None and resp.status == 503 and seen and t_mono < self.drain_started and not resp.close:
+            state.refused_head = seen[0]  # refused from its head: a repeat of it needs no parse
         if resp is None:
             try:
                 resp = self.handler(req)
@@ -304,11 +328,68 @@ class HttpServer(RequestReader):
         self.access_log(log)
         return keep and ok
 
+    def _refuse_repeat(self, conn, addr, buf: bytearray, state: _ConnectionState, repeat) -> bool | None:
+        """A kept-alive request that repeats, byte for byte, the head of the previous one on
+        this connection, which was refused from its head (503): refused again while
+        ``refuse_repeat`` says so, from a pre-built response, without a parse or a log line
+        of its own (issue 14 item 7: about 10 µs against ~100 µs for the full path). The
+        body must already be in; otherwise, or when it would not be refused now, None: the
+        request is served the normal way."""
+        t0 = time.perf_counter()
+        n = len(repeat.raw) + repeat.body_len
+        if len(buf) < n or not buf.startswith(repeat.raw) or time.monotonic() >= self.drain_started:
+            return None
+        refused = self.refuse_repeat(addr[0], repeat.route)
+        if refused is None:
+            return None
+        del buf[:n]
+        lim = self.limits
+        if state.refused_at is not None and lim.hold_retried_503:
+            hold = state.refused_at + 1.0 - time.monotonic()  # the template's Retry-After: 1
+            if hold > 0:
+                self._stopping.wait(hold)
+        state.refused_at = time.monotonic()
+        keep = repeat.keep and not state.last and not self._stopping.is_set()
+        rid = repeat.client_rid or self.new_request_id()
+        ok = self._send_data(conn, self._repeat_bytes(refused[0], refused[1], rid, keep))
+        self.count_request(repeat.path, repeat.method, 503, time.perf_counter() - t0)
+        self._log_refusal({"event": "access", "request_id": rid, "remote": addr[0], "method": repeat.method,
+                           "path": repeat.path, "status": 503, "outcome": refused[0], "repeated_head": True},
+                          f"repeat:{refused[0]}")
+        if keep and ok:
+            state.refused_head = repeat
+        return keep and ok
+
+    def _repeat_bytes(self, kind: str, detail: str, rid: str, keep: bool) -> bytes:
+        """The 503 for :meth:`_refuse_repeat`, as :meth:`_serve_one` would send it, from a
+        template with the date, the length and the request id put in."""
+        key = (kind, detail, keep)
+        tpl = self._repeat_templates.get(key)
+        if tpl is None:
+            if len(self._repeat_templates) > 64:  # details carry a wait in ms: bound the cache
+                self._repeat_templates.clear()
+            mark = _RID_MARK.encode()
+            body = problem_bytes(503, kind, detail, request_id=_RID_MARK).split(mark)
+            head = _head(503, PROBLEM_JSON, _LENGTH_MARK,
+                         {"X-Request-Id": _RID_MARK, "Retry-After": "1", "Connection": "keep-alive" if keep else "close"})
+            pre, _, post = head.partition(b"Date: ")
+            post = post.partition(b"\r\n")[2]
+            mid, _, post = post.partition(str(_LENGTH_MARK).encode())
+            post0, _, post1 = post.partition(mark)
+            tpl = self._repeat_templates[key] = (pre + b"Date: ", b"\r\n" + mid, post0, post1 + body[0], body[1],
+                                                 len(body[0]) + len(body[1]))
+        r = rid.encode()
+        return b"".join((tpl[0], _date(), tpl[1], b"%d" % (tpl[5] + len(r)), tpl[2], r, tpl[3], r, tpl[4]))
+
     def _send(self, conn, status: int, ctype: str, body: bytes, headers: dict, head_only: bool) -> bool:
         """Send a response; False (drop the connection) on a stall or the total limit."""
         data = _head(status, ctype, len(body), headers)
         if not head_only:
             data += body
+        return self._send_data(conn, data)
+
+    def _send_data(self, conn, data: bytes) -> bool:
+        """Send bytes; False (drop the connection) on a stall or the total limit."""
         view = memoryview(data)
         end = time.monotonic() + self.limits.write_timeout_s
         try:
@@ -326,13 +407,15 @@ class HttpServer(RequestReader):
 class _ConnectionState:
     """What one connection's thread remembers between its requests."""
 
-    __slots__ = ("last", "refused_at")
+    __slots__ = ("last", "refused_at", "refused_head")
 
     def __init__(self) -> None:
         self.last = False
         """The request being served is the last this connection may carry."""
         self.refused_at: float | None = None
         """``time.monotonic()`` when the previous response, a 503 with Retry-After, was sent."""
+        self.refused_head = None
+        """The previous request's :class:`RepeatableHead` when it was refused from its head."""
 
 
 def _retry_after_s(headers: dict) -> float | None:
@@ -343,6 +426,9 @@ def _retry_after_s(headers: dict) -> float | None:
 
 _RID_MARK = "@@request-id@@"
 """Where a pre-built rejection gets its request id (the same text in JSON and in a header)."""
+
+_LENGTH_MARK = 987654321987
+"""Where a pre-built refusal gets its ``Content-Length`` (the request id's length varies)."""
 
 _date_cache: list = [0, b""]
 

@@ -4,6 +4,7 @@ its minimum rate."""
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import select
 import socket
@@ -11,12 +12,33 @@ import time
 from collections.abc import Callable
 
 from ._http_parse import HttpError, check_line_endings, content_length, parse_head
-from ._http_types import Request, Response, _ClosedError, route_key
+from ._http_types import Request, Response, Route, _ClosedError, route_key
 from ._problem import PROBLEM_JSON, problem_bytes
 
 _REQUEST_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 _DISCARD_MAX = 65536
 """A refused request's body up to this size is read and dropped to keep the connection."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RepeatableHead:
+    """A JSON route's request head as it arrived, and what parsing it gave: a request on the
+    same connection that repeats it byte for byte needs no parse to be refused."""
+
+    raw: bytes
+    """Request line and header fields, the final blank line included, as received."""
+    body_len: int
+    """``Content-Length``, bytes."""
+    route: Route
+    """The route the path matched."""
+    method: str
+    """Request method."""
+    path: str
+    """Path of the target (for the log and metrics)."""
+    keep: bool
+    """Whether the client asked to keep the connection open."""
+    client_rid: str | None
+    """The client's own ``X-Request-Id`` (None: a fresh one per response)."""
 
 
 class RequestReader:
@@ -64,9 +86,10 @@ class RequestReader:
             buf += data
 
     def _read_request(self, conn, addr, buf: bytearray, t_mono: float, rid: str, t_first: float,
-                      timings: dict, log: dict):
+                      timings: dict, log: dict, seen: list | None = None):
         """(request, keep_alive, early_response): the response is set when the precheck or
-        the drain answered from the head alone."""
+        the drain answered from the head alone. ``seen`` receives a :class:`RepeatableHead`
+        for a JSON route's head (what a repeat of it may be refused by, unparsed)."""
         lim = self.limits
         deadline = t_mono + lim.request_timeout_s
         head_deadline = min(deadline, t_mono + lim.header_timeout_s)
@@ -94,8 +117,9 @@ class RequestReader:
         head_end = buf.find(b"\r\n\r\n", 0, head_cap + 4)
         if head_end < 0:
             raise HttpError(431, f"request headers larger than {lim.max_header_bytes} bytes")
-        line = bytes(buf[:line_end])
-        raw_headers = [] if head_end == line_end else bytes(buf[line_end + 2 : head_end]).split(b"\r\n")
+        raw_head = bytes(buf[: head_end + 4])
+        line = raw_head[:line_end]
+        raw_headers = [] if head_end == line_end else raw_head[line_end + 2 : head_end].split(b"\r\n")
         del buf[: head_end + 4]
         head = parse_head(line, raw_headers, lim.max_headers)
         log.update(method=head.method, path=head.path[:200])
@@ -132,6 +156,9 @@ class RequestReader:
             raise HttpError(413, f"body of {length} bytes exceeds the {lim.max_body_bytes}-byte limit")
         req = Request(head.method, head.target, head.path, head.query, head.version, head.headers, b"",
                       addr, rid, timings, t_first, t_mono)
+        if seen is not None and route.needs_json_body and head.version == (1, 1):
+            seen.append(RepeatableHead(raw_head, body_len, route, head.method, head.path[:200], keep,
+                                       rid if client_rid == rid else None))
         early = None
         if t_mono >= self.drain_started:
             body = problem_bytes(503, "draining", "the server is shutting down; retry on a new connection",

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import threading
 from collections.abc import Callable
 
@@ -23,6 +25,7 @@ class Metrics:
         self._lock = threading.Lock()
         self.requests: dict[tuple[str, str, str], int] = {}
         self.latency: dict[str, list[int]] = {}
+        """Per route, observations per bucket (not cumulative: :meth:`render` sums them)."""
         self.latency_sum: dict[str, float] = {}
         self.latency_count: dict[str, int] = {}
         self.outcomes: dict[str, int] = {}
@@ -35,10 +38,12 @@ class Metrics:
         with self._lock:
             key = (route, method, str(status))
             self.requests[key] = self.requests.get(key, 0) + 1
+            # one bucket per observation, the first bound >= seconds (past the last: only +Inf),
+            # summed on render: a bisection instead of 14 comparisons on every request
             buckets = self.latency.setdefault(route, [0] * len(LATENCY_BUCKETS_S))
-            for i, b in enumerate(LATENCY_BUCKETS_S):
-                if seconds <= b:
-                    buckets[i] += 1
+            i = bisect.bisect_left(LATENCY_BUCKETS_S, seconds)
+            if i < len(buckets):
+                buckets[i] += 1
             self.latency_sum[route] = self.latency_sum.get(route, 0.0) + seconds
             self.latency_count[route] = self.latency_count.get(route, 0) + 1
 
@@ -67,7 +72,7 @@ class Metrics:
             out += ["# HELP cmd_planner_http_request_duration_seconds Time from first byte to response, s.",
                     "# TYPE cmd_planner_http_request_duration_seconds histogram"]
             for route in sorted(self.latency):
-                cum = self.latency[route]
+                cum = list(itertools.accumulate(self.latency[route]))
                 for b, n in zip(LATENCY_BUCKETS_S, cum, strict=True):
                     out.append(f"cmd_planner_http_request_duration_seconds_bucket{_labels({'route': route, 'le': repr(b)})} {n}")
                 cnt = self.latency_count[route]

@@ -170,6 +170,8 @@ class ApiServer:
             access_log=self._access,
             on_connection=self.metrics.connection,
             precheck=self._precheck,
+            refuse_repeat=self._refuse_repeat,
+            count_request=self._count_request,
         )
         self._index = self._load_index()
         m = self.metrics
@@ -220,12 +222,13 @@ class ApiServer:
                 pass
 
     def _access(self, rec: dict) -> None:
-        path = rec.get("path", "")
-        route = route_key(self.ROUTES, path) or "unmatched"
-        total = rec.get("timings_ms", {}).get("total", 0.0) / 1e3
-        if "status" in rec:
-            self.metrics.observe_request(route, rec.get("method", "-"), rec["status"], total)
+        if "status" in rec and "rejected_since_last" not in rec:  # a refusal summary: each was counted
+            total = rec.get("timings_ms", {}).get("total", 0.0) / 1e3
+            self._count_request(rec.get("path", ""), rec.get("method", "-"), rec["status"], total)
         self.log(rec)
+
+    def _count_request(self, path: str, method: str, status: int, seconds: float) -> None:
+        self.metrics.observe_request(route_key(self.ROUTES, path) or "unmatched", method, status, seconds)
 
     # -- routing ------------------------------------------------------------------------------
     def handle(self, req: Request) -> Response:
@@ -245,14 +248,27 @@ class ApiServer:
                 return self._overloaded(req, why)
         return None
 
-    def _overloaded(self, req: Request, why: str) -> Response:
+    def _refuse_repeat(self, peer: str, route: Route) -> tuple[str, str] | None:
+        """The precheck's 503 for a request that repeats a refused head (the token was checked
+        on that head): (kind, detail), or None when it would be queued now."""
+        if not route.needs_json_body:
+            return None
+        why = self.pool.refusal(peer, self.config.max_timeout_ms / 1e3)
+        if why is None:
+            return None
         self.metrics.outcome("overloaded")
-        detail = {
+        return "overloaded", self._overload_detail(why)
+
+    def _overload_detail(self, why: str) -> str:
+        return {
             "draining": "the server is shutting down",
             "queue full": f"all {self.pool.size} solver processes are busy and {self.pool.queue_size} requests are queued",
             "client share full": "this client already has its share of queued requests",
         }.get(why, why)
-        return _problem(req, 503, "overloaded", detail, headers={"Retry-After": "1"})
+
+    def _overloaded(self, req: Request, why: str) -> Response:
+        self.metrics.outcome("overloaded")
+        return _problem(req, 503, "overloaded", self._overload_detail(why), headers={"Retry-After": "1"})
 
     def _health(self, req: Request) -> Response:
         return _json(200, {"status": "alive", "draining": self.http.draining})
