@@ -228,3 +228,26 @@ def test_an_exit_without_stop_does_not_hang(tmp_path):
         for _ in range(50):
             os.kill(pid, 0)
             time.sleep(0.1)
+
+
+def test_an_answer_frame_arrives_whole_or_not_at_all():
+    """The solver process's answer frame (one ``sendmsg``, read with ``MSG_WAITALL``) over a
+    real socketpair: a 3 MB body (about a hundred of the socket's 32 KiB pieces) arrives
+    byte for byte with its header; a pipe closed mid-frame is an EOFError (the pool's
+    ``solver_crashed``), never a short body."""
+    import threading
+
+    from server.api._solver_process import recv_answer, send_answer
+
+    a, b = socket.socketpair()
+    body = os.urandom(3 << 20)
+    info = {"outcome": "ok", "solve_ms": 1.5}
+    t = threading.Thread(target=send_answer, args=(b, 7, 200, "application/json", info, body))
+    t.start()
+    assert recv_answer(a) == (7, 200, "application/json", info, body)
+    t.join()
+    b.sendall((1000).to_bytes(4, "big") + (100).to_bytes(4, "big") + b"ab")  # 2 of its 100-byte header, closed
+    b.close()
+    with pytest.raises(EOFError):
+        recv_answer(a)
+    a.close()

@@ -36,7 +36,7 @@ from typing import Any
 
 from ._fair_queue import FairQueue, Job, QueueFullError
 from ._problem import PROBLEM_JSON, problem_bytes
-from ._solver_process import JobMessage, decode_answer, encode_job, solver_process_main
+from ._solver_process import JobMessage, encode_job, recv_answer, solver_process_main
 
 KILL_GRACE_S = 0.25
 """Time past the deadline before a silent process is killed (lets the planner's own
@@ -74,6 +74,8 @@ class _Slot:
         self.index = index
         self.proc: Any = None
         self.conn: Any = None
+        self.sock: socket.socket | None = None
+        """``conn``'s socket, duplicated: answers are read from it (:func:`recv_answer`)."""
         self.ready = False
         self.held = False
         """A job or a (re)start has it (guarded by the pool's lock)."""
@@ -93,6 +95,7 @@ class _Slot:
         proc.start()
         child.close()
         self.proc, self.conn = proc, parent
+        self.sock = socket.socket(fileno=os.dup(parent.fileno()))  # the same pipe, for MSG_WAITALL reads
         deadline = time.monotonic() + self.pool.startup_timeout_s
         while time.monotonic() < deadline and not self.pool.stopping.is_set():
             try:
@@ -123,8 +126,8 @@ class _Slot:
 
     def _kill(self) -> None:
         self.ready = False
-        proc, conn = self.proc, self.conn
-        self.proc = self.conn = None
+        proc, conn, sock = self.proc, self.conn, self.sock
+        self.proc = self.conn = self.sock = None
         if proc is not None:
             with contextlib.suppress(OSError, ValueError):
                 proc.kill()
@@ -132,6 +135,8 @@ class _Slot:
         if conn is not None:
             with contextlib.suppress(OSError):
                 conn.close()
+        if sock is not None:
+            sock.close()
 
     def replace(self, reason: str) -> None:
         pid = self.proc.pid if self.proc is not None else None
@@ -184,10 +189,13 @@ class _Slot:
             wait = kill_at - time.monotonic()
             try:
                 if wait > 0 and self.conn.poll(min(wait, 1.0)):
-                    answer_id, status, ctype, info, body = decode_answer(self.conn.recv_bytes())
+                    answer_id, status, ctype, info, body = recv_answer(self.sock)
                     if answer_id != job_id:
                         continue  # a stale answer from an earlier job; cannot happen, but be safe
                     info["worker_slot"] = self.index
+                    with contextlib.suppress(KeyError, TypeError):  # the pipe's two ways, ms
+                        info["to_worker_ms"] = (info.pop("received_at") - now) * 1e3
+                        info["from_worker_ms"] = (time.monotonic() - info.pop("sent_at")) * 1e3
                     job.finish(status, ctype, body, info)
                     return None
             except (EOFError, OSError):

@@ -397,7 +397,7 @@ class ApiServer:
         started = job.started or job.finished
         req.timings["queue"] = (started - job.enqueued) * 1e3
         req.timings["worker"] = (job.finished - started) * 1e3
-        for k in ("solve_ms", "sample_ms", "json_ms"):
+        for k in ("solve_ms", "sample_ms", "json_ms", "to_worker_ms", "from_worker_ms"):
             if k in info:
                 req.timings[k[:-3]] = info[k]
         req.timings["dispatch"] = (time.perf_counter() - t0) * 1e3

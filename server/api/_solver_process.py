@@ -11,11 +11,17 @@ Protocol over a :func:`multiprocessing.Pipe`:
   :class:`JobMessage` as msgpack, the typed request included (msgspec builds the frozen
   dataclasses back: about 40 µs against 130 µs for pickle); an empty frame asks the child
   to exit.
-- child → parent: one frame per answer with ``send_bytes`` (:func:`encode_answer`): the
-  length of a msgpack header ``[job_id, http_status, content_type, info]``, the header,
-  then the response body as it goes on the wire (never pickled, one write and one read).
+- child → parent: one frame per answer (:func:`send_answer`, :func:`recv_answer`), framed
+  as ``send_bytes`` frames are (a 4-byte signed big-endian length): the length of a
+  msgpack header ``[job_id, http_status, content_type, info]``, the header, then the
+  response body as it goes on the wire (never pickled). It is written with one
+  ``sendmsg`` (no copy to join the parts) and read with ``MSG_WAITALL`` (the reader
+  sleeps in the kernel until the whole frame is in, instead of waking for each 32 KiB
+  piece the socket queues: 231 → 114 µs median for a 167 KB round trip, 465 → 248 µs for
+  600 KB, measured in isolation).
 
-Nothing here imports HTTP code; a solver process never sees a socket.
+Nothing here imports HTTP code; a solver process never sees a client's socket (only its
+end of the pipe, a socketpair).
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ import math
 import os
 import pickle
 import signal
+import socket
 import sys
 import time
 import traceback
@@ -141,17 +148,50 @@ def decode_job(frame: bytes) -> JobMessage:
     return JobMessage(*pickle.loads(memoryview(frame)[1:]))
 
 
-def encode_answer(job_id: int, status: int, ctype: str, info: dict, body: bytes) -> bytes:
-    """One answer frame: 4-byte big-endian header length, msgpack header, body."""
+_FRAME_MAX = 0x7FFFFFFF
+"""Largest frame with a 4-byte length (``send_bytes``' own framing; an answer is at most a
+few MB: :data:`MAX_SAMPLES` bounds it)."""
+
+
+def send_answer(sock: socket.socket, job_id: int, status: int, ctype: str, info: dict, body: bytes) -> None:
+    """One answer frame on ``sock`` (the child's end of the pipe) with one ``sendmsg``:
+    the frame length, the msgpack header's length, the header, the body."""
     head = _HEAD_ENCODER.encode([job_id, status, ctype, info])
-    return b"".join((len(head).to_bytes(4, "big"), head, body))
+    size = 4 + len(head) + len(body)
+    if size > _FRAME_MAX:  # cannot happen within MAX_SAMPLES; never a broken frame
+        status, ctype, body, outcome = _problem(500, "internal_error", f"the answer ({size} bytes) is too large to send")
+        head = _HEAD_ENCODER.encode([job_id, status, ctype, {**info, "outcome": outcome}])
+        size = 4 + len(head) + len(body)
+    parts = [size.to_bytes(4, "big"), len(head).to_bytes(4, "big"), head, body]
+    sent = sock.sendmsg(parts)
+    if sent < size + 4:  # a partial write (a signal): the rest, the plain way
+        sock.sendall(b"".join(parts)[sent:])
 
 
-def decode_answer(frame: bytes) -> tuple[int, int, str, dict, bytes]:
-    """:func:`encode_answer` undone: (job_id, status, content_type, info, body)."""
-    n = int.from_bytes(frame[:4], "big")
-    job_id, status, ctype, info = msgspec.msgpack.decode(frame[4 : 4 + n])
-    return job_id, status, ctype, info, frame[4 + n :]
+def _recv_exact(sock: socket.socket, n: int) -> bytes:
+    data = sock.recv(n, socket.MSG_WAITALL)  # the body lands in its bytes object: no copy
+    if len(data) == n:
+        return data
+    parts = [data]
+    got = len(data)
+    while got < n:  # interrupted: keep reading
+        if not data:
+            raise EOFError("the solver process closed the pipe mid-frame")
+        data = sock.recv(n - got, socket.MSG_WAITALL)
+        parts.append(data)
+        got += len(data)
+    return b"".join(parts)
+
+
+def recv_answer(sock: socket.socket) -> tuple[int, int, str, dict, bytes]:
+    """One :func:`send_answer` frame from ``sock`` (the parent's end): (job_id, status,
+    content_type, info, body). EOFError if the process closed the pipe."""
+    size = int.from_bytes(_recv_exact(sock, 4), "big", signed=True)
+    if not 4 <= size <= _FRAME_MAX:
+        raise EOFError(f"a frame of {size} bytes is not an answer")
+    n = int.from_bytes(_recv_exact(sock, 4), "big")
+    job_id, status, ctype, info = msgspec.msgpack.decode(_recv_exact(sock, n))
+    return job_id, status, ctype, info, _recv_exact(sock, size - 4 - n)
 
 
 def _robot_description() -> Any:
@@ -315,6 +355,7 @@ def solver_process_main(conn, warm: bool = True, robots: tuple[str, ...] = (),
     conn.send(("ready", {"pid": os.getpid(), "warm_ms": (time.perf_counter() - t0) * 1e3,
                          "warm_ok": warm_ok, "robot": robot}))
     keep: list = []
+    sock = socket.socket(fileno=os.dup(conn.fileno()))  # the same pipe, for sendmsg
     while True:
         try:
             frame = conn.recv_bytes()
@@ -322,10 +363,15 @@ def solver_process_main(conn, warm: bool = True, robots: tuple[str, ...] = (),
             return
         if not frame:
             return
+        received_at = time.monotonic()
         job = decode_job(frame)
         status, ctype, body, info = run_job(job.kind, job.payload, job.deadline, job.fault, catalog, keep)
+        # monotonic is one clock for every process on the host: the parent splits the pipe's
+        # time into the way there and the way back with these
+        info["received_at"] = received_at
+        info["sent_at"] = time.monotonic()
         try:
-            conn.send_bytes(encode_answer(job.job_id, status, ctype, info, body))
+            send_answer(sock, job.job_id, status, ctype, info, body)
         except (BrokenPipeError, OSError):
             return
         del body

@@ -2,7 +2,7 @@
 ``planner_core.plan()``, measured in the same run on the same machine.
 
     python tests/bench/bench_http.py [--n 30] [--workers 2]          # latency (below)
-    python tests/bench/bench_http.py --n 60 --baseline COMMIT         # overhead A/B (issue 15)
+    python tests/bench/bench_http.py --n 60 --baseline COMMIT [--sample-encoding both]  # overhead A/B (issue 15)
     python tests/bench/bench_http.py --suite attack [--duration 60] [--baseline COMMIT]
     python tests/bench/bench_http.py --suite hostile [--n 60] [--reps 5] [--baseline COMMIT]
     python tests/bench/bench_http.py --suite overload [--duration 20] [--baseline COMMIT]
@@ -120,45 +120,56 @@ def access(srv: ServerProcess, rids: list[str]) -> dict[str, dict]:
 def overhead_ab(args) -> None:
     """Issue 15's HTTP + JSON + dispatch overhead, this tree against ``--baseline`` in one
     interleaved run: each round plans in process (plan() + to_json() + encoding) and posts
-    the same request once to each server on a keep-alive connection. Overhead per request:
+    the same request once to each target on a keep-alive connection. Overhead per request:
     the client's latency minus the solver process's plan + samples for that very request
-    (from the access log), so the two servers' solve times do not enter the comparison."""
+    (from the access log), so the two servers' solve times do not enter the comparison.
+    ``--sample-encoding both`` adds a target: this tree's server asked for
+    ``sample_encoding: base64`` on its own connection (the baseline may not know the option)."""
     from bench_http_attacks import _baseline_checkout
 
     from server.api._problem import dumps
 
     narrow = json.loads((SCENARIOS / "narrow_gap.json").read_text())["request"]
-    body = json.dumps(narrow).encode()
-    targets = {"this tree": REPO, f"baseline {args.baseline}": _baseline_checkout(args.baseline)}
+    lists = json.dumps(narrow).encode()
+    packed = json.dumps({**narrow, "sample_encoding": "base64"}).encode()
+    base = f"baseline {args.baseline}"
+    repos = {"this tree": REPO, base: _baseline_checkout(args.baseline)}
     load0 = os.getloadavg()
-    servers = {k: ServerProcess(workers=args.workers, repo=repo).start() for k, repo in targets.items()}
-    lat: dict[str, list] = {k: [] for k in servers}
+    servers = {k: ServerProcess(workers=args.workers, repo=repo).start() for k, repo in repos.items()}
+    targets = {"this tree": ("this tree", lists), base: (base, lists)}  # label -> (server, body)
+    if args.sample_encoding == "both":
+        targets = {"this tree": ("this tree", lists), "this tree, base64 samples": ("this tree", packed),
+                   base: (base, lists)}
+    elif args.sample_encoding == "base64":
+        targets = {k: (k, packed) for k in servers}
+    lat: dict[str, list] = {k: [] for k in targets}
     inproc: list[float] = []
     try:
-        clients = {k: Client(srv.port) for k, srv in servers.items()}
-        for k in servers:
-            clients[k].post(body, "warm")
+        clients = {k: Client(servers[srv].port) for k, (srv, _) in targets.items()}
+        for k, (_, body) in targets.items():
+            clients[k].post(body, f"warm-{k}")
         for i in range(args.n):
             t0 = time.perf_counter()
             res = planner_core.plan(narrow)
             dumps(res.to_json())
             inproc.append((time.perf_counter() - t0) * 1e3)
-            order = list(servers) if i % 2 == 0 else list(servers)[::-1]
-            for k in order:
-                rid = f"ab-{i}"
-                dt, st = clients[k].post(body, rid)
+            order = list(targets) if i % 2 == 0 else list(targets)[::-1]
+            for j, k in enumerate(order):
+                rid = f"ab-{i}-{j}"
+                dt, st = clients[k].post(targets[k][1], rid)
                 if st == 200:
                     lat[k].append((rid, dt))
         for c in clients.values():
             c.close()
         rows = []
-        for k, srv in servers.items():
-            recs = access(srv, [r for r, _ in lat[k]])
+        for k, (srv, _) in targets.items():
+            recs = access(servers[srv], [r for r, _ in lat[k]])
             t = [recs[r]["timings_ms"] for r, _ in lat[k] if r in recs]
             over = [dt - recs[r]["timings_ms"]["solve"] - recs[r]["timings_ms"].get("sample", 0.0)
                     for r, dt in lat[k] if r in recs]
-            stages = {s: statistics.median([x.get(s, 0.0) for x in t])
-                      for s in ("read", "parse", "validate", "queue", "handoff", "json", "write")}
+            stages = {s: statistics.median([x.get(s, float("nan")) for x in t])
+                      for s in ("read", "parse", "validate", "queue", "to_worker", "from_worker", "handoff", "json",
+                                "write")}
             pipe = statistics.median([x["worker"] - x["solve"] - x.get("sample", 0.0) - x.get("json", 0.0) for x in t])
             rows.append((k, [dt for _, dt in lat[k]], over, stages, pipe))
     finally:
@@ -169,11 +180,12 @@ def overhead_ab(args) -> None:
           f"{load0[0]:.2f} at the start, {load1[0]:.2f} at the end")
     print(f"in-process plan()+to_json()+encode: median {statistics.median(inproc):.1f} ms, p95 {pct(inproc, 0.95):.1f} ms")
     print("| server | HTTP median ms | HTTP p95 ms | overhead median ms | overhead p95 ms | "
-          "read / parse / validate / queue / pipe / handoff / json / write (medians, ms) |")
+          "read / parse / validate / queue / pipe (to worker + back) / handoff / json / write (medians, ms) |")
     print("|---|---:|---:|---:|---:|---|")
     for k, http_ms, over, st, pipe in rows:
-        parts = " / ".join(f"{v:.2f}" for v in (st["read"], st["parse"], st["validate"], st["queue"], pipe,
-                                                st["handoff"], st["json"], st["write"]))
+        parts = " / ".join(f"{v:.2f}" for v in (st["read"], st["parse"], st["validate"], st["queue"]))
+        parts += f" / {pipe:.2f} ({st['to_worker']:.2f} + {st['from_worker']:.2f}) / "  # nan: a server without them
+        parts += " / ".join(f"{v:.2f}" for v in (st["handoff"], st["json"], st["write"]))
         print(f"| {k} | {statistics.median(http_ms):.1f} | {pct(http_ms, 0.95):.1f} | {statistics.median(over):.2f} | "
               f"{pct(over, 0.95):.2f} | {parts} |")
 
@@ -190,6 +202,8 @@ def main() -> None:
                     help="attack: the server on the last core, the attackers and the probe on the others")
     ap.add_argument("--repeat", type=int, default=1, help="attack, refusal: rounds (each target once per round)")
     ap.add_argument("--reps", type=int, default=5, help="hostile: requests per body and server")
+    ap.add_argument("--sample-encoding", choices=["lists", "base64", "both"], default="lists",
+                    help="latency with --baseline: the samples' encoding asked for (both: this tree both ways)")
     args = ap.parse_args()
     if args.suite != "latency":
         import bench_http_attacks
