@@ -368,7 +368,9 @@ def test_a_repeated_refused_head_is_refused_without_a_parse():
             sock = socket.create_connection(("127.0.0.1", srv.port), timeout=30)
             seen = []
             for _ in range(3):
-                sock.sendall(head + body)
+                sock.sendall(head)  # in two writes, as http.client sends them
+                time.sleep(0.05)
+                sock.sendall(body)
                 h, b = answer(sock)
                 seen.append((h, b, time.monotonic()))
             rids = [re.search(rb"X-Request-Id: (\w+)", h).group(1) for h, _, _ in seen]
@@ -399,6 +401,8 @@ def test_a_repeated_refused_head_is_refused_without_a_parse():
         recs = [r for r in srv.records() if r.get("event") == "access" and r.get("status") == 503]
         assert sum(1 for r in recs if r.get("repeated_head")) >= 1  # summarised: one line a second
         assert all(r.get("rejected_since_last", 0) >= 1 for r in recs if r.get("repeated_head"))
+        full = {r["request_id"] for r in recs if not r.get("repeated_head")}  # a line each: the full path
+        assert rids[0].decode() in full and not full & {r.decode() for r in rids[1:]}
     finally:
         assert srv.stop() == 0
 

@@ -266,14 +266,14 @@ class HttpServer(RequestReader):
 
     def _serve_one(self, conn: socket.socket, addr, buf: bytearray, state: _ConnectionState | None = None) -> bool:
         state = state or _ConnectionState()
+        t_first = time.perf_counter()
+        t_mono = time.monotonic()
         repeat = state.refused_head
         state.refused_head = None
         if repeat is not None and self.refuse_repeat is not None:
-            kept = self._refuse_repeat(conn, addr, buf, state, repeat)
+            kept = self._refuse_repeat(conn, addr, buf, state, repeat, t_first, t_mono)
             if kept is not None:
                 return kept
-        t_first = time.perf_counter()
-        t_mono = time.monotonic()
         rid = self.new_request_id()
         log: dict = {"event": "access", "request_id": rid, "remote": addr[0]}
         timings: dict[str, float] = {}
@@ -328,17 +328,34 @@ class HttpServer(RequestReader):
         self.access_log(log)
         return keep and ok
 
-    def _refuse_repeat(self, conn, addr, buf: bytearray, state: _ConnectionState, repeat) -> bool | None:
+    def _refuse_repeat(self, conn, addr, buf: bytearray, state: _ConnectionState, repeat,
+                       t_first: float, t_mono: float) -> bool | None:
         """A kept-alive request that repeats, byte for byte, the head of the previous one on
         this connection, which was refused from its head (503): refused again while
         ``refuse_repeat`` says so, from a pre-built response, without a parse or a log line
-        of its own (issue 14 item 7: about 10 µs against ~100 µs for the full path). The
-        body must already be in; otherwise, or when it would not be refused now, None: the
-        request is served the normal way."""
-        t0 = time.perf_counter()
-        n = len(repeat.raw) + repeat.body_len
-        if len(buf) < n or not buf.startswith(repeat.raw) or time.monotonic() >= self.drain_started:
+        of its own (issue 14 item 7). What has arrived must be the start of that head; the
+        rest of it and the body are read here (clients send the head and the body in two
+        writes), within the header deadline from the first byte. Otherwise (other bytes,
+        the deadline, the drain), or when it would not be refused now, None: the request
+        is served the normal way, its deadlines still counted from ``t_mono``."""
+        raw = repeat.raw
+        n = len(raw) + repeat.body_len
+
+        def same_start() -> bool:
+            return raw.startswith(buf) if len(buf) < len(raw) else buf.startswith(raw)
+
+        if not same_start() or t_mono >= self.drain_started:
             return None
+        if len(buf) < n:
+            deadline = t_mono + min(self.limits.header_timeout_s, self.limits.request_timeout_s)
+            try:
+                self._recv_until(conn, buf, deadline, lambda: len(buf) >= n or not same_start(), "")
+            except HttpError:  # late: the normal path answers its 408 (the same deadline)
+                return None
+            except _ClosedError:
+                return False
+            if not buf.startswith(raw):
+                return None
         refused = self.refuse_repeat(addr[0], repeat.route)
         if refused is None:
             return None
@@ -352,7 +369,7 @@ class HttpServer(RequestReader):
         keep = repeat.keep and not state.last and not self._stopping.is_set()
         rid = repeat.client_rid or self.new_request_id()
         ok = self._send_data(conn, self._repeat_bytes(refused[0], refused[1], rid, keep))
-        self.count_request(repeat.path, repeat.method, 503, time.perf_counter() - t0)
+        self.count_request(repeat.path, repeat.method, 503, time.perf_counter() - t_first)
         self._log_refusal({"event": "access", "request_id": rid, "remote": addr[0], "method": repeat.method,
                            "path": repeat.path, "status": 503, "outcome": refused[0], "repeated_head": True},
                           f"repeat:{refused[0]}")
