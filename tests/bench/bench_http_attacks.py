@@ -18,8 +18,10 @@ their own processes so they never share the measuring client's GIL.
 - ``overload`` (F11): the server and its solver processes pinned to one core, this load
   generator to the other (``taskset``); 8 and then 128 keep-alive clients (on 32 loopback
   addresses) post narrow-gap plans and retry at once on 503, phases interleaved; 200s/s.
-- ``refusal`` (issue 14 item 7): the HTTP process's CPU per 503 answered on a kept-alive
-  connection (a full queue; clients that honour ``Retry-After``).
+- ``refusal`` (issue 14 item 7): first the refusal alone, in process (the thread CPU of
+  one kept-alive repeat of a refused head, through the fast path and the full path); then
+  the HTTP process's CPU per 503 answered on a kept-alive connection (a full queue;
+  clients that honour ``Retry-After``).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import http.client
 import json
 import os
 import pathlib
+import socket
 import statistics
 import subprocess
 import sys
@@ -404,12 +407,56 @@ def _refusal_phase(port: int, pid: int, clients: int, duration_s: float, body: b
     return snap, cpu_s, wall_s
 
 
+def _refusal_in_process(rounds: int = 2, n: int = 3000) -> dict[str, list[float]]:
+    """The refusal alone, without the transport: the thread CPU of one ``_serve_one`` for a
+    kept-alive request repeating a head the precheck refused, through the fast path (the
+    repeat's template) and through the full path (no ``refuse_repeat``: parse, precheck,
+    response, access-log record), on a real :class:`HttpServer` over a socketpair whose
+    answers are drained outside the timed call; no hold (its sleep is no CPU)."""
+    from server.api._http import HttpLimits, HttpServer, Response, Route, _ConnectionState
+    from server.api._problem import PROBLEM_JSON, problem_bytes
+
+    routes = {"/v1/plan": Route(("POST",), needs_json_body=True, handler="plan")}
+
+    def precheck(req, route):
+        return Response(503, problem_bytes(503, "overloaded", "busy", request_id=req.request_id), PROBLEM_JSON,
+                        headers={"Retry-After": "1"}, log={"outcome": "overloaded"})
+
+    body = json.dumps(NARROW_GAP).encode()
+    head = (b"POST /v1/plan HTTP/1.1\r\nHost: 127.0.0.1:8000\r\nAccept-Encoding: identity\r\n"
+            b"Content-Length: %d\r\nContent-Type: application/json\r\n\r\n" % len(body))
+    out: dict[str, list[float]] = {"fast path": [], "full path": []}
+    for _ in range(rounds):
+        for label in out:
+            srv = HttpServer("127.0.0.1", 0, lambda req: None, routes, HttpLimits(hold_retried_503=False),
+                             access_log=lambda rec: json.dumps(rec), precheck=precheck,
+                             refuse_repeat=(lambda peer, route: ("overloaded", "busy")) if label == "fast path" else None)
+            a, b = socket.socketpair()
+            state, buf, ts = _ConnectionState(), bytearray(), []
+            for _ in range(n):
+                b.sendall(head + body)
+                buf += a.recv(65536)
+                t0 = time.thread_time()
+                srv._serve_one(a, ("127.0.0.5", 1), buf, state)
+                ts.append(time.thread_time() - t0)
+                b.recv(65536)
+            out[label] += ts[100:]  # the first ones build the templates
+            a.close()
+            b.close()
+            srv._sock.close()
+    return out
+
+
 def refusal(args) -> None:
     """Issue 14 item 7: the HTTP process's CPU per 503 on a kept-alive connection. Each server
     runs one solver process and a queue of one, kept full by two blocking clients (fault
     injection: each job sleeps 3 s); 64 keep-alive clients then post narrow-gap plans and
     wait the 503's Retry-After before the next. CPU per refusal = (the HTTP process's CPU
     with the refusers − without them) / refusals, phases interleaved across the servers."""
+    inproc = _refusal_in_process()
+    print("the refusal in process (this tree; thread CPU of one kept-alive repeat of a refused head, no transport): "
+          + "; ".join(f"{k} median {statistics.median(v) * 1e6:.1f} us, mean {statistics.mean(v) * 1e6:.1f} us"
+                      for k, v in inproc.items()), flush=True)
     targets = {"this tree": REPO}
     if args.baseline:
         targets[f"baseline {args.baseline}"] = _baseline_checkout(args.baseline)
