@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -124,14 +125,7 @@ def crackle_and_gradient(T: np.ndarray, knots, start, end) -> tuple[float, np.nd
 
 def shape_durations(req: PlanRequest) -> np.ndarray:
     """Initial durations: per segment, the slowest axis's rest-to-rest trapezoid."""
-    knots = req.positions()
-    filled = knots.copy()
-    idx = np.arange(len(knots))
-    for a in range(3):
-        col = filled[:, a]
-        good = ~np.isnan(col)
-        col[~good] = np.interp(idx[~good], idx[good], col[good])
-    dp = np.abs(np.diff(filled, axis=0))
+    dp = np.abs(np.diff(filled_knots(req), axis=0))
     vmax, amax = req.limits.velocity_vector(), req.limits.accel_vector()
     t = np.where(dp < vmax**2 / amax, 2.0 * np.sqrt(dp / amax), dp / vmax + vmax / amax)
     return np.maximum(t.max(axis=1), 1e-2)
@@ -141,23 +135,40 @@ def _boundaries(req: PlanRequest):
     return req.positions(), req.start.derivatives(), req.end.derivatives()
 
 
-def eq13_durations(req: PlanRequest, K: float, T0: np.ndarray) -> np.ndarray:
-    """argmin_T Σ J*(T) + K Σ T, by L-BFGS-B on log T with the exact gradient."""
+class _OutOfTimeError(Exception):
+    """The deadline passed inside an optimisation (its best point so far is kept)."""
+
+
+def _past(deadline: float | None) -> bool:
+    return deadline is not None and time.perf_counter() > deadline
+
+
+def eq13_durations(req: PlanRequest, K: float, T0: np.ndarray, deadline: float | None = None) -> np.ndarray:
+    """argmin_T Σ J*(T) + K Σ T, by L-BFGS-B on log T with the exact gradient (``deadline``:
+    ``time.perf_counter()`` at which the best point so far is returned)."""
     from scipy.optimize import minimize
 
     knots, sd, ed = _boundaries(req)
 
     # durations stay within [T0/20, 20·T0]: beyond that the plan is degenerate anyway
     lo, hi = np.log(T0 / 20.0), np.log(T0 * 20.0)
+    best = [np.inf, np.log(T0)]
 
     def f(logT):
+        if _past(deadline):
+            raise _OutOfTimeError
         T = np.exp(np.clip(logT, lo, hi))
         J, g = crackle_and_gradient(T, knots, sd, ed)
+        if J + K * T.sum() < best[0]:
+            best[0], best[1] = J + K * T.sum(), np.array(logT, float)
         return J + K * T.sum(), T * (g + K)
 
     # unbounded (bounds made L-BFGS-B stop after one step here); the clip guards the range
-    res = minimize(f, np.log(T0), jac=True, method="L-BFGS-B", options={"maxiter": 300})
-    return np.exp(np.clip(res.x, lo, hi))
+    try:
+        x = minimize(f, np.log(T0), jac=True, method="L-BFGS-B", options={"maxiter": 300}).x
+    except _OutOfTimeError:
+        x = best[1]
+    return np.exp(np.clip(x, lo, hi))
 
 
 def peak_ratio(req: PlanRequest, T: np.ndarray) -> float:
@@ -173,14 +184,15 @@ def peak_ratio(req: PlanRequest, T: np.ndarray) -> float:
     return worst
 
 
-def unconstrained_durations(req: PlanRequest) -> np.ndarray:
-    """Eq. (13) durations; with ``time_weight`` omitted, scaled so the peak velocity meets the limits."""
+def unconstrained_durations(req: PlanRequest, deadline: float | None = None) -> np.ndarray:
+    """Eq. (13) durations; with ``time_weight`` omitted, scaled so the peak velocity meets the
+    limits (``deadline``: ``time.perf_counter()`` past which the searches stop where they are)."""
     knots, sd, ed = _boundaries(req)
     T0 = shape_durations(req)
     J0, _ = crackle_and_gradient(T0, knots, sd, ed)
     K = req.options.time_weight
     k_shape = K if K is not None else max(9.0 * J0 / T0.sum(), 1e-12)
-    T = eq13_durations(req, k_shape, T0)
+    T = eq13_durations(req, k_shape, T0, deadline)
     if K is not None:
         return T
     rest = req.start.is_rest and req.end.is_rest
@@ -191,7 +203,7 @@ def unconstrained_durations(req: PlanRequest) -> np.ndarray:
         # A start/end velocity or acceleration makes the peak non-monotone in the scale (long
         # plans overshoot from the boundary state), so bracket the first feasible scale.
         grid = np.geomspace(lo, hi, 41)
-        ratios = np.array([peak_ratio(req, T * s) for s in grid])
+        ratios = np.array([np.inf if _past(deadline) else peak_ratio(req, T * s) for s in grid])
         feasible = np.flatnonzero(ratios <= 1.0)
         if feasible.size == 0:  # the limits are unreachable: the least-violating scale
             return T * grid[int(np.argmin(ratios))]
@@ -200,6 +212,8 @@ def unconstrained_durations(req: PlanRequest) -> np.ndarray:
             return T * grid[0]
         lo, hi = float(grid[k - 1]), float(grid[k])
     for _ in range(50):
+        if _past(deadline):
+            break
         mid = math.sqrt(lo * hi)
         if peak_ratio(req, T * mid) > 1.0:
             lo = mid
@@ -216,3 +230,56 @@ def closed_form_axes(req: PlanRequest, T: np.ndarray) -> list[PiecewisePolynomia
     d, _ = solve_axes(T, knots, sd, ed)
     breaks = np.concatenate([[0.0], np.cumsum(T)])
     return [PiecewisePolynomial(breaks, coefficients(T, d, a), (9,) * len(T)) for a in range(3)]
+
+
+def filled_knots(req: PlanRequest) -> np.ndarray:
+    """(n+1, 3) waypoint positions with each free yaw interpolated from its neighbours by index."""
+    filled = req.positions().copy()
+    idx = np.arange(len(filled))
+    for a in range(3):
+        col = filled[:, a]
+        good = ~np.isnan(col)
+        col[~good] = np.interp(idx[~good], idx[good], col[good])
+    return filled
+
+
+def stop_axes(req: PlanRequest, T: np.ndarray) -> list[PiecewisePolynomial]:
+    """The three flat outputs of the plan that stops at every waypoint: one nonic per segment
+    with derivatives 1..4 zero at each interior waypoint (the start and end states kept), so
+    a rest-to-rest segment is the nonic smoothstep, whose exact peaks are closed forms."""
+    _, sd, ed = _boundaries(req)
+    d = np.zeros((len(T) + 1, ORDERS, 3))
+    d[:, 0] = filled_knots(req)
+    d[0, 1:], d[-1, 1:] = sd, ed
+    breaks = np.concatenate([[0.0], np.cumsum(T)])
+    return [PiecewisePolynomial(breaks, coefficients(T, d, a), (9,) * len(T)) for a in range(3)]
+
+
+def _smoothstep_peaks() -> tuple[float, float]:
+    """(max s', max |s''|) of the nonic smoothstep s(τ) on [0, 1] (s' = 630 τ⁴ (1 − τ)⁴)."""
+    ds = np.polynomial.Polynomial([0, 0, 0, 0, 1]) * np.polynomial.Polynomial([1, -1]) ** 4 * 630.0
+    d2, d3 = ds.deriv(), ds.deriv(2)
+    crit = [r.real for r in d3.roots() if abs(r.imag) < 1e-12 and 0.0 <= r.real <= 1.0]
+    return float(ds(0.5)), float(max(abs(d2(r)) for r in crit))
+
+
+SMOOTHSTEP_VELOCITY_PEAK, SMOOTHSTEP_ACCEL_PEAK = _smoothstep_peaks()
+"""A rest-to-rest nonic over distance Δ in time T peaks at c_v Δ / T (c_v = 315/128) in
+velocity and at c_a Δ / T² in acceleration."""
+
+
+def stop_durations(req: PlanRequest, accel: bool) -> np.ndarray:
+    """(n,) the shortest durations at which every rest-to-rest segment of :func:`stop_axes`
+    keeps the velocity limits (``accel``: and the acceleration limits), per axis or, with
+    ``speed_limit=isotropic``, as a planar norm (the segment is a straight line); at least
+    1 ms. Segments at a moving start or end are not covered by these closed forms."""
+    from ..contract._types import SpeedLimit
+
+    dp = np.abs(np.diff(filled_knots(req), axis=0))  # (n, 3)
+    vmax, amax = req.limits.velocity_vector(), req.limits.accel_vector()
+    if req.options.speed_limit == SpeedLimit.ISOTROPIC:
+        dp = np.column_stack([np.hypot(dp[:, 0], dp[:, 1]), np.zeros(len(dp)), dp[:, 2]])
+    T = (SMOOTHSTEP_VELOCITY_PEAK * dp / vmax).max(axis=1)
+    if accel:
+        T = np.maximum(T, np.sqrt(SMOOTHSTEP_ACCEL_PEAK * dp / amax).max(axis=1))
+    return np.maximum(T * (1.0 + 1e-9), 1e-3)
