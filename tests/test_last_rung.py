@@ -124,3 +124,56 @@ def test_robot_check_refuses_to_start_past_its_deadline():
     assert free.ratio.keys() == timed.ratio.keys()
     for kind in free.ratio:  # the same check, bit for bit, with a deadline it meets
         np.testing.assert_array_equal(free.ratio[kind], timed.ratio[kind])
+
+
+@pytest.mark.parametrize("accel_limit", ["allocation", "guaranteed"])
+def test_stops_brake_from_a_moving_start_that_its_segment_cannot_absorb(accel_limit):
+    # moving away from waypoint 1 at 0.9 of the speed limit and accelerating away: no single
+    # nonic from this state to rest at waypoint 1 keeps the limits, so the plan brakes first
+    req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 0.01, "y": 0.3, "yaw": 0}, {"x": 1.0, "y": 0.3, "yaw": 0.5}],
+           "limits": {"speed": 1.0, "accel": 2.0}, "options": {"accel_limit": accel_limit},
+           "start": {"velocity": [-0.54, -0.72, 0.0], "acceleration": [-1.5, 0.0, 0.0]}}
+    ctx = _ctx(req)
+    with pytest.raises(ValueError):
+        _last_rung._moving_end_duration(ctx, stop_durations(ctx.request, True), 0,
+                                        lambda v, a: (v <= 1 + 1e-6) & (a <= 1 + 1e-6))
+    res = _last_rung._plan_stops(ctx, WHY, 0.0, None, ())
+    _check_plan(req, res)  # velocity, acceleration, waypoints, start velocity: independently
+    assert any("brake from the start state" in w for w in res.diagnostics.warnings), res.diagnostics.warnings
+    np.testing.assert_allclose(res.at_time(np.array([0.0]), 2)[0], [-1.5, 0.0, 0.0], atol=1e-9)
+    brake_end = res.trajectory.axes[0].breaks[1]  # the brake's own piece ends at rest, before waypoint 1
+    assert 0.0 < brake_end < res.waypoint_times[1]
+    for k in (1, 2, 3, 4):
+        np.testing.assert_allclose(res.at_time(np.array([brake_end]), k)[0], 0.0, atol=1e-9)
+    acc = _segment_peaks(res.trajectory.axes, 2)  # the brake keeps accel in either mode
+    assert acc[:, :2].max() <= 2.0 * (1 + 1e-6)
+
+
+@pytest.mark.parametrize("speed_limit", ["per_axis", "isotropic"])
+def test_batched_candidate_peaks_match_certify(speed_limit):
+    # the stops' grid searches rate every candidate in one batch: the same exact peaks as
+    # certify() on each candidate alone
+    from planner_core._certify import certify
+    from planner_core.trajectory import PiecewisePolynomial
+    from planner_core.trajectory._unconstrained import nonic_peak_ratios, nonic_pieces
+
+    rng = np.random.default_rng(3)
+    K = 12
+    T = np.exp(rng.uniform(-3, 3, K))
+    start, end = rng.normal(size=(K, 5, 3)), rng.normal(size=(K, 5, 3))
+    req = pc.PlanRequest.from_dict({"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 1, "y": 0, "yaw": 0}],
+                                    "limits": {"speed": 0.7, "yaw_rate": 1.3, "accel": 2.1, "yaw_accel": 3.4},
+                                    "options": {"speed_limit": speed_limit}})
+    C = nonic_pieces(T, start, end)
+    v, a = nonic_peak_ratios(T, C, req.limits.velocity_vector(), req.limits.accel_vector(),
+                             speed_limit == "isotropic")
+    for k in range(K):
+        axes = [PiecewisePolynomial(np.array([0.0, T[k]]), C[ax, k : k + 1], (9,)) for ax in range(3)]
+        cert = certify(axes, req.limits, req.options.speed_limit)
+        assert v[k] == pytest.approx(max(cert.speed_ratio, cert.yaw_rate_ratio), rel=1e-9)
+        assert a[k] == pytest.approx(cert.accel_ratio, rel=1e-9)
+        for ax in range(3):  # and the pieces meet their end data
+            np.testing.assert_allclose(axes[ax].derivatives_at(np.array([0.0, T[k]]), 5)[:, 0], start[k, :, ax],
+                                       rtol=1e-8, atol=1e-8)
+            np.testing.assert_allclose(axes[ax].derivatives_at(np.array([0.0, T[k]]), 5)[:, 1], end[k, :, ax],
+                                       rtol=1e-4, atol=1e-5)  # powers of t up to 20⁹ s⁹: rounding

@@ -11,10 +11,11 @@ is one evaluation: it keeps the limits at those durations or the request is a 42
 ``/options/durations``. Where that plan cannot keep the limits (its growth runs away, or
 its closed form is singular: durations many decades apart), the plan that stops at every
 waypoint does: rest-to-rest nonic smoothsteps, whose peaks are closed forms (velocity
-315/128 · Δ/T, acceleration 9.37 · Δ/T²), so each segment's duration is known at once; only
-a segment at a moving start or end is searched on a grid. The plan is certified in the sense of ``diagnostics.certified``
-(exact peaks within 1 + 1e-6 of every limit), not optimal for the SOS program: the
-warnings say so (docs/method.md, "The last rung").
+315/128 · Δ/T, acceleration 9.37 · Δ/T²), so each segment's duration is known at once; a
+segment at a moving start or end is searched on a grid, else a brake to rest at a free point
+comes first (a launch into a moving end last). Either plan is certified in the sense of
+``diagnostics.certified`` (exact peaks within 1 + 1e-6 of every limit), not optimal for the
+SOS program: the warnings say so (docs/method.md §6, "The last rung").
 """
 
 from __future__ import annotations
@@ -29,14 +30,17 @@ import scipy.optimize  # noqa: F401  (eq. (13)'s L-BFGS-B: imported here, not 1 
 from .._certify import certify
 from .._errors import DeadlineError, FieldError, InfeasibleError, PlanError
 from ..contract._result import PlanResult
-from ..contract._types import AccelLimit
-from ..robot._limits import broken_limit_errors, check_grid, check_trajectory
+from ..contract._types import AccelLimit, SpeedLimit
+from ..robot._limits import CHECK_COST_MARGIN, broken_limit_errors, check_grid, check_trajectory
 from ..trajectory import Trajectory
-from ..trajectory._polynomial import PiecewisePolynomial
 from ..trajectory._unconstrained import (
+    brake_position,
     closed_form_axes,
-    stop_axes,
+    filled_knots,
+    nonic_peak_ratios,
+    nonic_pieces,
     stop_durations,
+    stop_plan,
     unconstrained_durations,
 )
 from ._context import PlanContext
@@ -80,7 +84,7 @@ def plan_last_rung(ctx: PlanContext, why: PlanError, t_alloc_ms: float = 0.0,
     # beyond that, so a smooth plan that fails late still leaves the stops their time
     smooth = ctx
     if ctx.deadline is not None:
-        smooth = dataclasses.replace(ctx, deadline=ctx.deadline - _stops_cost_s(ctx), reserve_s=0.0)
+        smooth = dataclasses.replace(ctx, deadline=ctx.deadline - stops_cost_s(ctx.request), reserve_s=0.0)
     try:
         if smooth.out_of_time(hard=True):
             raise DeadlineError("no time left for the smooth closed-form plan")
@@ -108,7 +112,7 @@ def _shorter_stops(ctx: PlanContext, res: PlanResult, why: PlanError, t_alloc_ms
     req = ctx.request
     if req.options.durations is not None or not (req.start.is_rest and req.end.is_rest):
         return res
-    if float(stop_durations(req, req.options.accel_limit == AccelLimit.GUARANTEED).sum()) >= res.duration:
+    if float(stop_durations(req, accel=True).sum()) >= res.duration:
         return res
     try:
         stops = _plan_stops(ctx, why, t_alloc_ms, alloc, notes)
@@ -157,7 +161,8 @@ def _plan_smooth(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, not
             what = ("the closed-form minimum-crackle plan at the fixed durations" if fixed else
                     f"the closed-form minimum-crackle plan at eq. (13)'s durations grown ×{(T / T0).max():.4g} "
                     f"in {round_} rounds")
-            return _result(ctx, axes, T, T0, cert, chk, limits, why, t_alloc_ms, alloc, notes, what, check_ms)
+            return _result(ctx, axes, np.concatenate([[0.0], np.cumsum(T)]), float((T / T0).max()), float(T0.sum()),
+                           cert, chk, limits, why, t_alloc_ms, alloc, notes, what, check_ms)
         if fixed:
             if not keeps:
                 names = [("speed", cert.speed_ratio), ("yaw_rate", cert.yaw_rate_ratio)]
@@ -193,101 +198,186 @@ peak is not monotone in the duration there: a start acceleration overshoots more
 the segment, a short one must cover its distance fast)."""
 
 
-def _stops_cost_s(ctx: PlanContext) -> float:
-    """What :func:`_plan_stops` is expected to take, s: its robot check (two rounds with
-    ``accel_limit=guaranteed``, the report's one otherwise) and 5 ms for the rest."""
-    req = ctx.request
+def stops_cost_s(req) -> float:
+    """What the plan that stops at every waypoint is expected to take, s: its robot check (two
+    rounds with ``accel_limit=guaranteed``, the report's one otherwise) and 5 ms for the rest."""
     guaranteed = req.options.accel_limit == AccelLimit.GUARANTEED
-    T = np.array(req.options.durations, float) if req.options.durations is not None else stop_durations(req, guaranteed)
-    return 5e-3 + len(check_grid(float(T.sum()))) * CHECK_COST_S_PER_POINT * (2 if guaranteed else 1)
+    try:
+        with np.errstate(all="ignore"):
+            T = (np.array(req.options.durations, float) if req.options.durations is not None
+                 else stop_durations(req, True))
+    except (ValueError, FloatingPointError):
+        return 5e-3
+    if not np.all(np.isfinite(T)):
+        return 5e-3
+    # the check starts only if its pilot's prediction × CHECK_COST_MARGIN fits
+    return 5e-3 + len(check_grid(float(T.sum()))) * CHECK_COST_S_PER_POINT * CHECK_COST_MARGIN * (2 if guaranteed else 1)
+
+
+STOP_ROUNDS = 8
+"""Most robot-limit rounds of the stops (each grows the offending segments and re-checks)."""
+
+BRAKE_GRID_S = np.geomspace(1e-4, 1e4, 97)
+"""Brake (launch) durations tried, s, when a moving start's (end's) segment cannot keep the
+limits on its own."""
 
 
 def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, notes) -> PlanResult:
-    """The plan that stops at every waypoint (:func:`~planner_core.trajectory._unconstrained.stop_axes`):
-    rest-to-rest segments at the closed-form durations that keep the velocity (and, with
-    ``accel_limit=guaranteed``, acceleration) limits exactly, a segment at a moving start or
-    end at the shortest duration of ``MOVING_END_GRID`` that keeps them, then the segments
-    that break a robot limit on the check grid grown, re-checked. Raises ``why`` when no
-    durations keep every limit, DeadlineError when the budget runs out."""
+    """The plan that stops at every waypoint (:func:`~planner_core.trajectory._unconstrained.stop_plan`):
+    rest-to-rest segments at the closed-form durations that keep the velocity and
+    acceleration limits exactly (in either ``accel_limit`` mode); a segment at a moving start or
+    end at the shortest duration of ``MOVING_END_GRID`` that keeps them, else a brake to rest
+    (a launch from rest) at the shortest duration of ``BRAKE_GRID_S`` that does; then the
+    segments that break a robot limit on the check grid grown, re-checked. Raises ``why`` when
+    no durations keep every limit, DeadlineError when the budget runs out."""
     req = ctx.request
     tol = ctx.settings.certify_tol
     guaranteed = req.options.accel_limit == AccelLimit.GUARANTEED
     limits = robot_limits_of(ctx) if guaranteed else None
     fixed = req.options.durations is not None
 
-    def keeps(cert) -> bool:
-        return cert.velocity_ok(tol) and (not guaranteed or cert.accel_ratio <= 1 + tol)
+    def keeps_accel(v_ratio, a_ratio):
+        return (v_ratio <= 1 + tol) & (a_ratio <= 1 + tol)
 
-    T = np.array(req.options.durations, float) if fixed else stop_durations(req, accel=guaranteed)
-    if not fixed:
-        for j in {0, len(T) - 1}:
-            if (j == 0 and not req.start.is_rest) or (j == len(T) - 1 and not req.end.is_rest):
-                try:
-                    T[j] = _moving_end_duration(ctx, T, j, keeps)
-                except ValueError as exc:
+    def keeps_velocity(v_ratio, a_ratio):
+        return v_ratio <= 1 + tol
+
+    # the acceleration limit first in either mode: without it a brake from a moving start can
+    # take 0.1 ms (no robot could follow); with accel_limit=allocation, velocity alone after
+    keeps = keeps_accel
+    brake = launch = 0.0
+    if fixed:
+        T = np.array(req.options.durations, float)
+        keeps = keeps_accel if guaranteed else keeps_velocity
+    else:
+        for keeps in (keeps_accel,) if guaranteed else (keeps_accel, keeps_velocity):
+            try:
+                T, brake, launch = _stop_durations(ctx, keeps, accel=keeps is keeps_accel)
+                break
+            except ValueError as exc:
+                if keeps is keeps_velocity or guaranteed:
                     raise why from exc
     T0 = T.copy()
     check_ms = 0.0
-    for round_ in range(LAST_RUNG_ROUNDS):
+    for round_ in range(STOP_ROUNDS):
         ctx.check_deadline(hard=True)
         if not (np.all(np.isfinite(T)) and float(T.max()) <= MAX_SEGMENT_S):
             raise why
         with np.errstate(all="ignore"):
-            axes = tuple(stop_axes(req, T))
-            cert = certify(axes, req.limits, req.options.speed_limit)
-        if not keeps(cert):
+            sp = stop_plan(req, T, brake, launch)
+            cert = certify(sp.axes, req.limits, req.options.speed_limit)
+        if not keeps(max(cert.speed_ratio, cert.yaw_rate_ratio), cert.accel_ratio):
             raise why  # a moving end's segment broke a limit once grown for the robot
         chk = None
         if limits is not None:
             tc = time.perf_counter()
-            chk = check_trajectory(Trajectory(axes, np.concatenate([[0.0], np.cumsum(T)])), ctx.model, limits,
+            chk = check_trajectory(Trajectory(sp.axes, sp.waypoint_times), ctx.model, limits,
                                    deadline=ctx.ladder_deadline(hard=True))[0]
             check_ms += (time.perf_counter() - tc) * 1e3
         if chk is None or chk.ok:
             at = "the fixed durations" if fixed else "their closed-form durations"
             if round_:
                 at += f", grown up to ×{(T / T0).max():.4g} for the robot"
-            what = f"the plan that stops at every waypoint (rest-to-rest nonics at {at})"
-            return _result(ctx, axes, T, T0, cert, chk, limits, why, t_alloc_ms, alloc, notes, what, check_ms)
+            ends = [f"a {d:.4g} s {k}" for k, d in (("brake from the start state", brake),
+                                                     ("launch into the end state", launch)) if d > 0]
+            what = (f"the plan that stops at every waypoint (rest-to-rest nonics at {at}"
+                    + "".join(f", {e}" for e in ends) + ")")
+            return _result(ctx, sp.axes, sp.waypoint_times, float((T / T0).max()), float(T0.sum()), cert, chk,
+                           limits, why, t_alloc_ms, alloc, notes, what, check_ms)
         if fixed:
             raise why
         T = T * chk.growth(max_growth=4.0, min_growth=1.05)
     raise why
 
 
-def _moving_end_duration(ctx: PlanContext, T: np.ndarray, j: int, keeps) -> float:
+def _stop_durations(ctx: PlanContext, keeps, accel: bool) -> tuple[np.ndarray, float, float]:
+    """(T, brake_s, launch_s) of the stops: closed forms for the rest-to-rest segments, a moving
+    end's segment searched (``_moving_end_duration``), else a brake or launch (``_brake_duration``)
+    and the closed forms again from its free point. ValueError when neither keeps the limits."""
+    req = ctx.request
+    moving = [(j, side) for j, side in ((0, "start"), (req.n_segments - 1, "end"))
+              if not (req.start if side == "start" else req.end).is_rest]
+    brake = launch = 0.0
+    for _ in range(3):  # each pass may switch one side to a brake or launch
+        # the brake's and launch's free points do not depend on the segments' durations
+        T = stop_durations(req, accel, stop_plan(req, np.ones(req.n_segments), brake, launch).segment_knots())
+        switched = False
+        for j, side in moving:
+            if (brake if side == "start" else launch) > 0:
+                continue
+            try:
+                T[j] = _moving_end_duration(ctx, T, j, keeps, brake, launch)
+            except ValueError:
+                if side == "start":
+                    brake = _brake_duration(ctx, "start", keeps)
+                else:
+                    launch = _brake_duration(ctx, "end", keeps)
+                switched = True
+                break
+        if not switched:
+            return T, brake, launch
+    raise ValueError("no stop durations keep the limits")
+
+
+def _first_keeping(ctx: PlanContext, T: np.ndarray, C: np.ndarray, keeps) -> int:
+    """Index of the first of the candidate nonics ``C`` (3, K, 10) over ``T`` (K,) that keeps
+    the limits (exact peaks, one batch); ValueError when none does."""
+    req = ctx.request
+    ctx.check_deadline(hard=True)
+    with np.errstate(all="ignore"):
+        v, a = nonic_peak_ratios(T, C, req.limits.velocity_vector(), req.limits.accel_vector(),
+                                 req.options.speed_limit == SpeedLimit.ISOTROPIC)
+    ok = np.flatnonzero(keeps(v, a))
+    if ok.size == 0:
+        raise ValueError("no candidate duration keeps the limits")
+    return int(ok[0])
+
+
+def _moving_end_duration(ctx: PlanContext, T: np.ndarray, j: int, keeps, brake: float = 0.0,
+                         launch: float = 0.0) -> float:
     """The shortest duration of ``MOVING_END_GRID`` × ``T[j]`` at which segment j alone (at a
     moving start or end, the other end at rest unless it is the plan's moving end too) keeps
     the limits; raises DeadlineError past the deadline, ValueError when none does."""
-    req = ctx.request
-    for g in MOVING_END_GRID:
-        ctx.check_deadline(hard=True)
-        Tj = T.copy()
-        Tj[j] = T[j] * g
-        with np.errstate(all="ignore"):
-            axes = stop_axes(req, Tj)
-            one = tuple(PiecewisePolynomial(np.array([0.0, Tj[j]]), ax.coeffs[j : j + 1], (9,)) for ax in axes)
-            cert = certify(one, req.limits, req.options.speed_limit)
-        if keeps(cert):
-            return float(Tj[j])
-    raise ValueError(f"no duration keeps the limits on segment {j} from its moving boundary state")
+    d = stop_plan(ctx.request, T, brake, launch).knot_derivatives
+    k = j + (1 if brake > 0 else 0)  # segment j's piece
+    Tg = T[j] * MOVING_END_GRID
+    K = len(Tg)
+    C = nonic_pieces(Tg, np.repeat(d[k : k + 1], K, axis=0), np.repeat(d[k + 1 : k + 2], K, axis=0))
+    return float(Tg[_first_keeping(ctx, Tg, C, keeps)])
 
 
-def _result(ctx: PlanContext, axes, T: np.ndarray, T0: np.ndarray, cert, chk, limits, why: PlanError,
-            t_alloc_ms: float, alloc, notes, what: str, check_ms: float) -> PlanResult:
+def _brake_duration(ctx: PlanContext, side: str, keeps) -> float:
+    """The shortest duration of ``BRAKE_GRID_S`` at which the brake from the start state to
+    rest (``side="end"``: the launch from rest into the end state) keeps the limits;
+    DeadlineError past the deadline, ValueError when none does."""
     req = ctx.request
-    growth = T / T0
+    knots = filled_knots(req)
+    state = (req.start.derivatives() if side == "start"
+             else req.end.derivatives() * np.array([-1.0, 1.0, -1.0, 1.0])[:, None])  # the reversed end
+    p0 = knots[0] if side == "start" else knots[-1]
+    K = len(BRAKE_GRID_S)
+    start = np.zeros((K, 5, 3))
+    end = np.zeros((K, 5, 3))
+    start[:, 0], start[:, 1:] = p0, state
+    end[:, 0] = [brake_position(state, p0, float(Tb)) for Tb in BRAKE_GRID_S]
+    # the launch is the reversed brake: its peaks are the same, so the brake's pieces serve both
+    return float(BRAKE_GRID_S[_first_keeping(ctx, BRAKE_GRID_S, nonic_pieces(BRAKE_GRID_S, start, end), keeps)])
+
+
+def _result(ctx: PlanContext, axes, waypoint_times: np.ndarray, growth: float, start_duration_s: float, cert,
+            chk, limits, why: PlanError, t_alloc_ms: float, alloc, notes, what: str, check_ms: float) -> PlanResult:
+    req = ctx.request
     warning = (f"last rung: no SOS plan ({why}); this is {what}, whose exact "
                "peaks (root finding) keep every limit: certified, but not the SOS program's optimum")
     diag = diagnostics(
-        ctx, cert, certified=True, time_stretch=float(growth.max()),
-        allocation_duration_s=float(T0.sum()), pieces_per_axis=(len(T),) * 3, solver_status="closed_form",
+        ctx, cert, certified=True, time_stretch=growth,
+        allocation_duration_s=start_duration_s, pieces_per_axis=(axes[0].n_pieces,) * 3, solver_status="closed_form",
         allocation_iterations=getattr(alloc, "iterations", 0) if alloc is not None else 0, sdp_iterations=(),
         timings_ms={"time_allocation": t_alloc_ms, "sdp_build": 0.0, "sdp_solve": 0.0, "certification": 0.0,
                     "total": ctx.elapsed_ms()},
         warnings=(*notes, warning), certificate="exact_peaks",
     )
-    res = PlanResult(req, Trajectory(tuple(axes), np.concatenate([[0.0], np.cumsum(T)])), diag, alloc, None)
+    res = PlanResult(req, Trajectory(tuple(axes), np.asarray(waypoint_times, float)), diag, alloc, None)
     if limits is None:  # accel_limit=allocation: the robot's limits reported, not held
         return report_robot_limits(ctx, res)
     return with_limit_report(ctx, res, chk, limits, held=True, extra_ms=check_ms)
