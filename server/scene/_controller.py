@@ -307,11 +307,13 @@ class SceneController(EditingMixin, DragMixin, PlaybackMixin, GhostMixin):
         return "server" if client_id is None else f"tab {client_id}"
 
     def _commit(
-        self, new: EditState, *, what: str = "edit", replan: bool = True, control: str | None = None
+        self, new: EditState, *, what: str = "edit", replan: bool = True, control: str | None = None,
+        final: bool = False,
     ) -> bool:
         """Make ``new`` the current state (undoable), autosave, resync, replan. Repeated
         changes of one ``control`` by one tab within :data:`COALESCE_S` are one undo step
-        and one (debounced) replan."""
+        and one (debounced) replan. A ``final`` edit (a drag's release: nothing follows it)
+        is planned at once, without the debounce."""
         with self._lock:
             old = self._history.current
             now = time.monotonic()
@@ -332,7 +334,8 @@ class SceneController(EditingMixin, DragMixin, PlaybackMixin, GhostMixin):
             if self.selected is not None and self.selected >= n:
                 self.selected = n - 1
         self._after_state_change(
-            replan=replan, debounce_s=CONTROL_DEBOUNCE_S if control is not None else None
+            replan=replan,
+            debounce_s=0.0 if final else CONTROL_DEBOUNCE_S if control is not None else None,
         )
         return True
 
@@ -344,10 +347,10 @@ class SceneController(EditingMixin, DragMixin, PlaybackMixin, GhostMixin):
         if replan:
             self._schedule_replan(debounce_s=debounce_s)
 
-
-
-
-
+    def _draw_batch(self) -> contextlib.AbstractContextManager[None]:
+        """A context in which everything drawn reaches every tab as one update (viser's
+        ``atomic()`` in the scene): one redraw per plan in the browser, not one per node."""
+        return contextlib.nullcontext()
     def _sync_robot(self) -> None:
         """Show the robot the current state names, if it is not the one shown."""
         with self._lock:
@@ -403,18 +406,19 @@ class SceneController(EditingMixin, DragMixin, PlaybackMixin, GhostMixin):
                     self.clock.t_s = min(self.clock.t_s, view.duration_s)
                     self._pose_dirty = True
                     self._result_for_view = {id(view): outcome.result}
-                self._render_plan(view)
-                if not self.drags.holders:
-                    self._render_preview(None)
-                if self.show_ghost:
-                    self._render_ghost_visible(False)  # until the new plan is simulated
-                    self._start_ghost_simulation(view)
-                self._apply_pose_now()
-                with self._lock:
-                    if self._replanner.is_latest(outcome.generation):
-                        self.planning = False
-                self._render_waypoints()
-                self._render_status()
+                with self._draw_batch():
+                    self._render_plan(view)
+                    if not self.drags.holders:
+                        self._render_preview(None)
+                    if self.show_ghost:
+                        self._render_ghost_visible(False)  # until the new plan is simulated
+                        self._start_ghost_simulation(view)
+                    self._apply_pose_now()
+                    with self._lock:
+                        if self._replanner.is_latest(outcome.generation):
+                            self.planning = False
+                    self._render_waypoints()
+                    self._render_status()
                 now = time.perf_counter()
                 with self._lock:
                     self.plans_drawn += 1

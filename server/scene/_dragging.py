@@ -99,7 +99,7 @@ class DragMixin:
                     yaw, turned = ref + delta, True  # unwrapped: the nearest turn
             wps[index] = EditWaypoint(float(xy[0]), float(xy[1]), yaw)
             what = f"move W{index}" + (" and turn it" if turned else "")
-            return self._commit(st.replace(waypoints=tuple(wps)), what=what)
+            return self._commit(st.replace(waypoints=tuple(wps)), what=what, final=True)
 
     def release_client(self, client_id: int) -> None:
         """A tab left: its drags end without being applied."""

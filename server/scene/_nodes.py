@@ -178,7 +178,7 @@ class SceneNodes:
                 g.wxyz = wxyz_z(w.yaw_rad or 0.0)
                 # The yaw ring (rotation about z only: x and y are the active axes) on the
                 # selected waypoint.
-                g.disable_rotations = i != selected
+                self._set_changed(h, g, "disable_rotations", i != selected)
                 colour = (
                     COLOUR_HELD
                     if holder is not None
@@ -188,17 +188,32 @@ class SceneNodes:
                     if i == selected
                     else (COLOUR_FREE_YAW if free else COLOUR_FIXED_YAW)
                 )
-                h["sphere"].color = colour
+                self._set_changed(h, h["sphere"], "color", colour)
                 yaw_txt = "free yaw" if free else f"{math.degrees(w.yaw_rad):.0f}°"
                 # Hover is not reported by viser: the label carries the hover info.
                 when = f" · t {info[0]:.2f} s · {info[1]:.2f} m/s" if info is not None else ""
-                h["label"].text = f"W{i} · {yaw_txt}{when}" + (
+                text = f"W{i} · {yaw_txt}{when}" + (
                     f" · held by tab {holder}" if holder is not None else ""
                 )
-                h["label"].visible = show_labels
-                h["yaw"] = s.add_line_segments(
-                    f"/waypoints/wp_{i}/yaw", *yaw_mark(w), thickness=0.012
-                )
+                self._set_changed(h, h["label"], "text", text)
+                self._set_changed(h, h["label"], "visible", show_labels)
+                # The yaw mark moves with its gizmo: re-sent only when the yaw itself
+                # changes, not for every plan (each re-sent node is rebuilt in the browser).
+                if h.get("yaw_of") != w.yaw_rad or "yaw" not in h:
+                    h["yaw_of"] = w.yaw_rad
+                    h["yaw"] = s.add_line_segments(
+                        f"/waypoints/wp_{i}/yaw", *yaw_mark(w), thickness=0.012
+                    )
+
+    @staticmethod
+    def _set_changed(h: dict[str, Any], node: Any, prop: str, value: Any) -> None:
+        """Set ``node.prop`` only if it differs from what was last sent (viser re-sends
+        equal values of some properties)."""
+        key = (id(node), prop)
+        sent = h.setdefault("sent", {})
+        if sent.get(key, object()) != value:
+            sent[key] = value
+            setattr(node, prop, value)
 
     def _make_waypoint_nodes(self, i: int) -> dict[str, Any]:
         s = self.server.scene
@@ -262,21 +277,35 @@ class SceneNodes:
             # one may be the refused tab's.
             g.position = (xy[0], xy[1], 0.0)
 
+    def _lines(self, name: str, points: np.ndarray, colours: np.ndarray, thickness: float) -> None:
+        """Line segments ``name``: an existing node gets new points and colours in place
+        (the browser keeps its object and material), a missing one is created."""
+        h = self.server.scene.get_handle_by_name(name)
+        if h is None or not isinstance(h, viser.LineSegmentsHandle):
+            self.server.scene.add_line_segments(name, points, colours, thickness=thickness)
+            return
+        with self.server.atomic():  # points and colours of a new length arrive together
+            h.points = points
+            h.colors = colours
+
     def draw_preview(self, xy: np.ndarray | None) -> None:
-        """The provisional path during a drag (the closed-form plan), or remove it."""
-        s = self.server.scene
+        """The provisional path during a drag (the closed-form plan), or hide it."""
+        h = self.server.scene.get_handle_by_name("/plan/preview")
         if xy is None:
-            h = s.get_handle_by_name("/plan/preview")
-            if h is not None:
-                h.remove()
+            if h is not None and h.visible:
+                h.visible = False  # hidden, not removed: the next drag reuses it
             return
         p = np.column_stack([xy, np.full(len(xy), 0.012)])
-        s.add_line_segments(
-            "/plan/preview",
-            np.stack([p[:-1], p[1:]], axis=1),
-            np.array(COLOUR_PREVIEW, dtype=np.uint8),
-            thickness=0.015,
-        )
+        with self.server.atomic():
+            self._lines(
+                "/plan/preview",
+                np.stack([p[:-1], p[1:]], axis=1),
+                np.array(COLOUR_PREVIEW, dtype=np.uint8),
+                0.015,
+            )
+            h = self.server.scene.get_handle_by_name("/plan/preview")
+            if not h.visible:
+                h.visible = True
 
     def show_ghost(self, visible: bool) -> None:
         """Show or hide the ghost robot, loading its meshes the first time."""
@@ -315,23 +344,16 @@ class SceneNodes:
     # ---- the plan
 
     def draw_plan(self, view: PlanView, checks: tuple[LimitCheck, ...] = ()) -> None:
-        s = self.server.scene
         limits = view.request.get("limits", {})
         speed = float(limits.get("speed", DEFAULT_LIMITS["speed"]))
         seg, cols = view.path_segments(speed)
         with self._draw_lock, self.server.atomic():
-            s.add_line_segments("/plan/path", seg, cols, thickness=0.02)
-            s.add_line_segments(
-                "/plan/flat_path",
-                view.flat_segments(),
-                np.array(COLOUR_FLAT_PATH, dtype=np.uint8),
-                thickness=0.008,
+            self._lines("/plan/path", seg, cols, 0.02)
+            self._lines(
+                "/plan/flat_path", view.flat_segments(), np.array(COLOUR_FLAT_PATH, dtype=np.uint8), 0.008
             )
-            s.add_line_segments(
-                "/plan/yaw_arrows",
-                view.yaw_arrows(),
-                np.array(COLOUR_YAW_ARROW, dtype=np.uint8),
-                thickness=0.01,
+            self._lines(
+                "/plan/yaw_arrows", view.yaw_arrows(), np.array(COLOUR_YAW_ARROW, dtype=np.uint8), 0.01
             )
             self._draw_violations(view, checks)
 
@@ -352,12 +374,15 @@ class SceneNodes:
             return
         p = np.column_stack([view.base_xy_m, np.full(len(view.t_s), 0.03)])
         seg = np.stack([p[:-1], p[1:]], axis=1)[seg_over]
-        s.add_line_segments(
-            "/plan/violations", seg, np.array(COLOUR_VIOLATION, dtype=np.uint8), thickness=0.1
-        )
+        self._lines("/plan/violations", seg, np.array(COLOUR_VIOLATION, dtype=np.uint8), 0.1)
         k = int(np.flatnonzero(over)[0])
         text = "⚠ " + "; ".join(c.describe() for c in broken)
-        s.add_label("/plan/violation_label", text, position=(p[k, 0], p[k, 1], 0.35))
+        label = s.get_handle_by_name("/plan/violation_label")
+        if label is None:
+            s.add_label("/plan/violation_label", text, position=(p[k, 0], p[k, 1], 0.35))
+        else:
+            label.text = text
+            label.position = (p[k, 0], p[k, 1], 0.35)
 
     # ---- the robot
 

@@ -163,6 +163,9 @@ class PlannerScene(SceneController):
         self.last_menu = (client.client_id, index)
         return open_waypoint_menu(self, client, index)
 
+    def _draw_batch(self) -> contextlib.AbstractContextManager[None]:
+        return self.server.atomic()
+
     def _render_plan(self, view: PlanView) -> None:
         self.nodes.draw_plan(view, self.limit_checks)
         self.panel.show_time(self.clock.t_s, view.duration_s)
