@@ -5,3 +5,5 @@ import os
 
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
+
+from tests._browser import browser  # noqa: E402, F401  (the shared Chromium fixture)

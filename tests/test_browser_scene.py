@@ -22,19 +22,9 @@ import numpy as np
 import pytest
 
 from server.scene import start_scene
+from tests._browser import CHROMIUM, FLAGS
 
-CHROMIUM = "/usr/bin/chromium"
 DOCS = Path(__file__).resolve().parents[1] / "docs"
-FLAGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--enable-unsafe-swiftshader",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 VIEW = {"width": 1280, "height": 800}
 PANEL_LEFT_PX = 870  # the GUI panel covers x >= this at 1280 px
 TARGET = (2.5, 0.6, 0.0)  # where the browser clicks the ground: beyond the last waypoint

@@ -7,6 +7,7 @@ Skips only if ``/usr/bin/chromium`` does not exist.
 
 from __future__ import annotations
 
+import json
 import os
 import time
 
@@ -14,7 +15,8 @@ import pytest
 
 from server.scene import start_scene
 from server.scene._watchdog import BANNER_ID, BANNER_TITLE
-from tests.test_browser_scene import CHROMIUM, FLAGS, _until
+from tests._browser import CHROMIUM
+from tests.test_browser_scene import _until
 from tests.test_browser_scene_ops import VIEW
 
 pytestmark = [
@@ -24,16 +26,6 @@ pytestmark = [
 
 NOTIFICATION_CLOSE_S = 15.0
 """The longest a closing notification stayed up before (D13 measured 10-15 s)."""
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
-        yield b
-        b.close()
 
 
 def _open(browser, url):
@@ -197,6 +189,39 @@ def test_keyboard_shortcuts_and_the_waypoint_context_menu(browser, tmp_path):
         i = s.last_menu[1]
         page.get_by_role("button", name=f"Delete W{i}").click(force=True)
         _until(lambda: len(s.waypoints) == n - 1, 30, "the menu's Delete")
+        page.close()
+    finally:
+        h.stop()
+
+
+def test_a_refused_import_is_not_shown_beside_vipers_upload_notice(browser, tmp_path):
+    """D13: a refused upload showed viser's own "File uploaded successfully." beside the
+    refusal. The refusal now stands alone (viser's notice is taken down), and stays."""
+    h = start_scene("127.0.0.1", 0, autosave_path=tmp_path / "autosave.json")
+    try:
+        assert h.scene.wait_idle(120)
+        page = _open(browser, h.url)
+        page.get_by_role("tab", name="File").click()
+        n = len(h.scene.waypoints)
+        wps = [{"x": 0.01 * k, "y": 0.0} for k in range(200)]
+        wps[0]["yaw"] = 0.0
+        page.locator('input[type="file"]').first.set_input_files(files=[{
+            "name": "too_many.json", "mimeType": "application/json",
+            "buffer": json.dumps({"waypoints": wps}).encode(),
+        }])
+        page.get_by_text("Import refused").first.wait_for(timeout=30_000)
+        t_refused = time.monotonic()
+        # viser closes its own notice after a few seconds by itself: it must be gone
+        # well before that, while the refusal stays.
+        _until(lambda: page.get_by_text("File uploaded successfully").count() == 0
+               and page.get_by_text("Uploading too_many.json").count() == 0, 10,
+               "viser's upload notice to go")
+        assert time.monotonic() - t_refused < 1.5, "viser's upload notice sat beside the refusal"
+        assert h.scene.panel.upload_notices.hidden == 1
+        time.sleep(3.0)
+        assert page.get_by_text("Import refused").first.is_visible()
+        assert "at most 64" in page.locator(".mantine-Notification-root", has_text="Import refused").first.inner_text()
+        assert len(h.scene.waypoints) == n, "a refused import changed the scene"
         page.close()
     finally:
         h.stop()

@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 
 from server.scene import start_scene
-from tests.test_browser_scene import CHROMIUM, FLAGS, _until
+from tests._browser import CHROMIUM
+from tests.test_browser_scene import _until
 
 VIEW = {"width": 1280, "height": 720}
 
@@ -34,16 +35,6 @@ def _rgb(png: bytes) -> np.ndarray:
     from PIL import Image
 
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
-        yield b
-        b.close()
 
 
 @pytest.fixture
@@ -283,4 +274,22 @@ def test_a_limit_violation_is_marked_in_the_status_on_the_path_and_on_the_plot(b
     over = (np.abs(img - (255, 0, 255)).sum(axis=2) < 60).sum()
     assert over > 30, f"the over-limit torque is not marked on the chart ({over} px)"
     _docs_shot(page, "scene_plots.png")
+    page.close()
+
+
+def test_the_default_view_at_1280x720_shows_status_and_limits_without_scrolling(browser, scene):
+    """#16 layout: at 1280×720 the status (with its verdict) and every limit box are in
+    the viewport as the page opens; neither the page nor the panel has to scroll."""
+    page = _open(browser, scene)
+    page.get_by_text("limits certified").first.wait_for(timeout=60_000)
+    vh = VIEW["height"]
+    status = page.get_by_text("Duration").first.bounding_box()
+    assert status is not None and status["y"] >= 0 and status["y"] + status["height"] <= vh, status
+    for label in ("Speed (m/s)", "Yaw rate (rad/s)", "Accel (m/s²)", "Yaw accel (rad/s²)"):
+        box = page.get_by_text(label, exact=True).first.bounding_box()
+        assert box is not None and box["y"] + box["height"] <= vh, (label, box)
+    replan = page.get_by_role("button", name="Replan").first.bounding_box()
+    assert replan is not None and replan["y"] + replan["height"] <= vh, replan
+    assert page.evaluate("() => document.scrollingElement.scrollHeight <= window.innerHeight + 1")
+    _docs_shot(page, "scene_default_720.png")
     page.close()

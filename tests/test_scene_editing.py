@@ -122,7 +122,7 @@ def test_the_path_previews_a_drag_and_the_certified_plan_replaces_it(scene):
     assert d < 0.03, d
     s.drag_event(1, A, "end", target)
     assert s.wait_idle(120) and s.last_error is None
-    assert _wait(lambda: scene.server.scene.get_handle_by_name("/plan/preview") is None)
+    assert _wait(lambda: not scene.server.scene.get_handle_by_name("/plan/preview").visible)
 
 
 def test_history_labels_follow_undo_and_redo():
@@ -136,3 +136,78 @@ def test_history_labels_follow_undo_and_redo():
     assert h.undo_label is None and str(h.redo_label) == "mode none (tab 1)"
     h.redo()
     assert str(h.undo_label) == "mode none (tab 1)"
+
+
+class _Sent:
+    """Every message the scene broadcasts to the tabs, with whether it went out inside an
+    atomic batch (viser's buffer holds those back and sends them as one window)."""
+
+    def __init__(self, server):
+        self.buffer = server._websock_server.get_message_buffer()
+        self.log: list[tuple[str, str, bool]] = []
+        push = self.buffer.push
+
+        def spy(message):
+            name = str(getattr(message, "name", "") or "")
+            self.log.append((type(message).__name__, name, self.buffer.atomic_counter > 0))
+            return push(message)
+
+        self.buffer.push = spy
+
+    def created(self, prefix: str) -> list[str]:
+        """Scene nodes created (or re-created) under ``prefix``."""
+        return [n for kind, n, _ in self.log
+                if n.startswith(prefix) and kind.endswith("Message") and kind not in (
+                    "SceneNodeUpdateMessage", "SetPositionMessage", "SetOrientationMessage",
+                    "SetSceneNodeVisibilityMessage", "RemoveSceneNodeMessage")]
+
+
+def test_a_plan_reaches_the_tabs_as_one_batch_of_in_place_updates(scene):
+    """Issue 15 (the view's latency): after a drag, the new plan is sent as one atomic
+    batch; the path's nodes are updated in place, not re-created; the yaw marks of the
+    waypoints that did not turn are not re-sent; the preview is created once per scene,
+    not once per preview."""
+    s = scene.scene
+    sent = _Sent(scene.server)
+    drawn = s.plans_drawn
+    w = s.waypoints[2]
+    s.drag_event(2, A, "start", (w.x_m, w.y_m))
+    for k in range(1, 6):
+        s.drag_event(2, A, "update", (w.x_m, w.y_m + 0.02 * k))
+        time.sleep(0.08)
+    s.drag_event(2, A, "end", (w.x_m, w.y_m + 0.1))
+    assert s.wait_idle(120) and s.plans_drawn == drawn + 1 and s.last_error is None
+    time.sleep(0.2)
+    assert s.waypoints[2].y_m == pytest.approx(w.y_m + 0.1)
+    assert sent.created("/plan/") in ([], ["/plan/preview"]), sent.created("/plan/")
+    assert sent.created("/waypoints/") == [], "unchanged waypoint nodes were re-sent"
+    preview_updates = [k for k, n, _ in sent.log if n == "/plan/preview" and k == "SceneNodeUpdateMessage"]
+    assert len(preview_updates) >= 2, "the preview did not follow the drag"
+    path = [atomic for k, n, atomic in sent.log if n == "/plan/path"]
+    assert path and all(path), "the plan's path went out outside a batch"
+    # The status saying the plan is drawn goes out in the same batch as the path.
+    last = max(i for i, (_, n, _a) in enumerate(sent.log) if n == "/plan/path")
+    after = [a for k, _n, a in sent.log[last:] if k == "GuiUpdateMessage"]
+    assert after and all(after)
+
+
+def test_a_drags_release_is_planned_without_the_debounce(tmp_path):
+    """A release is final: its plan starts at once (the debounce is for bursts of edits)."""
+    h = start_scene("127.0.0.1", 0, autosave_path=None, debounce_s=5.0)
+    try:
+        s = h.scene
+        assert s.wait_idle(120)
+        w = s.waypoints[1]
+        drawn = s.plans_drawn
+        s.drag_event(1, A, "start", (w.x_m, w.y_m))
+        s.drag_event(1, A, "update", (w.x_m, w.y_m + 0.1))
+        s.drag_event(1, A, "end", (w.x_m, w.y_m + 0.1))
+        assert s.wait_idle(120) and s.last_error is None and s.plans_drawn == drawn + 1
+        assert s.waypoints[1].y_m == pytest.approx(w.y_m + 0.1)
+        assert s.last_edit_to_drawn_s < 4.0, s.last_edit_to_drawn_s
+        # A click still waits for the debounce: a burst of clicks is one replan.
+        s.click_ground((2.6, 0.6, 1.0), (0.0, 0.0, -1.0), insert=None, pick_radius_m=0.0)
+        assert s.wait_idle(120) and s.plans_drawn == drawn + 2
+        assert s.last_edit_to_drawn_s >= 5.0, s.last_edit_to_drawn_s
+    finally:
+        h.stop()

@@ -17,6 +17,7 @@ from ._edits import DEFAULT_LIMITS, LIMIT_NAMES, MODES, OPTION_CHOICES, EditStat
 from ._limits import placeholder_series
 from ._playback import slider_max
 from ._plots import Plots
+from ._uploads import UploadNotices
 from ._watchdog import watchdog_html
 
 if TYPE_CHECKING:
@@ -77,6 +78,7 @@ class Panel:
         self.server = server
         self.controller = controller
         self._quiet = threading.local()
+        self.upload_notices = UploadNotices(server)
         g = server.gui
         g.configure_theme(control_width="large")
         # A dead server cannot say so: the page watches for it itself (D13).
@@ -310,8 +312,11 @@ class Panel:
             self._wire_limit(name)
 
         @self._on(self.upload, "on_upload")
-        def _(_: Any) -> None:
+        def _(event: Any) -> None:
             ctl.import_json(self.upload.value.content)
+            # The import's own notice says what happened: viser's "uploaded successfully"
+            # beside a refusal only confused (D13).
+            self.upload_notices.hide(getattr(event, "client_id", None))
 
         @self._on(self.export_wp_button, "on_click")
         def _(event: Any) -> None:
