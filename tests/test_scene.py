@@ -845,3 +845,27 @@ def test_serve_cli_autosave_flags(tmp_path, monkeypatch):
     assert args.autosave is None and not args.no_autosave  # None: the default path
     args = build_parser().parse_args(["serve", "--autosave", "x.json", "--no-autosave"])
     assert args.autosave == "x.json" and args.no_autosave
+
+
+def test_the_default_lights_cast_no_shadows_unless_asked(tmp_path):
+    """Issue 15 (the view's latency): shadow maps are rendered every frame, in software in
+    a browser without a GPU; the scene's lights cast none by default, and do on request."""
+    from viser import _messages
+
+    def lights(h):
+        buf = h.server._websock_server.get_message_buffer()
+        return [m for m in list(buf.message_from_id.values())
+                if isinstance(m, _messages.EnableLightsMessage)]
+
+    h = start_scene("127.0.0.1", 0, autosave_path=None)
+    try:
+        sent = lights(h)
+        assert sent and sent[-1].enabled and not sent[-1].cast_shadow
+    finally:
+        h.stop()
+    h = start_scene("127.0.0.1", 0, autosave_path=None, shadows=True)
+    try:
+        sent = lights(h)
+        assert sent and sent[-1].enabled and sent[-1].cast_shadow
+    finally:
+        h.stop()

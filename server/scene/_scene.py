@@ -46,9 +46,14 @@ class PlannerScene(SceneController):
         plan_fn: Callable[[dict], Any] | None = None,
         anim_rate_hz: float = 30.0,
         debounce_s: float = 0.05,
+        shadows: bool = False,
     ) -> None:
+        """``shadows``: the default lights cast shadows (off by default: in a browser
+        without a GPU every frame renders the shadow maps in software, and a plan waited
+        about twice as long for its pixels; docs/scene.md)."""
         self.server = server
         self._ready = False
+        server.scene.configure_default_lights(enabled=True, cast_shadow=shadows)
         super().__init__(
             SceneRobots.coerce(robots, default_robot),
             autosave_path=autosave_path,

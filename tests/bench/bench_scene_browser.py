@@ -2,6 +2,7 @@
 
     .venv/bin/python tests/bench/bench_scene_browser.py [--n 12] [--ref REV]
     .venv/bin/python tests/bench/bench_scene_browser.py --first-render 10 [--ref REV]
+    .venv/bin/python tests/bench/bench_scene_browser.py --preview 6 [--ref REV]
 
 A real scene server (the narrow gap, the real planner) and Debian's headless Chromium
 (Playwright, software WebGL, 1280×720). ``--n`` times the test drags W2's gizmo arrow by
@@ -16,6 +17,12 @@ cyan preview and the old path differ by hundreds). Frames the viewer did not ren
 back as all zero and are skipped. The frame interval is printed too: it bounds the
 resolution.
 
+``--preview N``: instead, N slow drags of W2 (2 s each, a mouse step every 16 ms): the
+live preview's rate as the browser draws it. Each rendered frame is read back and its cyan
+preview pixels (the colour only the preview has) located; a frame whose cyan centroid
+moved by more than half a pixel is a new preview drawn. Printed per drag: previews drawn
+per second in the browser, previews the server sent per second, and frames per second.
+
 ``--ref REV`` measures REV too, in the same run, interleaved (A, B, A, B): REV's tree is
 ``git archive``d into /tmp and the scene is imported from there in a subprocess.
 """
@@ -27,6 +34,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the service runs
 
 import argparse
+import itertools
 import json
 import pathlib
 import statistics
@@ -178,6 +186,113 @@ def measure(n: int, match_px: int, rounds: int = 1) -> dict:
     return out
 
 
+PREVIEW_JS = """() => {
+  const canvas = [...document.querySelectorAll('canvas')]
+    .sort((a, b) => b.width * b.height - a.width * a.height)[0];
+  const gl = canvas.getContext('webgl2') || canvas.getContext('webgl');
+  let frames = [], on = false;
+  function tick(t) {
+    if (on) {
+      const W = gl.drawingBufferWidth, H = gl.drawingBufferHeight;
+      const buf = new Uint8Array(W * H * 4);
+      gl.readPixels(0, 0, W, H, gl.RGBA, gl.UNSIGNED_BYTE, buf);
+      let n = 0, sx = 0, sy = 0, any = false;
+      for (let y = 0; y < H; y += 2) for (let x = 0; x < W; x += 2) {
+        const i = 4 * (y * W + x), r = buf[i], g = buf[i + 1], b = buf[i + 2];
+        any = any || r || g || b;
+        // the preview's cyan (0, 170, 220), shaded: no red, blue above green
+        if (r < 60 && g > 110 && b > 170 && b > g + 20) { n++; sx += x; sy += y; }
+      }
+      if (any) frames.push({t, n, cx: n ? sx / n : 0, cy: n ? sy / n : 0});
+    }
+    requestAnimationFrame(tick);
+  }
+  requestAnimationFrame(tick);
+  window.__preview = {
+    start() { frames = []; on = true; },
+    stop() { on = false; return frames; },
+  };
+}"""
+
+
+def measure_preview(n: int) -> dict:
+    """``n`` slow drags: previews drawn per second in the browser and sent by the server."""
+    from playwright.sync_api import sync_playwright
+
+    from server.scene import start_scene
+    from tests.test_browser_scene import CHROMIUM, FLAGS
+    from tests.test_browser_scene_ops import _arrow_grip
+
+    h = start_scene("127.0.0.1", 0, autosave_path=None)
+    s = h.scene
+    assert s.wait_idle(120)
+    out: dict = {"browser_hz": [], "server_hz": [], "fps": []}
+    sent = {"n": 0}
+    render_preview = s._render_preview
+
+    def counted(xy):
+        if xy is not None:
+            sent["n"] += 1
+        return render_preview(xy)
+
+    s._render_preview = counted
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+            page = browser.new_page(viewport=VIEW)
+            page.goto(h.url)
+            page.get_by_text("Duration").first.wait_for(timeout=120_000)
+            page.evaluate(PREVIEW_JS)
+            time.sleep(3.0)
+            cam = next(iter(h.server.get_clients().values())).camera
+            for k in range(n):
+                grip, d = _arrow_grip(cam, s.waypoints[2])
+                sign = 1.0 if k % 2 == 0 else -1.0
+                page.mouse.move(*grip)
+                page.mouse.down()
+                page.mouse.move(*(grip + sign * 4 * d))
+                time.sleep(0.3)  # the drag has begun: the first preview is on its way
+                page.evaluate("() => window.__preview.start()")
+                n0, t0 = sent["n"], time.monotonic()
+                steps = 120
+                for j in range(steps):
+                    page.mouse.move(*(grip + sign * (4 + 0.5 * j) * d))
+                    page.wait_for_timeout(16)
+                dur = time.monotonic() - t0
+                frames = page.evaluate("() => window.__preview.stop()")
+                server_n = sent["n"] - n0
+                page.mouse.up()
+                s.wait_idle(60)
+                time.sleep(1.5)
+                seen = [f for f in frames if f["n"] > 20]
+                moves = sum(1 for a, b in itertools.pairwise(seen)
+                            if abs(a["cx"] - b["cx"]) + abs(a["cy"] - b["cy"]) > 0.5)
+                if len(frames) < 2:
+                    continue
+                span_s = (frames[-1]["t"] - frames[0]["t"]) / 1000.0
+                out["browser_hz"].append(moves / span_s)
+                out["server_hz"].append(server_n / dur)
+                out["fps"].append((len(frames) - 1) / span_s)
+            browser.close()
+    finally:
+        h.stop()
+    return out
+
+
+def _summary_hz(xs: list) -> str:
+    if not xs:
+        return "no samples"
+    a = np.asarray(xs)
+    return (f"median {statistics.median(a):5.1f} /s · p5 {np.percentile(a, 5):5.1f} /s · "
+            f"min {a.min():5.1f} · max {a.max():5.1f} · n {len(a)}")
+
+
+def _print_preview(label: str, r: dict) -> None:
+    print(f"{label}: previews drawn in the browser: {_summary_hz(r['browser_hz'])}")
+    print(f"{label}: previews sent by the server:   {_summary_hz(r['server_hz'])}")
+    print(f"{label}: frames rendered during a drag:  {_summary_hz(r['fps'])}")
+
+
 FIRST_RENDER_JS = """
 window.__first = {status: null, robot: null};
 (() => {
@@ -281,9 +396,30 @@ def main() -> int:
     ap.add_argument("--ref", help="also measure this git revision, interleaved")
     ap.add_argument("--first-render", type=int, default=0, metavar="N",
                     help="instead: N fresh pages, goto to status text and to the robot drawn")
+    ap.add_argument("--preview", type=int, default=0, metavar="N",
+                    help="instead: N slow drags, the live preview's rate in the browser")
     ap.add_argument("--tree", help=argparse.SUPPRESS)  # internal: import the scene from here
     ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.preview:
+        if args.json:
+            print(json.dumps(measure_preview(args.preview)))
+            return 0
+        if not args.ref:
+            _print_preview("this tree", measure_preview(args.preview))
+            return 0
+        ref_dir = _archive(args.ref)
+        res = {"A": {}, "B": {}}
+        for _ in range(2):  # interleaved halves: A, B, A, B
+            for key, tree in (("A", ROOT), ("B", ref_dir)):
+                cmd = [sys.executable, str(HERE), "--json", "--preview", str(max(1, args.preview // 2)),
+                       "--tree", str(tree)]
+                r = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.strip().splitlines()[-1])
+                for f, v in r.items():
+                    res[key].setdefault(f, []).extend(v)
+        _print_preview("A this tree", res["A"])
+        _print_preview(f"B {args.ref}", res["B"])
+        return 0
     if args.first_render and args.json:
         print(json.dumps(first_render(args.first_render)))
         return 0
