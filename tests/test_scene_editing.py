@@ -149,6 +149,8 @@ class _Sent:
 
         def spy(message):
             name = str(getattr(message, "name", "") or "")
+            if type(message).__name__ == "GuiUpdateMessage":  # a GUI element: uuid:props
+                name = f"{message.uuid}:{','.join(sorted(message.updates))}"
             self.log.append((type(message).__name__, name, self.buffer.atomic_counter > 0))
             return push(message)
 
@@ -175,10 +177,17 @@ def test_a_plan_reaches_the_tabs_as_one_batch_of_in_place_updates(scene):
     for k in range(1, 6):
         s.drag_event(2, A, "update", (w.x_m, w.y_m + 0.02 * k))
         time.sleep(0.08)
+    released = len(sent.log)
     s.drag_event(2, A, "end", (w.x_m, w.y_m + 0.1))
     assert s.wait_idle(120) and s.plans_drawn == drawn + 1 and s.last_error is None
-    time.sleep(0.2)
+    time.sleep(0.5)  # long enough for the playback thread to have ticked
     assert s.waypoints[2].y_m == pytest.approx(w.y_m + 0.1)
+    # Each chart's data goes out once for the plan, inside its batch (it went twice,
+    # the second time from the playback thread, outside it, now and then).
+    charts = {f"{h._impl.uuid}:data": name for name, h in s.plots.handles.items()}
+    data = [(charts[n], a) for k, n, a in sent.log[released:] if n in charts]
+    assert sorted(name for name, _ in data) == sorted(charts.values()), data
+    assert all(a for _, a in data), data
     assert sent.created("/plan/") in ([], ["/plan/preview"]), sent.created("/plan/")
     assert sent.created("/waypoints/") == [], "unchanged waypoint nodes were re-sent"
     preview_updates = [k for k, n, _ in sent.log if n == "/plan/preview" and k == "SceneNodeUpdateMessage"]

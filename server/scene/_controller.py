@@ -227,7 +227,8 @@ class SceneController(EditingMixin, DragMixin, PlaybackMixin, GhostMixin):
         """The waypoint nodes show the current state (colours, failed ones)."""
 
     def _render_plan(self, view: PlanView) -> None:
-        """Draw a new plan (path, plots)."""
+        """Draw a new plan: path, plots (their cursor at the playback time) and the time
+        slider."""
 
     def _render_status(self) -> None:
         """Refresh the status text."""
@@ -404,7 +405,10 @@ class SceneController(EditingMixin, DragMixin, PlaybackMixin, GhostMixin):
                     self.last_error = None
                     self.failed_waypoints = frozenset()
                     self.clock.t_s = min(self.clock.t_s, view.duration_s)
-                    self._pose_dirty = True
+                    # Not marked dirty for the playback thread: the pose is drawn in
+                    # the plan's batch below, and a tick in between would send the
+                    # pose and the five charts again outside it (one more window,
+                    # one more frame in the browser).
                     self._result_for_view = {id(view): outcome.result}
                 with self._draw_batch():
                     self._render_plan(view)
@@ -413,7 +417,10 @@ class SceneController(EditingMixin, DragMixin, PlaybackMixin, GhostMixin):
                     if self.show_ghost:
                         self._render_ghost_visible(False)  # until the new plan is simulated
                         self._start_ghost_simulation(view)
-                    self._apply_pose_now()
+                    # The plan's hook already set the slider and the charts (their
+                    # cursor included) at this time: the pose alone, not the five
+                    # charts' data computed and queued a second time.
+                    self._apply_pose_now(update_slider=False, update_cursor=False)
                     with self._lock:
                         if self._replanner.is_latest(outcome.generation):
                             self.planning = False
