@@ -85,6 +85,12 @@ def test_plots_draw_their_curves_on_a_seconds_axis(browser, scene):
     assert not re.search(r"/|am|pm", m.group(1)), f"a date axis: {legend!r}"
     t_hover = float(m.group(1))
     assert 0.5 < t_hover < scene.scene.view.duration_s, t_hover  # mid-chart, in seconds
+    # The hover a scene node cannot give (docs/scene.md): the legend holds the speed there.
+    v = re.search(r"Ṡ1 \(m/s\):?\s*(-?[0-9.]+)", legend)
+    assert v, legend
+    t_data, _cursor, s1 = scene.scene.plot_data("speed")[:3]
+    k = int(np.argmin(np.abs(t_data - t_hover)))
+    assert float(v.group(1)) == pytest.approx(float(s1[k]), abs=0.05), (legend, t_data[k], s1[k])
     img = _rgb(chart.screenshot(animations="disabled", timeout=60_000))
     # Ṡ1 is drawn in #1f77b4 and the ±limit lines in #d62728.
     blue = (np.abs(img - (31, 119, 180)).sum(axis=2) < 60).sum()

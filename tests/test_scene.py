@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import viser
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -869,3 +870,25 @@ def test_the_default_lights_cast_no_shadows_unless_asked(tmp_path):
         assert sent and sent[-1].enabled and sent[-1].cast_shadow
     finally:
         h.stop()
+
+
+def test_every_line_is_drawn_in_screen_pixels(scene_factory):
+    """Issue 15 (the view's latency): viser draws a world-unit line twice (a core and an
+    alpha-blended fringe); in software WebGL that made a frame about a quarter dearer, so
+    the path, flat path, arrows, yaw marks, preview, violation band and trail are all
+    screen-unit lines (docs/scene.md, bench_scene_browser.py)."""
+    h = scene_factory()
+    s = h.scene
+    w = s.waypoints[2]
+    s.drag_event(2, 7, "start", (w.x_m, w.y_m))
+    s.drag_event(2, 7, "update", (w.x_m, w.y_m + 0.05))  # the preview is drawn
+    _wait_for(lambda: h.server.scene.get_handle_by_name("/plan/preview") is not None, "a preview")
+    s.drag_event(2, 7, "end", (w.x_m, w.y_m + 0.05))
+    assert s.wait_idle(120)
+    names = ["/plan/path", "/plan/flat_path", "/plan/yaw_arrows", "/plan/preview"]
+    names += [f"/waypoints/wp_{i}/yaw" for i in range(len(s.waypoints))]
+    for name in names:
+        line = h.server.scene.get_handle_by_name(name)
+        assert isinstance(line, viser.LineSegmentsHandle), name
+        assert line.thickness_units == "screen" and 1.0 <= line.thickness <= 20.0, (
+            name, line.thickness_units, line.thickness)

@@ -37,6 +37,20 @@ GIZMO_PX = 110.0
 COLOUR_FLAT_PATH = (170, 170, 205)
 COLOUR_YAW_ARROW = (60, 60, 60)
 COLOUR_VIOLATION = (255, 0, 255)
+LINE_UNITS = "screen"
+"""Every line's thickness is in screen pixels. viser draws a world-unit line twice (an
+opaque core and an alpha-blended antialiasing fringe), and in a browser without a GPU
+(software WebGL) that made each rendered frame about a quarter dearer (docs/scene.md)."""
+PATH_PX = 4.0
+FLAT_PATH_PX = 1.8
+YAW_ARROW_PX = 2.2
+PREVIEW_PX = 3.3
+VIOLATION_PX = 16.0
+YAW_MARK_PX = 2.6
+GHOST_TRAIL_PX = 2.6
+"""Line thicknesses, pixels: at the initial camera's depth (about 3.5 m) the widths the
+lines had in metres (0.02 m path, 0.008 m flat path, 0.01 m arrows, 0.015 m preview,
+0.012 m yaw marks and trail; the violation band a little under its 0.1 m)."""
 
 
 def wxyz_z(yaw: float) -> tuple[float, float, float, float]:
@@ -202,7 +216,8 @@ class SceneNodes:
                 if h.get("yaw_of") != w.yaw_rad or "yaw" not in h:
                     h["yaw_of"] = w.yaw_rad
                     h["yaw"] = s.add_line_segments(
-                        f"/waypoints/wp_{i}/yaw", *yaw_mark(w), thickness=0.012
+                        f"/waypoints/wp_{i}/yaw", *yaw_mark(w), thickness=YAW_MARK_PX,
+                        thickness_units=LINE_UNITS,
                     )
 
     @staticmethod
@@ -277,12 +292,14 @@ class SceneNodes:
             # one may be the refused tab's.
             g.position = (xy[0], xy[1], 0.0)
 
-    def _lines(self, name: str, points: np.ndarray, colours: np.ndarray, thickness: float) -> None:
+    def _lines(self, name: str, points: np.ndarray, colours: np.ndarray, thickness_px: float) -> None:
         """Line segments ``name``: an existing node gets new points and colours in place
         (the browser keeps its object and material), a missing one is created."""
         h = self.server.scene.get_handle_by_name(name)
         if h is None or not isinstance(h, viser.LineSegmentsHandle):
-            self.server.scene.add_line_segments(name, points, colours, thickness=thickness)
+            self.server.scene.add_line_segments(
+                name, points, colours, thickness=thickness_px, thickness_units=LINE_UNITS
+            )
             return
         with self.server.atomic():  # points and colours of a new length arrive together
             h.points = points
@@ -301,7 +318,7 @@ class SceneNodes:
                 "/plan/preview",
                 np.stack([p[:-1], p[1:]], axis=1),
                 np.array(COLOUR_PREVIEW, dtype=np.uint8),
-                0.015,
+                PREVIEW_PX,
             )
             h = self.server.scene.get_handle_by_name("/plan/preview")
             if not h.visible:
@@ -335,7 +352,8 @@ class SceneNodes:
         p = np.column_stack([xy, np.full(len(xy), 0.02)])
         s.add_line_segments(
             "/ghost_trail", np.stack([p[:-1], p[1:]], axis=1),
-            np.array(COLOUR_GHOST_TRAIL, dtype=np.uint8), thickness=0.012,
+            np.array(COLOUR_GHOST_TRAIL, dtype=np.uint8), thickness=GHOST_TRAIL_PX,
+            thickness_units=LINE_UNITS,
         )
 
     def stop(self) -> None:
@@ -348,12 +366,14 @@ class SceneNodes:
         speed = float(limits.get("speed", DEFAULT_LIMITS["speed"]))
         seg, cols = view.path_segments(speed)
         with self._draw_lock, self.server.atomic():
-            self._lines("/plan/path", seg, cols, 0.02)
+            self._lines("/plan/path", seg, cols, PATH_PX)
             self._lines(
-                "/plan/flat_path", view.flat_segments(), np.array(COLOUR_FLAT_PATH, dtype=np.uint8), 0.008
+                "/plan/flat_path", view.flat_segments(), np.array(COLOUR_FLAT_PATH, dtype=np.uint8),
+                FLAT_PATH_PX,
             )
             self._lines(
-                "/plan/yaw_arrows", view.yaw_arrows(), np.array(COLOUR_YAW_ARROW, dtype=np.uint8), 0.01
+                "/plan/yaw_arrows", view.yaw_arrows(), np.array(COLOUR_YAW_ARROW, dtype=np.uint8),
+                YAW_ARROW_PX,
             )
             self._draw_violations(view, checks)
 
@@ -374,7 +394,7 @@ class SceneNodes:
             return
         p = np.column_stack([view.base_xy_m, np.full(len(view.t_s), 0.03)])
         seg = np.stack([p[:-1], p[1:]], axis=1)[seg_over]
-        self._lines("/plan/violations", seg, np.array(COLOUR_VIOLATION, dtype=np.uint8), 0.1)
+        self._lines("/plan/violations", seg, np.array(COLOUR_VIOLATION, dtype=np.uint8), VIOLATION_PX)
         k = int(np.flatnonzero(over)[0])
         text = "⚠ " + "; ".join(c.describe() for c in broken)
         label = s.get_handle_by_name("/plan/violation_label")
