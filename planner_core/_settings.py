@@ -76,6 +76,20 @@ class PlannerSettings:
     nonic peaks at 2.46× its mean speed, so merging a long cruise's nonics breaks the plan."""
     sign_threshold: float = 1e-3
     """|a| / a_max below which a trapezoid phase counts as unaccelerated (no monotone sign)."""
+    sos_rungs: bool = True
+    """False: skip the SOS program and answer with the last rung at once (the closed-form plan
+    at grown durations: certified, not optimal; for tests and the cheapest answer)."""
+    last_rung_reserve_fraction: float = 0.2
+    """With a deadline, the SOS rungs stop this fraction of ``timeout_ms`` early so the last
+    rung (the closed-form plan at grown durations, docs/method.md) has time to answer..."""
+    last_rung_reserve_min_s: float = 0.02
+    """...at least this long, s, and at least ``last_rung_reserve_per_segment_s`` per segment..."""
+    last_rung_reserve_per_segment_s: float = 0.015
+    """...(eq. (13)'s closed-form solves, the exact peaks and the check grow with the
+    segments: about 6 ms per segment on a loaded 2-core VM, and the check 10 µs per 10 ms of plan)..."""
+    last_rung_reserve_max_s: float = 2.5
+    """...at most this long, s, unless the stops' robot check is predicted to need more (a long
+    plan: ``pipeline._last_rung.stops_cost_s``), and never more than half the budget."""
     certify_tol: float = CERTIFY_TOL
     """Relative tolerance of the exact certification of every limit."""
 

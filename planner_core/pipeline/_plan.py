@@ -16,7 +16,14 @@ from typing import Any
 
 import numpy as np
 
-from .._errors import DeadlineError, FieldError, InfeasibleError, RequestError, SolverError
+from .._errors import (
+    DeadlineError,
+    FieldError,
+    InfeasibleError,
+    PlanError,
+    RequestError,
+    SolverError,
+)
 from .._settings import DEFAULT_SETTINGS, PlannerSettings
 from ..allocation import allocate
 from ..contract._result import PlanResult
@@ -24,6 +31,7 @@ from ..contract._types import AccelLimit, PlanRequest, SpeedLimit, VelocityConst
 from ..robot import RobotLimits, RobotModel, default_model, resolve_start_state
 from ._context import PlanContext
 from ._guaranteed import plan_guaranteed, report_robot_limits, unmeetable_robot_limits
+from ._last_rung import plan_last_rung, stops_cost_s
 from ._stretch import plan_from_allocation
 from ._unconstrained import plan_unconstrained
 
@@ -63,7 +71,13 @@ def plan(
         _refuse_fallen_start(req, model)
         req = resolve_start_state(req, model.constants, model.dynamics)
     deadline = None if req.options.timeout_ms is None else t_start + req.options.timeout_ms / 1e3
-    ctx = PlanContext(req, settings, float(singular), t_start, deadline, model)
+    reserve = 0.0 if deadline is None else min(
+        max(min(max(settings.last_rung_reserve_fraction * req.options.timeout_ms / 1e3,
+                    settings.last_rung_reserve_min_s, settings.last_rung_reserve_per_segment_s * req.n_segments),
+                settings.last_rung_reserve_max_s),
+            stops_cost_s(req)),  # a long plan's robot check: the stops must still fit after the SOS rungs
+        0.5 * req.options.timeout_ms / 1e3)
+    ctx = PlanContext(req, settings, float(singular), t_start, deadline, model, reserve)
     if req.options.velocity_constraint == VelocityConstraint.NONE:
         result = plan_unconstrained(ctx)
     else:
@@ -83,7 +97,8 @@ fallback order as a whole: a stalled solve's last iterate, certified exactly
 (``sos._active_set.STALLED_STATUSES``); the next stretch (``time_stretches``, then
 ``rescue_stretches``; ``accel_limit=guaranteed``: its scale search, then the rescue scales);
 per axis, sdsos/dsos → box's PSD cones; this mode (not with ``accel_limit=guaranteed``);
-last, a coarser piece structure (:func:`_plan_coarse`)."""
+a coarser piece structure (:func:`_plan_coarse`); last, the closed-form plan at grown
+durations (:func:`._last_rung.plan_last_rung`), also when the SOS rungs' budget runs out."""
 
 
 def _refuse_fallen_start(req: PlanRequest, model: RobotModel) -> None:
@@ -166,6 +181,7 @@ def _plan_constrained(ctx: PlanContext, warm_start: Any) -> PlanResult:
                 coupled_xy=opts.speed_limit == SpeedLimit.ISOTROPIC,
                 planar_speed_factor=float(np.cos(np.pi / (2 * opts.isotropic_directions))),
                 warm_start=ws,
+                deadline=ctx.ladder_deadline(),
             )
         except (InfeasibleError, SolverError):
             if k == len(knobs) - 1:
@@ -184,13 +200,42 @@ def _plan_constrained(ctx: PlanContext, warm_start: Any) -> PlanResult:
         ws_warnings = [*ws_warnings, f"time allocation: {alloc.fallback}; the rest-to-rest trapezoid durations "
                                      "were used instead of the minimum-time allocation"]
     try:
+        if not settings.sos_rungs:
+            raise SolverError("the SOS rungs are off (PlannerSettings.sos_rungs)", solver=opts.solver)
+        return _sos_ladder(ctx, alloc, t_alloc, ws, ws_warnings)
+    except (SolverError, DeadlineError) as exc:
+        # the last rung: every SOS rung failed, or too little budget is left for another
+        if ctx.out_of_time(hard=True):
+            raise DeadlineError(f"no certified plan within options.timeout_ms = {opts.timeout_ms:g} ms "
+                                f"(last: {exc})") from exc
+        return plan_last_rung(dataclasses.replace(ctx, reserve_s=0.0), exc, t_alloc,
+                              alloc, ws_warnings)
+    except InfeasibleError as exc:
+        # "infeasible at these durations" from a conic solve is no proof that no plan exists
+        # (the planner chose the durations): the last rung grows them; the 422 stands if it
+        # finds none in the budget
+        if opts.durations is not None or ctx.out_of_time(hard=True):
+            raise
+        try:
+            return plan_last_rung(dataclasses.replace(ctx, reserve_s=0.0), exc, t_alloc, alloc, ws_warnings)
+        except PlanError:
+            raise exc from None
+
+
+def _sos_ladder(ctx: PlanContext, alloc, t_alloc: float, ws: WarmStart | None, ws_warnings) -> PlanResult:
+    """The SOS rungs of the fallback order (``MODE_FALLBACK``); raises SolverError when every
+    one failed, DeadlineError when the SOS rungs' budget ran out."""
+    req = ctx.request
+    opts = req.options
+    guaranteed = opts.accel_limit == AccelLimit.GUARANTEED
+    try:
         if not guaranteed:
             return report_robot_limits(ctx, plan_from_allocation(ctx, alloc, t_alloc, ws, ws_warnings))
         return plan_guaranteed(ctx, alloc, t_alloc, ws, ws_warnings)
     except SolverError as exc:
-        # the last rung of the fallback order: the other certificate family (box ↔ monotone)
+        # the other certificate family (box ↔ monotone)
         other = MODE_FALLBACK.get(opts.velocity_constraint)
-        if ctx.deadline is not None and time.perf_counter() > ctx.deadline:
+        if ctx.out_of_time():
             # out of time before the fallback could run: a deadline, not a solver failure
             raise DeadlineError(f"no certified plan within options.timeout_ms = {opts.timeout_ms:g} ms "
                                 f"(last: {exc})") from exc
@@ -213,7 +258,7 @@ def _plan_coarse(ctx: PlanContext, alloc, t_alloc: float, ws_warnings, exc: Solv
     settings = ctx.settings
     if not np.isfinite(settings.min_piece_cap_s) or ctx.request.options.durations is not None:
         raise exc
-    if ctx.deadline is not None and time.perf_counter() > ctx.deadline:
+    if ctx.out_of_time():
         raise DeadlineError(f"no certified plan within options.timeout_ms = {ctx.request.options.timeout_ms:g} ms "
                             f"(last: {exc})") from exc
     coarse = dataclasses.replace(ctx, settings=dataclasses.replace(settings, min_piece_cap_s=float("inf")))

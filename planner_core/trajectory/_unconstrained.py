@@ -16,14 +16,16 @@ the scale at which the exact peak velocity meets the limits.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
+import time
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ._hermite import crackle_gram, hermite_inverse
-from ._polynomial import PiecewisePolynomial, batch_abs_max
+from ._polynomial import PiecewisePolynomial, _self_convolve, batch_abs_max
 
 if TYPE_CHECKING:
     from ..contract._types import PlanRequest
@@ -124,14 +126,7 @@ def crackle_and_gradient(T: np.ndarray, knots, start, end) -> tuple[float, np.nd
 
 def shape_durations(req: PlanRequest) -> np.ndarray:
     """Initial durations: per segment, the slowest axis's rest-to-rest trapezoid."""
-    knots = req.positions()
-    filled = knots.copy()
-    idx = np.arange(len(knots))
-    for a in range(3):
-        col = filled[:, a]
-        good = ~np.isnan(col)
-        col[~good] = np.interp(idx[~good], idx[good], col[good])
-    dp = np.abs(np.diff(filled, axis=0))
+    dp = np.abs(np.diff(filled_knots(req), axis=0))
     vmax, amax = req.limits.velocity_vector(), req.limits.accel_vector()
     t = np.where(dp < vmax**2 / amax, 2.0 * np.sqrt(dp / amax), dp / vmax + vmax / amax)
     return np.maximum(t.max(axis=1), 1e-2)
@@ -141,23 +136,40 @@ def _boundaries(req: PlanRequest):
     return req.positions(), req.start.derivatives(), req.end.derivatives()
 
 
-def eq13_durations(req: PlanRequest, K: float, T0: np.ndarray) -> np.ndarray:
-    """argmin_T Σ J*(T) + K Σ T, by L-BFGS-B on log T with the exact gradient."""
+class _OutOfTimeError(Exception):
+    """The deadline passed inside an optimisation (its best point so far is kept)."""
+
+
+def _past(deadline: float | None) -> bool:
+    return deadline is not None and time.perf_counter() > deadline
+
+
+def eq13_durations(req: PlanRequest, K: float, T0: np.ndarray, deadline: float | None = None) -> np.ndarray:
+    """argmin_T Σ J*(T) + K Σ T, by L-BFGS-B on log T with the exact gradient (``deadline``:
+    ``time.perf_counter()`` at which the best point so far is returned)."""
     from scipy.optimize import minimize
 
     knots, sd, ed = _boundaries(req)
 
     # durations stay within [T0/20, 20·T0]: beyond that the plan is degenerate anyway
     lo, hi = np.log(T0 / 20.0), np.log(T0 * 20.0)
+    best = [np.inf, np.log(T0)]
 
     def f(logT):
+        if _past(deadline):
+            raise _OutOfTimeError
         T = np.exp(np.clip(logT, lo, hi))
         J, g = crackle_and_gradient(T, knots, sd, ed)
+        if J + K * T.sum() < best[0]:
+            best[0], best[1] = J + K * T.sum(), np.array(logT, float)
         return J + K * T.sum(), T * (g + K)
 
     # unbounded (bounds made L-BFGS-B stop after one step here); the clip guards the range
-    res = minimize(f, np.log(T0), jac=True, method="L-BFGS-B", options={"maxiter": 300})
-    return np.exp(np.clip(res.x, lo, hi))
+    try:
+        x = minimize(f, np.log(T0), jac=True, method="L-BFGS-B", options={"maxiter": 300}).x
+    except _OutOfTimeError:
+        x = best[1]
+    return np.exp(np.clip(x, lo, hi))
 
 
 def peak_ratio(req: PlanRequest, T: np.ndarray) -> float:
@@ -173,14 +185,15 @@ def peak_ratio(req: PlanRequest, T: np.ndarray) -> float:
     return worst
 
 
-def unconstrained_durations(req: PlanRequest) -> np.ndarray:
-    """Eq. (13) durations; with ``time_weight`` omitted, scaled so the peak velocity meets the limits."""
+def unconstrained_durations(req: PlanRequest, deadline: float | None = None) -> np.ndarray:
+    """Eq. (13) durations; with ``time_weight`` omitted, scaled so the peak velocity meets the
+    limits (``deadline``: ``time.perf_counter()`` past which the searches stop where they are)."""
     knots, sd, ed = _boundaries(req)
     T0 = shape_durations(req)
     J0, _ = crackle_and_gradient(T0, knots, sd, ed)
     K = req.options.time_weight
     k_shape = K if K is not None else max(9.0 * J0 / T0.sum(), 1e-12)
-    T = eq13_durations(req, k_shape, T0)
+    T = eq13_durations(req, k_shape, T0, deadline)
     if K is not None:
         return T
     rest = req.start.is_rest and req.end.is_rest
@@ -191,7 +204,7 @@ def unconstrained_durations(req: PlanRequest) -> np.ndarray:
         # A start/end velocity or acceleration makes the peak non-monotone in the scale (long
         # plans overshoot from the boundary state), so bracket the first feasible scale.
         grid = np.geomspace(lo, hi, 41)
-        ratios = np.array([peak_ratio(req, T * s) for s in grid])
+        ratios = np.array([np.inf if _past(deadline) else peak_ratio(req, T * s) for s in grid])
         feasible = np.flatnonzero(ratios <= 1.0)
         if feasible.size == 0:  # the limits are unreachable: the least-violating scale
             return T * grid[int(np.argmin(ratios))]
@@ -200,6 +213,8 @@ def unconstrained_durations(req: PlanRequest) -> np.ndarray:
             return T * grid[0]
         lo, hi = float(grid[k - 1]), float(grid[k])
     for _ in range(50):
+        if _past(deadline):
+            break
         mid = math.sqrt(lo * hi)
         if peak_ratio(req, T * mid) > 1.0:
             lo = mid
@@ -216,3 +231,139 @@ def closed_form_axes(req: PlanRequest, T: np.ndarray) -> list[PiecewisePolynomia
     d, _ = solve_axes(T, knots, sd, ed)
     breaks = np.concatenate([[0.0], np.cumsum(T)])
     return [PiecewisePolynomial(breaks, coefficients(T, d, a), (9,) * len(T)) for a in range(3)]
+
+
+def filled_knots(req: PlanRequest) -> np.ndarray:
+    """(n+1, 3) waypoint positions with each free yaw interpolated from its neighbours by index."""
+    filled = req.positions().copy()
+    idx = np.arange(len(filled))
+    for a in range(3):
+        col = filled[:, a]
+        good = ~np.isnan(col)
+        col[~good] = np.interp(idx[~good], idx[good], col[good])
+    return filled
+
+
+@dataclasses.dataclass(frozen=True)
+class StopPlan:
+    """The plan that stops at every waypoint (the last rung's second strategy)."""
+
+    axes: tuple[PiecewisePolynomial, PiecewisePolynomial, PiecewisePolynomial]
+    """S1 (m), S2 (m), S3 (rad): one nonic per piece."""
+    waypoint_times: np.ndarray
+    """(n + 1,) time at which each waypoint is passed, s."""
+    knot_derivatives: np.ndarray
+    """(m + 1, 5, 3) derivative orders 0..4 of the flat outputs at every piece boundary (m, m,
+    rad, per s^k): the start, the brake's free point, the waypoints, the launch's free point,
+    the end."""
+    brake_s: float
+    """The brake's duration from the start state to rest, s (0: none)."""
+    launch_s: float
+    """The launch's duration from rest into the end state, s (0: none)."""
+
+    def segment_knots(self) -> np.ndarray:
+        """(n + 1, 3) where the rest-to-rest segments begin and end (a brake's free point in
+        place of the start, a launch's in place of the end)."""
+        k = self.knot_derivatives[:, 0]
+        return k[(1 if self.brake_s > 0 else 0) : len(k) - (1 if self.launch_s > 0 else 0)]
+
+
+def brake_position(start: np.ndarray, p0: np.ndarray, T: float) -> np.ndarray:
+    """(3,) where the minimum-crackle nonic from ``p0`` with ``start`` (derivatives 1..4, (4, 3))
+    comes to rest after T seconds, its end position free: the brake before the first stop."""
+    d, _ = solve_axes(np.array([T]), np.vstack([p0, np.full(3, np.nan)]), start, np.zeros((4, 3)))
+    return d[1, 0]
+
+
+def stop_plan(req: PlanRequest, T: np.ndarray, brake_s: float = 0.0, launch_s: float = 0.0) -> StopPlan:
+    """The plan that stops at every waypoint: one nonic per segment with derivatives 1..4 zero
+    at each interior waypoint, so a rest-to-rest segment is the nonic smoothstep, whose exact
+    peaks are closed forms. The start and end states are kept: at the segment's own end, or,
+    with ``brake_s`` (``launch_s``) > 0, by a brake from the start state to rest at the free
+    point :func:`brake_position` before the first segment (a launch from rest to the end state
+    after the last, its start free), T then timing the segments from and to those points."""
+    _, sd, ed = _boundaries(req)
+    knots = filled_knots(req)
+    n = len(T)
+    pts = [knots[0]]
+    if brake_s > 0:
+        pts.append(brake_position(sd, knots[0], brake_s))
+    pts.extend(knots[1:-1])
+    if launch_s > 0:  # the brake of the reversed end: from rest at a free point to the end state
+        rev = ed * np.array([-1.0, 1.0, -1.0, 1.0])[:, None]  # d^k/dt^k flips sign with odd k
+        pts.append(brake_position(rev, knots[-1], launch_s))
+    pts.append(knots[-1])
+    dur = np.concatenate([[brake_s] if brake_s > 0 else [], T, [launch_s] if launch_s > 0 else []])
+    d = np.zeros((len(pts), ORDERS, 3))
+    d[:, 0] = pts
+    d[0, 1:], d[-1, 1:] = sd, ed
+    breaks = np.concatenate([[0.0], np.cumsum(dur)])
+    axes = tuple(PiecewisePolynomial(breaks, coefficients(dur, d, a), (9,) * len(dur)) for a in range(3))
+    first = 1 if brake_s > 0 else 0
+    wt = np.concatenate([[0.0], breaks[first + 1 : first + n + 1]])
+    wt[-1] = breaks[-1]
+    return StopPlan(axes, wt, d, brake_s, launch_s)
+
+
+def stop_axes(req: PlanRequest, T: np.ndarray) -> list[PiecewisePolynomial]:
+    """The three flat outputs of :func:`stop_plan` with no brake or launch."""
+    return list(stop_plan(req, T).axes)
+
+
+def _smoothstep_peaks() -> tuple[float, float]:
+    """(max s', max |s''|) of the nonic smoothstep s(τ) on [0, 1] (s' = 630 τ⁴ (1 − τ)⁴)."""
+    ds = np.polynomial.Polynomial([0, 0, 0, 0, 1]) * np.polynomial.Polynomial([1, -1]) ** 4 * 630.0
+    d2, d3 = ds.deriv(), ds.deriv(2)
+    crit = [r.real for r in d3.roots() if abs(r.imag) < 1e-12 and 0.0 <= r.real <= 1.0]
+    return float(ds(0.5)), float(max(abs(d2(r)) for r in crit))
+
+
+SMOOTHSTEP_VELOCITY_PEAK, SMOOTHSTEP_ACCEL_PEAK = _smoothstep_peaks()
+"""A rest-to-rest nonic over distance Δ in time T peaks at c_v Δ / T (c_v = 315/128) in
+velocity and at c_a Δ / T² in acceleration."""
+
+
+def stop_durations(req: PlanRequest, accel: bool, knots: np.ndarray | None = None) -> np.ndarray:
+    """(n,) the shortest durations at which every rest-to-rest segment of :func:`stop_plan`
+    between ``knots`` (default: the waypoints, free yaws filled) keeps the velocity limits
+    (``accel``: and the acceleration limits), per axis or, with ``speed_limit=isotropic``, as
+    a planar norm (the segment is a straight line); at least 1 ms. Segments at a moving start
+    or end are not covered by these closed forms."""
+    from ..contract._types import SpeedLimit
+
+    dp = np.abs(np.diff(filled_knots(req) if knots is None else knots, axis=0))  # (n, 3)
+    vmax, amax = req.limits.velocity_vector(), req.limits.accel_vector()
+    if req.options.speed_limit == SpeedLimit.ISOTROPIC:
+        dp = np.column_stack([np.hypot(dp[:, 0], dp[:, 1]), np.zeros(len(dp)), dp[:, 2]])
+    T = (SMOOTHSTEP_VELOCITY_PEAK * dp / vmax).max(axis=1)
+    if accel:
+        T = np.maximum(T, np.sqrt(SMOOTHSTEP_ACCEL_PEAK * dp / amax).max(axis=1))
+    return np.maximum(T * (1.0 + 1e-9), 1e-3)
+
+
+def nonic_pieces(T: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """(3, K, 10) coefficients (powers of t − t0) of K independent nonics, one per axis, with
+    durations T (K,) and end data ``start``, ``end`` (K, 5, 3): derivative orders 0..4."""
+    Hinv, _ = _hermite9()
+    s = T[:, None] ** _ORDER_OF[None, :]
+    u = np.concatenate([start, end], axis=1) * s[:, :, None]  # (K, 10, 3)
+    q = np.einsum("kia,ji->akj", u, Hinv)
+    return q / (T[None, :, None] ** np.arange(10)[None, None, :])
+
+
+def nonic_peak_ratios(T: np.ndarray, C: np.ndarray, velocity: np.ndarray, accel: np.ndarray,
+                      isotropic: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(K,) exact peak velocity / limit and (K,) peak acceleration / limit of the nonics
+    ``C`` (3, K, 10) over [0, T_k], as :func:`planner_core._certify.certify` measures them
+    (the planar norm with ``isotropic``; acceleration per axis), in one batch per derivative."""
+    k = np.arange(1, 10)
+    d1 = C[:, :, 1:] * k
+    d2 = d1[:, :, 1:] * k[:-1]
+    vel = np.stack([batch_abs_max(d1[a], T) for a in range(3)])  # (3, K)
+    acc = np.stack([batch_abs_max(d2[a], T) for a in range(3)])
+    if isotropic:
+        planar = np.sqrt(batch_abs_max(_self_convolve(d1[0]) + _self_convolve(d1[1]), T))
+        v_ratio = np.maximum(planar / velocity[0], vel[2] / velocity[2])
+    else:
+        v_ratio = np.max(vel / velocity[:, None], axis=0)
+    return v_ratio, np.max(acc / accel[:, None], axis=0)

@@ -1,0 +1,385 @@
+"""The last rung of the fallback order: a plan that keeps every limit without an SOS program.
+
+When every SOS rung has failed, or too little of the budget is left for another, the plan is
+the closed-form minimum-crackle plan (one nonic per segment, C⁴, through every waypoint and
+boundary derivative; :mod:`planner_core.trajectory._unconstrained`) at segment durations
+grown until its *exact* peaks (root finding) keep the velocity limits (and, with
+``accel_limit=guaranteed``, the acceleration limits and the robot's limits on the check
+grid). Each round re-solves the closed form at the new durations, so a moving start or end
+keeps its state: durations grow, nothing is time-scaled. With fixed ``options.durations`` it
+is one evaluation: it keeps the limits at those durations or the request is a 422 naming
+``/options/durations``. Where that plan cannot keep the limits (its growth runs away, or
+its closed form is singular: durations many decades apart), the plan that stops at every
+waypoint does: rest-to-rest nonic smoothsteps, whose peaks are closed forms (velocity
+315/128 · Δ/T, acceleration 9.37 · Δ/T²), so each segment's duration is known at once; a
+segment at a moving start or end is searched on a grid, else a brake to rest at a free point
+comes first (a launch into a moving end last). Either plan is certified in the sense of
+``diagnostics.certified`` (exact peaks within 1 + 1e-6 of every limit), not optimal for the
+SOS program: the warnings say so (docs/method.md §6, "The last rung").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+import scipy.optimize  # noqa: F401  (eq. (13)'s L-BFGS-B: imported here, not 1 s into a budget)
+
+from .._certify import certify
+from .._errors import DeadlineError, FieldError, InfeasibleError, PlanError
+from ..contract._result import PlanResult
+from ..contract._types import AccelLimit, SpeedLimit
+from ..robot._limits import CHECK_COST_MARGIN, broken_limit_errors, check_grid, check_trajectory
+from ..trajectory import Trajectory
+from ..trajectory._unconstrained import (
+    brake_position,
+    closed_form_axes,
+    filled_knots,
+    nonic_peak_ratios,
+    nonic_pieces,
+    stop_durations,
+    stop_plan,
+    unconstrained_durations,
+)
+from ._context import PlanContext
+from ._diagnostics import diagnostics
+from ._guaranteed import report_robot_limits, robot_limits_of, with_limit_report
+
+LAST_RUNG_ROUNDS = 60
+"""Most growth rounds of the last rung's durations (each a closed-form solve and exact peaks)."""
+
+MAX_SEGMENT_S = 1e5
+"""The longest segment the last rung tries, s (past it, it gives up with the SOS rungs' error)."""
+
+LAST_RUNG_SLACK = 1.001
+"""Growth beyond the ratio the peaks predict, so a round does not end just over a limit."""
+
+LAST_RUNG_STALL = 0.98
+"""A round whose predicted growth is not below this fraction of the last round's grows by
+at least 1.5 (from a moving start the peaks are not monotone in the durations)."""
+
+
+def start_durations(ctx: PlanContext) -> np.ndarray:
+    """The last rung's first durations: fixed ones, else eq. (13)'s (the unconstrained mode's:
+    the crackle-optimal shape, scaled so its exact velocity peak meets the limits). The time
+    allocation's are no start: beside a 0.08 s segment the closed form spends a 28 s one's
+    free crackle on a velocity 5000× its limit."""
+    req = ctx.request
+    if req.options.durations is not None:
+        return np.array(req.options.durations, float)
+    end = ctx.ladder_deadline(hard=True)
+    # half of what is left at most: the growth rounds and the robot-limit check need the rest
+    with np.errstate(all="ignore"):
+        return unconstrained_durations(req, None if end is None else 0.5 * (time.perf_counter() + end))
+
+
+def plan_last_rung(ctx: PlanContext, why: PlanError, t_alloc_ms: float = 0.0,
+                   alloc=None, notes: tuple[str, ...] | list[str] = ()) -> PlanResult:
+    """The closed-form plan at durations grown until it keeps every limit, else the plan that
+    stops at every waypoint (module docstring). Raises InfeasibleError (fixed durations that
+    break a limit), DeadlineError (the budget ran out) or ``why`` (neither found a plan)."""
+    # the stops are cheap but for their robot check: the smooth plan gets only what is left
+    # beyond that, so a smooth plan that fails late still leaves the stops their time
+    smooth = ctx
+    if ctx.deadline is not None:
+        smooth = dataclasses.replace(ctx, deadline=ctx.deadline - stops_cost_s(ctx.request), reserve_s=0.0)
+    try:
+        if smooth.out_of_time(hard=True):
+            raise DeadlineError("no time left for the smooth closed-form plan")
+        res = _plan_smooth(smooth, why, t_alloc_ms, alloc, notes)
+        return _shorter_stops(ctx, res, why, t_alloc_ms, alloc, notes)
+    except DeadlineError as exc:
+        if exc is not why and ctx.out_of_time(hard=True):
+            raise
+    except InfeasibleError as exc:
+        if exc is why:  # the smooth plan gave up (the SOS rungs' own 422 stands for now)
+            return _plan_stops(ctx, why, t_alloc_ms, alloc, notes)
+        if ctx.request.options.durations is None:
+            raise
+        try:  # fixed durations: the stops may keep the limits where the smooth plan does not
+            return _plan_stops(ctx, why, t_alloc_ms, alloc, notes)
+        except PlanError:
+            raise exc from None
+    except PlanError as exc:
+        if exc is not why:
+            raise  # out of time
+    return _plan_stops(ctx, why, t_alloc_ms, alloc, notes)
+
+
+def _shorter_stops(ctx: PlanContext, res: PlanResult, why: PlanError, t_alloc_ms: float, alloc, notes) -> PlanResult:
+    """``res`` or, when shorter, the plan that stops at every waypoint: where eq. (13) meets
+    durations decades apart, its smooth plan can be 100× longer than the stops' closed forms."""
+    req = ctx.request
+    if req.options.durations is not None or not (req.start.is_rest and req.end.is_rest):
+        return res
+    if float(stop_durations(req, accel=True).sum()) >= res.duration:
+        return res
+    try:
+        stops = _plan_stops(ctx, why, t_alloc_ms, alloc, notes)
+    except PlanError:
+        return res  # out of time, or the robot check grew the stops: the smooth plan stands
+    return stops if stops.duration < res.duration else res
+
+
+def _plan_smooth(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, notes) -> PlanResult:
+    """The closed-form minimum-crackle plan at eq. (13)'s durations, grown uniformly until its
+    exact peaks (and the robot check) keep every limit; raises ``why`` when it cannot."""
+    req = ctx.request
+    opts = req.options
+    tol = ctx.settings.certify_tol
+    guaranteed = opts.accel_limit == AccelLimit.GUARANTEED
+    fixed = opts.durations is not None
+    limits = robot_limits_of(ctx) if guaranteed else None
+    try:
+        T0 = start_durations(ctx)
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+        raise why from exc
+    T = T0.copy()
+    worst_prev = math.inf
+    check_ms = 0.0
+    chk = None
+    for round_ in range(LAST_RUNG_ROUNDS):
+        ctx.check_deadline(hard=True)
+        if not (np.all(np.isfinite(T)) and np.all(T > 0.0) and float(T.max()) <= MAX_SEGMENT_S):
+            raise why  # the growth ran away (a moving boundary state whose peak grows with time)
+        try:
+            with np.errstate(all="ignore"):
+                axes = tuple(closed_form_axes(req, T))
+                cert = certify(axes, req.limits, opts.speed_limit)
+        except (np.linalg.LinAlgError, ValueError, FloatingPointError) as exc:
+            raise why from exc  # durations so far apart that the closed form is singular
+        if not all(np.isfinite(v) for v in (cert.speed_ratio, cert.yaw_rate_ratio, cert.accel_ratio)):
+            raise why
+        keeps = cert.velocity_ok(tol) and (not guaranteed or cert.accel_ratio <= 1 + tol)
+        chk = None
+        if keeps and limits is not None:
+            tc = time.perf_counter()
+            chk = check_trajectory(Trajectory(axes, np.concatenate([[0.0], np.cumsum(T)])), ctx.model, limits,
+                                   deadline=ctx.ladder_deadline(hard=True))[0]
+            check_ms += (time.perf_counter() - tc) * 1e3
+        if keeps and (chk is None or chk.ok):
+            what = ("the closed-form minimum-crackle plan at the fixed durations" if fixed else
+                    f"the closed-form minimum-crackle plan at eq. (13)'s durations grown ×{(T / T0).max():.4g} "
+                    f"in {round_} rounds")
+            return _result(ctx, axes, np.concatenate([[0.0], np.cumsum(T)]), float((T / T0).max()), float(T0.sum()),
+                           cert, chk, limits, why, t_alloc_ms, alloc, notes, what, check_ms)
+        if fixed:
+            if not keeps:
+                names = [("speed", cert.speed_ratio), ("yaw_rate", cert.yaw_rate_ratio)]
+                if guaranteed:
+                    names.append(("accel/yaw_accel", cert.accel_ratio))
+                broken = ", ".join(f"{n} ×{r:.4g}" for n, r in names if r > 1 + tol)
+                raise InfeasibleError(
+                    f"no certified plan at these fixed durations: the SOS program did not solve ({why}) and the "
+                    f"closed-form plan at them breaks {broken}",
+                    [FieldError("/options/durations", "too short for these limits (no certified plan found)")])
+            raise InfeasibleError("these fixed durations break a robot limit",
+                                  broken_limit_errors(chk, "/options/durations"))
+        # every segment grows alike, by what a uniform time scaling predicts (exact for a
+        # plan from rest to rest: velocity ∝ 1/g, acceleration ∝ 1/g²); the closed form is
+        # re-solved at the new durations, so a moving start or end keeps its state
+        want = max(cert.speed_ratio, cert.yaw_rate_ratio, math.sqrt(cert.accel_ratio) if guaranteed else 0.0,
+                   chk.uniform_growth() if chk is not None else 1.0)
+        if want > LAST_RUNG_STALL * worst_prev:
+            want = max(want, 1.5)  # a moving boundary made the peak grow with the durations
+        worst_prev = want
+        T = T * max(want * LAST_RUNG_SLACK, 1.0 + 10 * tol)
+    raise why
+
+
+CHECK_COST_S_PER_POINT = 1.5e-5
+"""A prior for what the robot-limit check costs per grid point, s (about 1e-5 on a loaded
+2-core VM: the full flat map, torques and bounds): what the stops' budget is sized by."""
+
+
+MOVING_END_GRID = np.geomspace(1e-3, 1e3, 73)
+"""Durations tried for a segment at a moving start or end, × its rest-to-rest duration (the
+peak is not monotone in the duration there: a start acceleration overshoots more the longer
+the segment, a short one must cover its distance fast)."""
+
+
+def stops_cost_s(req) -> float:
+    """What the plan that stops at every waypoint is expected to take, s: its robot check (two
+    rounds with ``accel_limit=guaranteed``, the report's one otherwise) and 5 ms for the rest."""
+    guaranteed = req.options.accel_limit == AccelLimit.GUARANTEED
+    try:
+        with np.errstate(all="ignore"):
+            T = (np.array(req.options.durations, float) if req.options.durations is not None
+                 else stop_durations(req, True))
+    except (ValueError, FloatingPointError):
+        return 5e-3
+    if not np.all(np.isfinite(T)):
+        return 5e-3
+    # the check starts only if its pilot's prediction × CHECK_COST_MARGIN fits
+    return 5e-3 + len(check_grid(float(T.sum()))) * CHECK_COST_S_PER_POINT * CHECK_COST_MARGIN * (2 if guaranteed else 1)
+
+
+STOP_ROUNDS = 8
+"""Most robot-limit rounds of the stops (each grows the offending segments and re-checks)."""
+
+BRAKE_GRID_S = np.geomspace(1e-4, 1e4, 97)
+"""Brake (launch) durations tried, s, when a moving start's (end's) segment cannot keep the
+limits on its own."""
+
+
+def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, notes) -> PlanResult:
+    """The plan that stops at every waypoint (:func:`~planner_core.trajectory._unconstrained.stop_plan`):
+    rest-to-rest segments at the closed-form durations that keep the velocity and
+    acceleration limits exactly (in either ``accel_limit`` mode); a segment at a moving start or
+    end at the shortest duration of ``MOVING_END_GRID`` that keeps them, else a brake to rest
+    (a launch from rest) at the shortest duration of ``BRAKE_GRID_S`` that does; then the
+    segments that break a robot limit on the check grid grown, re-checked. Raises ``why`` when
+    no durations keep every limit, DeadlineError when the budget runs out."""
+    req = ctx.request
+    tol = ctx.settings.certify_tol
+    guaranteed = req.options.accel_limit == AccelLimit.GUARANTEED
+    limits = robot_limits_of(ctx) if guaranteed else None
+    fixed = req.options.durations is not None
+
+    def keeps_accel(v_ratio, a_ratio):
+        return (v_ratio <= 1 + tol) & (a_ratio <= 1 + tol)
+
+    def keeps_velocity(v_ratio, a_ratio):
+        return v_ratio <= 1 + tol
+
+    # the acceleration limit first in either mode: without it a brake from a moving start can
+    # take 0.1 ms (no robot could follow); with accel_limit=allocation, velocity alone after
+    keeps = keeps_accel
+    brake = launch = 0.0
+    if fixed:
+        T = np.array(req.options.durations, float)
+        keeps = keeps_accel if guaranteed else keeps_velocity
+    else:
+        for keeps in (keeps_accel,) if guaranteed else (keeps_accel, keeps_velocity):
+            try:
+                T, brake, launch = _stop_durations(ctx, keeps, accel=keeps is keeps_accel)
+                break
+            except ValueError as exc:
+                if keeps is keeps_velocity or guaranteed:
+                    raise why from exc
+    T0 = T.copy()
+    check_ms = 0.0
+    for round_ in range(STOP_ROUNDS):
+        ctx.check_deadline(hard=True)
+        if not (np.all(np.isfinite(T)) and float(T.max()) <= MAX_SEGMENT_S):
+            raise why
+        with np.errstate(all="ignore"):
+            sp = stop_plan(req, T, brake, launch)
+            cert = certify(sp.axes, req.limits, req.options.speed_limit)
+        if not keeps(max(cert.speed_ratio, cert.yaw_rate_ratio), cert.accel_ratio):
+            raise why  # a moving end's segment broke a limit once grown for the robot
+        chk = None
+        if limits is not None:
+            tc = time.perf_counter()
+            chk = check_trajectory(Trajectory(sp.axes, sp.waypoint_times), ctx.model, limits,
+                                   deadline=ctx.ladder_deadline(hard=True))[0]
+            check_ms += (time.perf_counter() - tc) * 1e3
+        if chk is None or chk.ok:
+            at = "the fixed durations" if fixed else "their closed-form durations"
+            if round_:
+                at += f", grown up to ×{(T / T0).max():.4g} for the robot"
+            ends = [f"a {d:.4g} s {k}" for k, d in (("brake from the start state", brake),
+                                                     ("launch into the end state", launch)) if d > 0]
+            what = (f"the plan that stops at every waypoint (rest-to-rest nonics at {at}"
+                    + "".join(f", {e}" for e in ends) + ")")
+            return _result(ctx, sp.axes, sp.waypoint_times, float((T / T0).max()), float(T0.sum()), cert, chk,
+                           limits, why, t_alloc_ms, alloc, notes, what, check_ms)
+        if fixed:
+            raise why
+        T = T * chk.growth(max_growth=4.0, min_growth=1.05)
+    raise why
+
+
+def _stop_durations(ctx: PlanContext, keeps, accel: bool) -> tuple[np.ndarray, float, float]:
+    """(T, brake_s, launch_s) of the stops: closed forms for the rest-to-rest segments, a moving
+    end's segment searched (``_moving_end_duration``), else a brake or launch (``_brake_duration``)
+    and the closed forms again from its free point. ValueError when neither keeps the limits."""
+    req = ctx.request
+    moving = [(j, side) for j, side in ((0, "start"), (req.n_segments - 1, "end"))
+              if not (req.start if side == "start" else req.end).is_rest]
+    brake = launch = 0.0
+    for _ in range(3):  # each pass may switch one side to a brake or launch
+        # the brake's and launch's free points do not depend on the segments' durations
+        T = stop_durations(req, accel, stop_plan(req, np.ones(req.n_segments), brake, launch).segment_knots())
+        switched = False
+        for j, side in moving:
+            if (brake if side == "start" else launch) > 0:
+                continue
+            try:
+                T[j] = _moving_end_duration(ctx, T, j, keeps, brake, launch)
+            except ValueError:
+                if side == "start":
+                    brake = _brake_duration(ctx, "start", keeps)
+                else:
+                    launch = _brake_duration(ctx, "end", keeps)
+                switched = True
+                break
+        if not switched:
+            return T, brake, launch
+    raise ValueError("no stop durations keep the limits")
+
+
+def _first_keeping(ctx: PlanContext, T: np.ndarray, C: np.ndarray, keeps) -> int:
+    """Index of the first of the candidate nonics ``C`` (3, K, 10) over ``T`` (K,) that keeps
+    the limits (exact peaks, one batch); ValueError when none does."""
+    req = ctx.request
+    ctx.check_deadline(hard=True)
+    with np.errstate(all="ignore"):
+        v, a = nonic_peak_ratios(T, C, req.limits.velocity_vector(), req.limits.accel_vector(),
+                                 req.options.speed_limit == SpeedLimit.ISOTROPIC)
+    ok = np.flatnonzero(keeps(v, a))
+    if ok.size == 0:
+        raise ValueError("no candidate duration keeps the limits")
+    return int(ok[0])
+
+
+def _moving_end_duration(ctx: PlanContext, T: np.ndarray, j: int, keeps, brake: float = 0.0,
+                         launch: float = 0.0) -> float:
+    """The shortest duration of ``MOVING_END_GRID`` × ``T[j]`` at which segment j alone (at a
+    moving start or end, the other end at rest unless it is the plan's moving end too) keeps
+    the limits; raises DeadlineError past the deadline, ValueError when none does."""
+    d = stop_plan(ctx.request, T, brake, launch).knot_derivatives
+    k = j + (1 if brake > 0 else 0)  # segment j's piece
+    Tg = T[j] * MOVING_END_GRID
+    K = len(Tg)
+    C = nonic_pieces(Tg, np.repeat(d[k : k + 1], K, axis=0), np.repeat(d[k + 1 : k + 2], K, axis=0))
+    return float(Tg[_first_keeping(ctx, Tg, C, keeps)])
+
+
+def _brake_duration(ctx: PlanContext, side: str, keeps) -> float:
+    """The shortest duration of ``BRAKE_GRID_S`` at which the brake from the start state to
+    rest (``side="end"``: the launch from rest into the end state) keeps the limits;
+    DeadlineError past the deadline, ValueError when none does."""
+    req = ctx.request
+    knots = filled_knots(req)
+    state = (req.start.derivatives() if side == "start"
+             else req.end.derivatives() * np.array([-1.0, 1.0, -1.0, 1.0])[:, None])  # the reversed end
+    p0 = knots[0] if side == "start" else knots[-1]
+    K = len(BRAKE_GRID_S)
+    start = np.zeros((K, 5, 3))
+    end = np.zeros((K, 5, 3))
+    start[:, 0], start[:, 1:] = p0, state
+    end[:, 0] = [brake_position(state, p0, float(Tb)) for Tb in BRAKE_GRID_S]
+    # the launch is the reversed brake: its peaks are the same, so the brake's pieces serve both
+    return float(BRAKE_GRID_S[_first_keeping(ctx, BRAKE_GRID_S, nonic_pieces(BRAKE_GRID_S, start, end), keeps)])
+
+
+def _result(ctx: PlanContext, axes, waypoint_times: np.ndarray, growth: float, start_duration_s: float, cert,
+            chk, limits, why: PlanError, t_alloc_ms: float, alloc, notes, what: str, check_ms: float) -> PlanResult:
+    req = ctx.request
+    warning = (f"last rung: no SOS plan ({why}); this is {what}, whose exact "
+               "peaks (root finding) keep every limit: certified, but not the SOS program's optimum")
+    diag = diagnostics(
+        ctx, cert, certified=True, time_stretch=growth,
+        allocation_duration_s=start_duration_s, pieces_per_axis=(axes[0].n_pieces,) * 3, solver_status="closed_form",
+        allocation_iterations=getattr(alloc, "iterations", 0) if alloc is not None else 0, sdp_iterations=(),
+        timings_ms={"time_allocation": t_alloc_ms, "sdp_build": 0.0, "sdp_solve": 0.0, "certification": 0.0,
+                    "total": ctx.elapsed_ms()},
+        warnings=(*notes, warning), certificate="exact_peaks",
+    )
+    res = PlanResult(req, Trajectory(tuple(axes), np.asarray(waypoint_times, float)), diag, alloc, None)
+    if limits is None:  # accel_limit=allocation: the robot's limits reported, not held
+        return report_robot_limits(ctx, res)
+    return with_limit_report(ctx, res, chk, limits, held=True, extra_ms=check_ms)
