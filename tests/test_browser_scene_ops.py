@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 
 from server.scene import start_scene
-from tests.test_browser_scene import CHROMIUM, FLAGS, _until
+from tests._browser import CHROMIUM
+from tests.test_browser_scene import _until
 
 VIEW = {"width": 1280, "height": 720}
 
@@ -34,16 +35,6 @@ def _rgb(png: bytes) -> np.ndarray:
     from PIL import Image
 
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
-        yield b
-        b.close()
 
 
 @pytest.fixture
@@ -94,6 +85,12 @@ def test_plots_draw_their_curves_on_a_seconds_axis(browser, scene):
     assert not re.search(r"/|am|pm", m.group(1)), f"a date axis: {legend!r}"
     t_hover = float(m.group(1))
     assert 0.5 < t_hover < scene.scene.view.duration_s, t_hover  # mid-chart, in seconds
+    # The hover a scene node cannot give (docs/scene.md): the legend holds the speed there.
+    v = re.search(r"Ṡ1 \(m/s\):?\s*(-?[0-9.]+)", legend)
+    assert v, legend
+    t_data, _cursor, s1 = scene.scene.plot_data("speed")[:3]
+    k = int(np.argmin(np.abs(t_data - t_hover)))
+    assert float(v.group(1)) == pytest.approx(float(s1[k]), abs=0.05), (legend, t_data[k], s1[k])
     img = _rgb(chart.screenshot(animations="disabled", timeout=60_000))
     # Ṡ1 is drawn in #1f77b4 and the ±limit lines in #d62728.
     blue = (np.abs(img - (31, 119, 180)).sum(axis=2) < 60).sum()
@@ -283,4 +280,22 @@ def test_a_limit_violation_is_marked_in_the_status_on_the_path_and_on_the_plot(b
     over = (np.abs(img - (255, 0, 255)).sum(axis=2) < 60).sum()
     assert over > 30, f"the over-limit torque is not marked on the chart ({over} px)"
     _docs_shot(page, "scene_plots.png")
+    page.close()
+
+
+def test_the_default_view_at_1280x720_shows_status_and_limits_without_scrolling(browser, scene):
+    """#16 layout: at 1280×720 the status (with its verdict) and every limit box are in
+    the viewport as the page opens; neither the page nor the panel has to scroll."""
+    page = _open(browser, scene)
+    page.get_by_text("limits certified").first.wait_for(timeout=60_000)
+    vh = VIEW["height"]
+    status = page.get_by_text("Duration").first.bounding_box()
+    assert status is not None and status["y"] >= 0 and status["y"] + status["height"] <= vh, status
+    for label in ("Speed (m/s)", "Yaw rate (rad/s)", "Accel (m/s²)", "Yaw accel (rad/s²)"):
+        box = page.get_by_text(label, exact=True).first.bounding_box()
+        assert box is not None and box["y"] + box["height"] <= vh, (label, box)
+    replan = page.get_by_role("button", name="Replan").first.bounding_box()
+    assert replan is not None and replan["y"] + replan["height"] <= vh, replan
+    assert page.evaluate("() => document.scrollingElement.scrollHeight <= window.innerHeight + 1")
+    _docs_shot(page, "scene_default_720.png")
     page.close()

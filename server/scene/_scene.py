@@ -46,9 +46,14 @@ class PlannerScene(SceneController):
         plan_fn: Callable[[dict], Any] | None = None,
         anim_rate_hz: float = 30.0,
         debounce_s: float = 0.05,
+        shadows: bool = False,
     ) -> None:
+        """``shadows``: the default lights cast shadows (off by default: in a browser
+        without a GPU every frame renders the shadow maps in software, and a plan waited
+        about twice as long for its pixels; docs/scene.md)."""
         self.server = server
         self._ready = False
+        server.scene.configure_default_lights(enabled=True, cast_shadow=shadows)
         super().__init__(
             SceneRobots.coerce(robots, default_robot),
             autosave_path=autosave_path,
@@ -162,6 +167,9 @@ class PlannerScene(SceneController):
         self.menus_opened += 1
         self.last_menu = (client.client_id, index)
         return open_waypoint_menu(self, client, index)
+
+    def _draw_batch(self) -> contextlib.AbstractContextManager[None]:
+        return self.server.atomic()
 
     def _render_plan(self, view: PlanView) -> None:
         self.nodes.draw_plan(view, self.limit_checks)
