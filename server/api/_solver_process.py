@@ -7,28 +7,41 @@ Protocol over a :func:`multiprocessing.Pipe`:
 
 - child → parent, once after warm-up: ``("ready", info)`` with ``info`` a dict
   (``pid``, ``warm_ms``, ``warm_ok``, ``robot``).
-- parent → child: a :class:`JobMessage` tuple; ``None`` asks the child to exit.
-- child → parent: one frame per answer with ``send_bytes`` (:func:`encode_answer`): the
-  length of a msgpack header ``[job_id, http_status, content_type, info]``, the header,
-  then the response body as it goes on the wire (never pickled, one write and one read).
+- parent → child: one frame per job with ``send_bytes`` (:func:`encode_job`): the
+  :class:`JobMessage` as msgpack, the typed request included (msgspec builds the frozen
+  dataclasses back: about 40 µs against 130 µs for pickle); an empty frame asks the child
+  to exit.
+- child → parent: one frame per answer (:func:`send_answer`, :func:`recv_answer`), framed
+  as ``send_bytes`` frames are (a 4-byte signed big-endian length): the length of a
+  msgpack header ``[job_id, http_status, content_type, info]``, the header, then the
+  response body as it goes on the wire (never pickled). It is written with one
+  ``sendmsg`` (no copy to join the parts) and read with ``MSG_WAITALL`` (the reader
+  sleeps in the kernel until the whole frame is in, instead of waking for each 32 KiB
+  piece the socket queues: 231 → 114 µs median for a 167 KB round trip, 465 → 248 µs for
+  600 KB, measured in isolation).
 
-Nothing here imports HTTP code; a solver process never sees a socket.
+Nothing here imports HTTP code; a solver process never sees a client's socket (only its
+end of the pipe, a socketpair).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import gc
 import json
 import math
 import os
+import pickle
 import signal
+import socket
 import sys
 import time
 import traceback
 from typing import Any, NamedTuple
 
 import msgspec
+import numpy as np
 
 import planner_core as pc
 from planner_core.robot import RobotCatalog, load_catalog
@@ -68,6 +81,8 @@ class CheckedRequest:
     """The typed plan request."""
     simulation: pc.SimulationOptions | None = None
     """Simulation options of ``/v1/simulate`` (None for ``/v1/plan``)."""
+    sample_encoding: str = "lists"
+    """The request's ``sample_encoding``: how the response writes ``samples``."""
 
 
 class JobMessage(NamedTuple):
@@ -90,17 +105,93 @@ class JobMessage(NamedTuple):
 _HEAD_ENCODER = msgspec.msgpack.Encoder(enc_hook=str)  # an odd value in ``info`` must not kill the process
 
 
-def encode_answer(job_id: int, status: int, ctype: str, info: dict, body: bytes) -> bytes:
-    """One answer frame: 4-byte big-endian header length, msgpack header, body."""
+class _JobFrame(msgspec.Struct, array_like=True):
+    """:class:`JobMessage` on the wire (msgpack array) when its payload is a CheckedRequest."""
+
+    job_id: int
+    kind: str
+    payload: CheckedRequest
+    deadline: float
+    fault: str | None
+
+
+def _enc_array(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):  # the warm start's multipliers
+        return obj.tolist()
+    raise NotImplementedError(type(obj).__name__)
+
+
+def _dec_array(tp: Any, obj: Any) -> Any:
+    if tp is np.ndarray:
+        return np.asarray(obj, dtype=float)
+    raise NotImplementedError(tp)
+
+
+_JOB_ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_array)
+_JOB_DECODER = msgspec.msgpack.Decoder(_JobFrame, dec_hook=_dec_array)
+_MSGPACK, _PICKLE = b"M", b"P"
+
+
+def encode_job(msg: JobMessage) -> bytes:
+    """One job frame: ``M`` + msgpack of ``msg`` for a CheckedRequest payload, else ``P`` + pickle."""
+    if isinstance(msg.payload, CheckedRequest):
+        with contextlib.suppress(TypeError, NotImplementedError, msgspec.EncodeError):
+            return _MSGPACK + _JOB_ENCODER.encode(_JobFrame(*msg))
+    return _PICKLE + pickle.dumps(tuple(msg), protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def decode_job(frame: bytes) -> JobMessage:
+    """:func:`encode_job` undone."""
+    if frame[:1] == _MSGPACK:
+        f = _JOB_DECODER.decode(memoryview(frame)[1:])
+        return JobMessage(f.job_id, f.kind, f.payload, f.deadline, f.fault)
+    return JobMessage(*pickle.loads(memoryview(frame)[1:]))
+
+
+_FRAME_MAX = 0x7FFFFFFF
+"""Largest frame with a 4-byte length (``send_bytes``' own framing; an answer is at most a
+few MB: :data:`MAX_SAMPLES` bounds it)."""
+
+
+def send_answer(sock: socket.socket, job_id: int, status: int, ctype: str, info: dict, body: bytes) -> None:
+    """One answer frame on ``sock`` (the child's end of the pipe) with one ``sendmsg``:
+    the frame length, the msgpack header's length, the header, the body."""
     head = _HEAD_ENCODER.encode([job_id, status, ctype, info])
-    return b"".join((len(head).to_bytes(4, "big"), head, body))
+    size = 4 + len(head) + len(body)
+    if size > _FRAME_MAX:  # cannot happen within MAX_SAMPLES; never a broken frame
+        status, ctype, body, outcome = _problem(500, "internal_error", f"the answer ({size} bytes) is too large to send")
+        head = _HEAD_ENCODER.encode([job_id, status, ctype, {**info, "outcome": outcome}])
+        size = 4 + len(head) + len(body)
+    parts = [size.to_bytes(4, "big"), len(head).to_bytes(4, "big"), head, body]
+    sent = sock.sendmsg(parts)
+    if sent < size + 4:  # a partial write (a signal): the rest, the plain way
+        sock.sendall(b"".join(parts)[sent:])
 
 
-def decode_answer(frame: bytes) -> tuple[int, int, str, dict, bytes]:
-    """:func:`encode_answer` undone: (job_id, status, content_type, info, body)."""
-    n = int.from_bytes(frame[:4], "big")
-    job_id, status, ctype, info = msgspec.msgpack.decode(frame[4 : 4 + n])
-    return job_id, status, ctype, info, frame[4 + n :]
+def _recv_exact(sock: socket.socket, n: int) -> bytes:
+    data = sock.recv(n, socket.MSG_WAITALL)  # the body lands in its bytes object: no copy
+    if len(data) == n:
+        return data
+    parts = [data]
+    got = len(data)
+    while got < n:  # interrupted: keep reading
+        if not data:
+            raise EOFError("the solver process closed the pipe mid-frame")
+        data = sock.recv(n - got, socket.MSG_WAITALL)
+        parts.append(data)
+        got += len(data)
+    return b"".join(parts)
+
+
+def recv_answer(sock: socket.socket) -> tuple[int, int, str, dict, bytes]:
+    """One :func:`send_answer` frame from ``sock`` (the parent's end): (job_id, status,
+    content_type, info, body). EOFError if the process closed the pipe."""
+    size = int.from_bytes(_recv_exact(sock, 4), "big", signed=True)
+    if not 4 <= size <= _FRAME_MAX:
+        raise EOFError(f"a frame of {size} bytes is not an answer")
+    n = int.from_bytes(_recv_exact(sock, 4), "big")
+    job_id, status, ctype, info = msgspec.msgpack.decode(_recv_exact(sock, n))
+    return job_id, status, ctype, info, _recv_exact(sock, size - 4 - n)
 
 
 def _robot_description() -> Any:
@@ -170,9 +261,10 @@ def run_job(kind: str, payload: Any, deadline: float, fault: str | None = None,
     try:
         _inject(fault, "before")
         if isinstance(payload, CheckedRequest):
-            request, sim_options = payload.request, payload.simulation
+            request, sim_options, encoding = payload.request, payload.simulation, payload.sample_encoding
         else:
             sim_options = None
+            encoding = payload.get("sample_encoding") or "lists"
             if kind == "simulate":
                 sim_options = payload.get("simulation")
                 payload = {k: v for k, v in payload.items() if k != "simulation"}
@@ -199,9 +291,9 @@ def run_job(kind: str, payload: Any, deadline: float, fault: str | None = None,
         if kind == "simulate":
             sim = pc.simulate(result, sim_options, model=result.model)
             t1 = time.perf_counter()
-            doc = {**result.to_json(), "simulation": sim.to_json()}
+            doc = {**result.to_json(sample_encoding=encoding), "simulation": sim.to_json()}
         else:
-            doc = result.to_json()  # evaluates the samples (flat map, torques)
+            doc = result.to_json(sample_encoding=encoding)  # evaluates the samples (flat map, torques)
         t2 = time.perf_counter()
         body = dumps(doc)
         t3 = time.perf_counter()
@@ -263,17 +355,23 @@ def solver_process_main(conn, warm: bool = True, robots: tuple[str, ...] = (),
     conn.send(("ready", {"pid": os.getpid(), "warm_ms": (time.perf_counter() - t0) * 1e3,
                          "warm_ok": warm_ok, "robot": robot}))
     keep: list = []
+    sock = socket.socket(fileno=os.dup(conn.fileno()))  # the same pipe, for sendmsg
     while True:
         try:
-            msg = conn.recv()
+            frame = conn.recv_bytes()
         except (EOFError, OSError):
             return
-        if msg is None:
+        if not frame:
             return
-        job = JobMessage(*msg)
+        received_at = time.monotonic()
+        job = decode_job(frame)
         status, ctype, body, info = run_job(job.kind, job.payload, job.deadline, job.fault, catalog, keep)
+        # monotonic is one clock for every process on the host: the parent splits the pipe's
+        # time into the way there and the way back with these
+        info["received_at"] = received_at
+        info["sent_at"] = time.monotonic()
         try:
-            conn.send_bytes(encode_answer(job.job_id, status, ctype, info, body))
+            send_answer(sock, job.job_id, status, ctype, info, body)
         except (BrokenPipeError, OSError):
             return
         del body
