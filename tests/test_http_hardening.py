@@ -295,14 +295,7 @@ def test_a_retry_that_ignores_retry_after_waits_it_out():
     body = json.dumps(SIMPLE).encode()
     try:
         with cf.ThreadPoolExecutor(2) as ex:
-            busy = [ex.submit(srv.request, "POST", "/v1/plan", body,
-                              {"Content-Type": "application/json", "X-Fault-Inject": "sleep:4000"}) for _ in range(2)]
-            end = time.monotonic() + 10
-            while time.monotonic() < end:  # until one job runs and one is queued
-                text = srv.request("GET", "/metrics")[2].decode()
-                if "cmd_planner_queue_depth 1\n" in text and "cmd_planner_workers_busy 1\n" in text:
-                    break
-                time.sleep(0.05)
+            busy = _fill_one_worker_and_queue(srv, ex, body)
             conn = http.client.HTTPConnection("127.0.0.1", srv.port, timeout=30)
             seen = []
             for i in range(3):
@@ -356,14 +349,7 @@ def test_a_repeated_refused_head_is_refused_without_a_parse():
 
     try:
         with cf.ThreadPoolExecutor(2) as ex:
-            busy = [ex.submit(srv.request, "POST", "/v1/plan", body,
-                              {"Content-Type": "application/json", "X-Fault-Inject": "sleep:4000"}) for _ in range(2)]
-            end = time.monotonic() + 10
-            while time.monotonic() < end:  # until one job runs and one is queued
-                text = srv.request("GET", "/metrics")[2].decode()
-                if "cmd_planner_queue_depth 1\n" in text and "cmd_planner_workers_busy 1\n" in text:
-                    break
-                time.sleep(0.05)
+            busy = _fill_one_worker_and_queue(srv, ex, body)
             before = srv.request("GET", "/metrics")[2].decode()
             sock = socket.create_connection(("127.0.0.1", srv.port), timeout=30)
             seen = []
@@ -459,3 +445,17 @@ def test_drain_closes_idle_connections_unread_and_finishes_in_flight():
         assert closed_after < 0.5, closed_after
     finally:
         srv.kill()
+
+
+def _fill_one_worker_and_queue(srv, ex, body: bytes) -> list:
+    """Two slow plans (``sleep:4000`` faults) on a one-worker, one-slot server: one runs, one
+    is queued, so the next request is refused from its head. Returns their futures."""
+    busy = [ex.submit(srv.request, "POST", "/v1/plan", body,
+                      {"Content-Type": "application/json", "X-Fault-Inject": "sleep:4000"}) for _ in range(2)]
+    end = time.monotonic() + 10
+    while time.monotonic() < end:  # until one job runs and one is queued
+        text = srv.request("GET", "/metrics")[2].decode()
+        if "cmd_planner_queue_depth 1\n" in text and "cmd_planner_workers_busy 1\n" in text:
+            break
+        time.sleep(0.05)
+    return busy
