@@ -117,7 +117,6 @@ def measure(n: int, match_px: int, rounds: int = 1) -> dict:
     from playwright.sync_api import sync_playwright
 
     from server.scene import start_scene
-    from tests.test_browser_scene import CHROMIUM, FLAGS
     from tests.test_browser_scene_ops import _arrow_grip
 
     h = start_scene("127.0.0.1", 0, autosave_path=None)
@@ -143,13 +142,7 @@ def measure(n: int, match_px: int, rounds: int = 1) -> dict:
     s.drag_event, s._render_status = stamped_drag_event, stamped_render_status
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
-            page = browser.new_page(viewport=VIEW)
-            page.goto(h.url)
-            page.get_by_text("Duration").first.wait_for(timeout=120_000)
-            page.evaluate(PROBE_JS)
-            time.sleep(3.0)
-            cam = next(iter(h.server.get_clients().values())).camera
+            browser, page, cam = _open_page(p, h, PROBE_JS)
             for k in range(n * rounds):
                 w = s.waypoints[2]
                 grip, d = _arrow_grip(cam, w)
@@ -220,7 +213,6 @@ def measure_preview(n: int) -> dict:
     from playwright.sync_api import sync_playwright
 
     from server.scene import start_scene
-    from tests.test_browser_scene import CHROMIUM, FLAGS
     from tests.test_browser_scene_ops import _arrow_grip
 
     h = start_scene("127.0.0.1", 0, autosave_path=None)
@@ -238,13 +230,7 @@ def measure_preview(n: int) -> dict:
     s._render_preview = counted
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
-            page = browser.new_page(viewport=VIEW)
-            page.goto(h.url)
-            page.get_by_text("Duration").first.wait_for(timeout=120_000)
-            page.evaluate(PREVIEW_JS)
-            time.sleep(3.0)
-            cam = next(iter(h.server.get_clients().values())).camera
+            browser, page, cam = _open_page(p, h, PREVIEW_JS)
             for k in range(n):
                 grip, d = _arrow_grip(cam, s.waypoints[2])
                 sign = 1.0 if k % 2 == 0 else -1.0
@@ -279,12 +265,22 @@ def measure_preview(n: int) -> dict:
     return out
 
 
+def _open_page(p, h, probe_js: str):
+    """(browser, page, camera): headless Chromium on the scene at 1280×720 once the GUI is up,
+    ``probe_js`` installed, 3 s for the first frames to settle."""
+    from tests.test_browser_scene import CHROMIUM, FLAGS
+
+    browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+    page = browser.new_page(viewport=VIEW)
+    page.goto(h.url)
+    page.get_by_text("Duration").first.wait_for(timeout=120_000)
+    page.evaluate(probe_js)
+    time.sleep(3.0)
+    return browser, page, next(iter(h.server.get_clients().values())).camera
+
+
 def _summary_hz(xs: list) -> str:
-    if not xs:
-        return "no samples"
-    a = np.asarray(xs)
-    return (f"median {statistics.median(a):5.1f} /s · p5 {np.percentile(a, 5):5.1f} /s · "
-            f"min {a.min():5.1f} · max {a.max():5.1f} · n {len(a)}")
+    return _summary(xs, "/s", tail=5)  # a rate's bad tail is its low one
 
 
 def _print_preview(label: str, r: dict) -> None:
@@ -363,11 +359,12 @@ def _summary_s(xs: list) -> str:
             f"min {a.min():5.2f} · max {a.max():5.2f} · n {len(a)} of {len(xs)}")
 
 
-def _summary(xs: list[float]) -> str:
+def _summary(xs: list[float], unit: str = "ms", tail: int = 95) -> str:
+    """Median, the ``tail`` percentile, min, max and count of ``xs`` in ``unit``."""
     if not xs:
         return "no samples"
     a = np.asarray(xs)
-    return (f"median {statistics.median(a):7.1f} ms · p95 {np.percentile(a, 95):7.1f} ms · "
+    return (f"median {statistics.median(a):7.1f} {unit} · p{tail} {np.percentile(a, tail):7.1f} {unit} · "
             f"min {a.min():6.1f} · max {a.max():6.1f} · n {len(a)}")
 
 
