@@ -170,8 +170,20 @@ def test_keyboard_shortcuts_and_the_waypoint_context_menu(browser, tmp_path):
         i = s.last_menu[1]
         page.get_by_text(f"Waypoint W{i}").first.wait_for(timeout=30_000)
         assert s.selected == i and len(s.waypoints) == n, "the click added or moved nothing"
-        t_i, v_i = s.passing_info()[i]
-        page.get_by_text(f"passed at t {t_i:.2f} s at {v_i:.2f} m/s").first.wait_for(timeout=10_000)
+
+        def menu_shows_the_plan_on_screen():
+            info = s.passing_info().get(i)
+            if info is None:
+                return None
+            line = page.get_by_text(f"passed at t {info[0]:.2f} s at {info[1]:.2f} m/s")
+            return info if line.count() and line.first.is_visible() else None
+
+        t_i, _ = _until(menu_shows_the_plan_on_screen, 20, f"W{i}'s passing time in its menu")
+        # The open menu follows a new plan: a lower speed limit passes W{i} later.
+        speed = s.state.limits_dict["speed"]
+        assert s.set_limit("speed", 0.6 * speed) and s.wait_idle(120)
+        t_new, _ = _until(menu_shows_the_plan_on_screen, 20, "the menu to follow the new plan")
+        assert t_new > t_i + 0.05, (t_i, t_new)
         page.get_by_role("button", name="Free yaw").click(force=True)
         _until(lambda: s.waypoints[i].yaw_rad is None, 30, "the menu's Free yaw")
         _until(lambda: page.get_by_text(f"Waypoint W{i}").count() == 0, 30, "the menu to close")

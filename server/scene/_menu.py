@@ -31,8 +31,11 @@ def menu_text(scene: PlannerScene, index: int) -> str:
     return f"**W{index}** at ({w.x_m:.2f}, {w.y_m:.2f}) m · {yaw}{when}"
 
 
-def open_waypoint_menu(scene: PlannerScene, client: viser.ClientHandle, index: int) -> Any:
-    """Select waypoint ``index`` and open its menu in ``client``'s tab. Returns the modal."""
+def open_waypoint_menu(
+    scene: PlannerScene, client: viser.ClientHandle, index: int
+) -> tuple[Any, Any]:
+    """Select waypoint ``index`` and open its menu in ``client``'s tab. Returns the modal
+    and its first line's markdown handle (the scene rewrites it when a new plan lands)."""
     ctl = scene
     with ctl.acting_as(client.client_id):
         ctl.select(index)
@@ -40,7 +43,7 @@ def open_waypoint_menu(scene: PlannerScene, client: viser.ClientHandle, index: i
         free = scene._history.current.waypoints[index].yaw_rad is None
     modal = client.gui.add_modal(f"Waypoint W{index}")
     with modal:
-        client.gui.add_markdown(menu_text(scene, index))
+        text = client.gui.add_markdown(menu_text(scene, index))
         delete = client.gui.add_button(f"Delete W{index}", icon=viser.Icon.TRASH, color="red")
         insert = client.gui.add_button(f"Insert a waypoint after W{index}", icon=viser.Icon.PLUS)
         yaw = client.gui.add_button("Fix yaw" if free else "Free yaw", disabled=index == 0,
@@ -48,10 +51,14 @@ def open_waypoint_menu(scene: PlannerScene, client: viser.ClientHandle, index: i
                                     if index == 0 else None)
         close = client.gui.add_button("Close")
 
+    def closed() -> None:
+        scene.forget_menu(client.client_id, modal)
+        with contextlib.suppress(Exception):  # the tab may have gone
+            modal.close()
+
     def action(fn: Any) -> Any:
         def cb(_: Any) -> None:
-            with contextlib.suppress(Exception):  # the tab may have gone
-                modal.close()
+            closed()
             with ctl.acting_as(client.client_id):
                 ctl.select(index)
                 fn()
@@ -61,5 +68,5 @@ def open_waypoint_menu(scene: PlannerScene, client: viser.ClientHandle, index: i
     delete.on_click(action(ctl.delete_selected))
     insert.on_click(action(ctl.insert_after_selected))
     yaw.on_click(action(ctl.toggle_free_yaw_selected))
-    close.on_click(lambda _: modal.close())
-    return modal
+    close.on_click(lambda _: closed())
+    return modal, text

@@ -21,7 +21,7 @@ import viser
 from ._controller import NARROW_GAP, PICK_RADIUS_PX, Notice, SceneController
 from ._edits import EditState
 from ._limits import plot_series
-from ._menu import open_waypoint_menu
+from ._menu import menu_text, open_waypoint_menu
 from ._nodes import SceneNodes
 from ._panel import Panel
 from ._playback import PlaybackLoop
@@ -66,17 +66,19 @@ class PlannerScene(SceneController):
         self._joint_names = self.nodes.joint_names
         self.panel = Panel(server, self)
         self.plots = self.panel.plots
+        self._menus: dict[int, tuple[int, Any, Any]] = {}
+        """Tab → (waypoint index, modal, first-line markdown) of the menu open in it."""
         self._ready = True
         self._render_edit()
         self._apply_pose_now()
         self.anim_frames = 0
+        """Robot poses sent by the playback thread."""
         self.menus_opened = 0
         """Waypoint context menus opened (any tab)."""
         self.last_menu: tuple[int, int] | None = None
         """(tab, waypoint index) of the last menu opened."""
-        """Robot poses sent by the playback thread."""
         server.on_client_connect(self._on_connect)
-        server.on_client_disconnect(lambda client: self.release_client(client.client_id))
+        server.on_client_disconnect(self._on_disconnect)
         self._loop = PlaybackLoop(anim_rate_hz, self._tick)
         self.anim_rate_hz = self._loop.rate_hz
         self._loop.start()
@@ -148,6 +150,7 @@ class PlannerScene(SceneController):
             wps, sel, failed = self._history.current.waypoints, self.selected, self.failed_waypoints
             held = dict(self.drags.holders)
         self.nodes.sync_waypoints(wps, sel, failed, held, self.show_labels, self.passing_info() or None)
+        self._refresh_menus()
 
     def passing_info(self) -> dict[int, tuple[float, float]]:
         """Waypoint index → (the time the plan on screen passes it, s; its speed there,
@@ -166,7 +169,31 @@ class PlannerScene(SceneController):
         """The waypoint's context menu in ``client``'s tab (a Ctrl+click or right-drag on it)."""
         self.menus_opened += 1
         self.last_menu = (client.client_id, index)
-        return open_waypoint_menu(self, client, index)
+        old = self._menus.pop(client.client_id, None)
+        if old is not None:  # one menu per tab: the newer one replaces it
+            with contextlib.suppress(Exception):
+                old[1].close()
+        modal, text = open_waypoint_menu(self, client, index)
+        self._menus[client.client_id] = (index, modal, text)
+        return modal
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        self._menus.pop(client.client_id, None)
+        self.release_client(client.client_id)
+
+    def forget_menu(self, client_id: int, modal: Any) -> None:
+        """``modal`` in tab ``client_id`` has closed (a newer one may have replaced it)."""
+        if self._menus.get(client_id, (None, None))[1] is modal:
+            del self._menus[client_id]
+
+    def _refresh_menus(self) -> None:
+        """An open menu's passing time and speed follow the plan on screen: a menu opened
+        while a plan was pending said "not on the plan on screen yet" until closed."""
+        for cid, (index, _modal, text) in list(self._menus.items()):
+            try:
+                text.content = menu_text(self, index)
+            except Exception:  # the tab has gone
+                self._menus.pop(cid, None)
 
     def _draw_batch(self) -> contextlib.AbstractContextManager[None]:
         return self.server.atomic()
