@@ -119,6 +119,8 @@ def test_robot_check_refuses_to_start_past_its_deadline():
     with pytest.raises(DeadlineError):
         check_trajectory(traj, model, limits, deadline=time.perf_counter() + 1e-3)
     assert time.perf_counter() - t0 < 0.5  # the pilot alone, not the whole grid
+    with pytest.raises(DeadlineError):  # it would fit, but not with 1000 more of its size after it
+        check_trajectory(traj, model, limits, deadline=time.perf_counter() + 5.0, checks_after=1000)
     free, _ = check_trajectory(traj, model, limits)
     timed, _ = check_trajectory(traj, model, limits, deadline=time.perf_counter() + 60.0)
     assert free.ratio.keys() == timed.ratio.keys()
@@ -192,3 +194,29 @@ def test_last_rung_takes_the_stops_when_the_smooth_plan_is_far_longer():
     _check_plan(req, res)
     assert any("stops at every waypoint" in w for w in res.diagnostics.warnings)
     assert res.duration < _last_rung.STOPS_PREFERRED_BELOW * smooth.duration
+
+
+def test_stops_brake_where_a_moving_start_breaks_a_robot_limit_that_growth_cannot_fix():
+    # 4.5 m/s forward (0.75 of the wheels' 60 rad/s) while turning at 0.9 of a 0.05 rad/s yaw
+    # rate: the 300 m segment keeps its speed while the body turns, and on 45° Mecanum rollers
+    # a diagonal velocity needs up to √2 more wheel speed; a longer segment keeps the speed,
+    # so only a brake to rest helps. Wide-sweep request #58 was this (a 504, no plan).
+    req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 300, "y": 0, "yaw": 1.5}, {"x": 300.5, "y": 0, "yaw": 1.5}],
+           "limits": {"speed": 6.0, "yaw_rate": 0.05, "accel": 3.0, "yaw_accel": 1.0},
+           "options": {"accel_limit": "guaranteed"}, "start": {"velocity": [4.5, 0.0, 0.045]}}
+    ctx = _ctx(req)
+    model, limits = ctx.model, RobotLimits.from_model(ctx.model)
+    T = stop_durations(ctx.request, True)
+    T[0] = _last_rung._moving_end_duration(ctx, T, 0, lambda v, a: (v <= 1 + 1e-6) & (a <= 1 + 1e-6))
+    for grow in (1.0, 2.0):  # without a brake, growing the moving segment leaves the wheels over
+        Tg = T * np.array([grow, 1.0])
+        sp = _last_rung.stop_plan(ctx.request, Tg)
+        chk, _ = check_trajectory(Trajectory(sp.axes, sp.waypoint_times), model, limits)
+        assert chk.ratio[pc.robot.RobotLimitKind.WHEEL_SPEED][0] > 1.0, grow
+    res = _last_rung._plan_stops(ctx, WHY, 0.0, None, ())
+    _check_plan(req, res)  # velocity, acceleration, waypoints, start velocity: independently
+    assert any("brake from the start state" in w for w in res.diagnostics.warnings), res.diagnostics.warnings
+    rl = res.diagnostics.robot_limits
+    assert rl is not None and rl.held and rl.ok
+    again, _ = check_trajectory(res.trajectory, model, limits)  # the robot's limits, re-checked
+    assert again.ok, again.binding()

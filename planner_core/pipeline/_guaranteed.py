@@ -68,6 +68,10 @@ TIGHT_ACCEL = 0.5
 """An axis's trapezoid phase whose |acceleration| reaches this fraction of the limit is
 time-critical: its segment takes the whole scale."""
 
+STOPS_CHECKS = 2
+"""Robot checks the last rung's plan that stops at every waypoint is budgeted for with
+``accel_limit=guaranteed`` (its first and one growth round: ``_last_rung.stops_cost_s``)."""
+
 
 def certified_shape(alloc: Allocation, accel_max: np.ndarray, sign_threshold: float, first_scale: float,
                     coupled_xy: bool = False) -> CertifiedShape:
@@ -167,7 +171,17 @@ def plan_guaranteed(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float, ws: 
 
     def check(res: PlanResult) -> RobotLimitCheck:
         tc = time.perf_counter()
-        out = check_trajectory(res.trajectory, ctx.model, limits, deadline=ctx.ladder_deadline())[0]
+        try:
+            out = check_trajectory(res.trajectory, ctx.model, limits, deadline=ctx.ladder_deadline())[0]
+        except DeadlineError:
+            if ctx.deadline is None:
+                raise
+            # a found SOS plan is a better answer than the last rung's: its check may run
+            # into the last rung's reserve if the stops' two checks still fit after it (a
+            # 1281 s plan's 0.3 s check, refused 0.2 s before the rungs' deadline with 5 s
+            # left, gave a 3041 s plan that stops)
+            out = check_trajectory(res.trajectory, ctx.model, limits, deadline=ctx.deadline,
+                                   checks_after=STOPS_CHECKS)[0]
         check_ms[0] += (time.perf_counter() - tc) * 1e3
         return out
 

@@ -32,7 +32,7 @@ from .._errors import DeadlineError, FieldError, InfeasibleError, PlanError
 from ..contract._result import PlanResult
 from ..contract._types import AccelLimit, SpeedLimit
 from ..robot._limits import CHECK_COST_MARGIN, broken_limit_errors, check_grid, check_trajectory
-from ..trajectory import Trajectory
+from ..trajectory import PiecewisePolynomial, Trajectory
 from ..trajectory._unconstrained import (
     brake_position,
     closed_form_axes,
@@ -45,7 +45,7 @@ from ..trajectory._unconstrained import (
 )
 from ._context import PlanContext
 from ._diagnostics import diagnostics
-from ._guaranteed import report_robot_limits, robot_limits_of, with_limit_report
+from ._guaranteed import STOPS_CHECKS, report_robot_limits, robot_limits_of, with_limit_report
 
 LAST_RUNG_ROUNDS = 60
 """Most growth rounds of the last rung's durations (each a closed-form solve and exact peaks)."""
@@ -220,7 +220,7 @@ def stops_cost_s(req) -> float:
     if not np.all(np.isfinite(T)):
         return 5e-3
     # the check starts only if its pilot's prediction × CHECK_COST_MARGIN fits
-    return 5e-3 + len(check_grid(float(T.sum()))) * CHECK_COST_S_PER_POINT * CHECK_COST_MARGIN * (2 if guaranteed else 1)
+    return 5e-3 + len(check_grid(float(T.sum()))) * CHECK_COST_S_PER_POINT * CHECK_COST_MARGIN * (STOPS_CHECKS if guaranteed else 1)
 
 
 STOP_ROUNDS = 8
@@ -268,6 +268,10 @@ def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, note
                     raise why from exc
     T0 = T.copy()
     check_ms = 0.0
+    moving = {0: "start", req.n_segments - 1: "end"}
+    moving = {j: side for j, side in moving.items()
+              if not fixed and not (req.start if side == "start" else req.end).is_rest}
+    last_ratio = None
     for round_ in range(STOP_ROUNDS):
         ctx.check_deadline(hard=True)
         if not (np.all(np.isfinite(T)) and float(T.max()) <= MAX_SEGMENT_S):
@@ -295,18 +299,47 @@ def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, note
                            limits, why, t_alloc_ms, alloc, notes, what, check_ms)
         if fixed:
             raise why
-        T = T * chk.growth(max_growth=4.0, min_growth=1.05)
+        ratio = np.max(np.stack(list(chk.ratio.values())), axis=0)
+        # a moving end's segment whose robot limit did not fall as it grew: the start (end)
+        # velocity held while the yaw turns it sideways on a Mecanum drive; a brake to rest
+        # (a launch from rest) keeps that velocity for a moment only
+        stuck = [side for j, side in moving.items() if ratio[j] > 1.0 and last_ratio is not None
+                 and ratio[j] >= STOP_STUCK_RATIO * last_ratio[j]
+                 and (brake if side == "start" else launch) == 0.0]
+        last_ratio = ratio
+        if stuck:
+            try:
+                T, brake, launch = _stop_durations(ctx, keeps, accel=keeps is keeps_accel,
+                                                   brake_sides=(*stuck, *(("start",) if brake > 0 else ()),
+                                                                *(("end",) if launch > 0 else ())))
+            except ValueError:
+                raise why from None
+            T0, last_ratio = T.copy(), None
+            continue
+        g = chk.growth(max_growth=4.0, min_growth=1.05)
+        T = T * g
+        # a brake (launch) lies in the first (last) segment: it grows with it
+        brake *= float(g[0]) if brake > 0 else 1.0
+        launch *= float(g[-1]) if launch > 0 else 1.0
     raise why
 
 
-def _stop_durations(ctx: PlanContext, keeps, accel: bool) -> tuple[np.ndarray, float, float]:
+STOP_STUCK_RATIO = 0.98
+"""A moving end's segment whose worst robot-limit ratio stays above this fraction of the last
+round's after growing is stuck: the stops brake (launch) there instead."""
+
+
+def _stop_durations(ctx: PlanContext, keeps, accel: bool,
+                    brake_sides: tuple[str, ...] = ()) -> tuple[np.ndarray, float, float]:
     """(T, brake_s, launch_s) of the stops: closed forms for the rest-to-rest segments, a moving
     end's segment searched (``_moving_end_duration``), else a brake or launch (``_brake_duration``)
-    and the closed forms again from its free point. ValueError when neither keeps the limits."""
+    and the closed forms again from its free point. ``brake_sides`` ("start", "end") brake or
+    launch at once. ValueError when neither keeps the limits."""
     req = ctx.request
     moving = [(j, side) for j, side in ((0, "start"), (req.n_segments - 1, "end"))
               if not (req.start if side == "start" else req.end).is_rest]
-    brake = launch = 0.0
+    brake = _brake_duration(ctx, "start", keeps) if "start" in brake_sides and not req.start.is_rest else 0.0
+    launch = _brake_duration(ctx, "end", keeps) if "end" in brake_sides and not req.end.is_rest else 0.0
     for _ in range(3):  # each pass may switch one side to a brake or launch
         # the brake's and launch's free points do not depend on the segments' durations
         T = stop_durations(req, accel, stop_plan(req, np.ones(req.n_segments), brake, launch).segment_knots())
@@ -370,7 +403,22 @@ def _brake_duration(ctx: PlanContext, side: str, keeps) -> float:
     start[:, 0], start[:, 1:] = p0, state
     end[:, 0] = [brake_position(state, p0, float(Tb)) for Tb in BRAKE_GRID_S]
     # the launch is the reversed brake: its peaks are the same, so the brake's pieces serve both
-    return float(BRAKE_GRID_S[_first_keeping(ctx, BRAKE_GRID_S, nonic_pieces(BRAKE_GRID_S, start, end), keeps)])
+    first = _first_keeping(ctx, BRAKE_GRID_S, nonic_pieces(BRAKE_GRID_S, start, end), keeps)
+    limits = robot_limits_of(ctx) if req.options.accel_limit == AccelLimit.GUARANTEED else None
+    if limits is None:
+        return float(BRAKE_GRID_S[first])
+    # the robot's limits too, on the brake (launch) alone, forward in time: a brake at the
+    # acceleration limit may lean past the robot's (one short check per candidate)
+    for k in range(first, K):
+        Tb = BRAKE_GRID_S[k : k + 1]
+        a, b = (start[k : k + 1], end[k : k + 1]) if side == "start" else (
+            end[k : k + 1], start[k : k + 1] * np.array([1.0, -1.0, 1.0, -1.0, 1.0])[None, :, None])
+        C = nonic_pieces(Tb, a, b)
+        breaks = np.array([0.0, float(Tb[0])])
+        piece = Trajectory(tuple(PiecewisePolynomial(breaks, C[ax], (9,)) for ax in range(3)), breaks)
+        if check_trajectory(piece, ctx.model, limits, deadline=ctx.ladder_deadline(hard=True))[0].ok:
+            return float(Tb[0])
+    raise ValueError("no brake duration keeps the robot's limits")
 
 
 def _result(ctx: PlanContext, axes, waypoint_times: np.ndarray, growth: float, start_duration_s: float, cert,
