@@ -316,11 +316,9 @@ def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, note
                 raise why from None
             T0, last_ratio = T.copy(), None
             continue
-        g = chk.growth(max_growth=4.0, min_growth=1.05)
-        T = T * g
-        # a brake (launch) lies in the first (last) segment: it grows with it
-        brake *= float(g[0]) if brake > 0 else 1.0
-        launch *= float(g[-1]) if launch > 0 else 1.0
+        # a brake (launch) keeps its duration: it was checked on the robot alone, and a
+        # longer one from a moving state need not keep the velocity and acceleration limits
+        T = T * chk.growth(max_growth=4.0, min_growth=1.05)
     raise why
 
 
