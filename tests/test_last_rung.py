@@ -220,3 +220,91 @@ def test_stops_brake_where_a_moving_start_breaks_a_robot_limit_that_growth_canno
     assert rl is not None and rl.held and rl.ok
     again, _ = check_trajectory(res.trajectory, model, limits)  # the robot's limits, re-checked
     assert again.ok, again.binding()
+
+
+def test_prelude_fades_the_start_acceleration_along_the_smoothstep():
+    # the prelude's nonic from (v0, a0) to prelude_end is the fade a0·(1 − s(t/τ)), s the C³
+    # smoothstep: compared with that profile integrated numerically (trapezoid rule)
+    from planner_core.trajectory._unconstrained import nonic_pieces, prelude_end
+
+    rng = np.random.default_rng(11)
+    for tau in (1e-3, 0.4, 7.0):
+        # from the origin: a 1 ms piece at 1 m (or 1 m/s) loses (1 m / 1 mm)·ε of its
+        # acceleration to rounding (the exact peaks certify the plan's own coefficients)
+        p0, v0, a0 = np.zeros(3), rng.normal(size=3), rng.normal(size=3)
+        state = np.stack([v0, a0, np.zeros(3), np.zeros(3)])
+        end = prelude_end(state, p0, tau)
+        start = np.concatenate([p0[None], state])[None]
+        C = nonic_pieces(np.array([tau]), start, end[None])  # (3, 1, 10)
+        t = np.linspace(0.0, tau, 20001)
+        x = t / tau
+        fade = 1.0 - (35 * x**4 - 84 * x**5 + 70 * x**6 - 20 * x**7)
+        for ax in range(3):
+            acc = np.polynomial.Polynomial(C[ax, 0]).deriv(2)(t)
+            np.testing.assert_allclose(acc, a0[ax] * fade, atol=1e-7 * (1 + abs(a0[ax])))
+            assert np.max(np.abs(acc)) <= abs(a0[ax]) * (1 + 1e-7)  # the fade never overshoots
+            v = v0[ax] + np.concatenate([[0.0], np.cumsum((acc[1:] + acc[:-1]) / 2 * np.diff(t))])
+            p = p0[ax] + np.concatenate([[0.0], np.cumsum((v[1:] + v[:-1]) / 2 * np.diff(t))])
+            assert end[1, ax] == pytest.approx(v[-1], abs=1e-8 * (1 + tau))
+            assert end[0, ax] == pytest.approx(p[-1], abs=1e-8 * (1 + tau * tau))
+        np.testing.assert_array_equal(end[2:], 0.0)
+
+
+@pytest.mark.parametrize("side", ["start", "end"])
+def test_stops_fade_a_boundary_acceleration_no_single_brake_absorbs(side):
+    # wide-sweep request #262's start: moving at 0.13 of the speed limit and accelerating on at
+    # 0.68 of the acceleration limit (the yaw at 0.38 and 0.84): a single brake nonic carries
+    # that acceleration over its whole length and overshoots the limit at every duration; a
+    # fade to zero acceleration first (at the end: a rise from zero after the launch) lets
+    # the brake keep it
+    acc = np.array([-0.00115322, 0.0319664, 0.00889335]) * (1 if side == "start" else -1)  # run backwards
+    state = {"velocity": [-0.0180483, 0.119207, 0.404841], "acceleration": acc.tolist()}
+    req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 0.5, "y": 0.2, "yaw": 1.0}, {"x": 1.0, "y": 0.0, "yaw": 2.0}],
+           "limits": {"speed": 0.9, "yaw_rate": 1.056, "accel": 0.047, "yaw_accel": 0.01054},
+           "options": {"accel_limit": "allocation"}, side: state}
+    ctx = _ctx(req)
+    keeps = lambda v, a: (v <= 1 + 1e-6) & (a <= 1 + 1e-6)
+    p = ctx.request
+    bstate = (p.start.derivatives() if side == "start"
+              else p.end.derivatives() * _last_rung.REVERSED)
+    knots = _last_rung.filled_knots(p)
+    with pytest.raises(ValueError):
+        _last_rung._shortest_brake(ctx, side, bstate, knots[0 if side == "start" else -1], keeps, None)
+    res = _last_rung._plan_stops(ctx, WHY, 0.0, None, ())
+    want = "fade of the start's acceleration" if side == "start" else "rise to the end's acceleration"
+    assert any(want in w for w in res.diagnostics.warnings), res.diagnostics.warnings
+    v_peak, a_peak = _independent_peaks_of(res)
+    assert v_peak[2] <= 1.056 * (1 + 1e-6) and a_peak[2] <= 0.01054 * (1 + 1e-4)
+    assert max(a_peak[:2]) <= 0.047 * (1 + 1e-4) and max(v_peak[:2]) <= 0.9 * (1 + 1e-6)
+    t_b = np.array([0.0 if side == "start" else res.duration])
+    # (a 1 ms piece: its velocity term outweighs its acceleration term 10⁵-fold in the Hermite
+    # solve, so the acceleration is met to a relative 10⁻⁶)
+    np.testing.assert_allclose(res.at_time(t_b, 1)[0], state["velocity"], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(res.at_time(t_b, 2)[0], state["acceleration"], rtol=1e-6, atol=1e-12)
+    got = res.at_time(res.waypoint_times)
+    np.testing.assert_allclose(got, p.positions(), atol=1e-7)
+
+
+def _independent_peaks_of(res):
+    from tests.test_solver_robustness import _independent_peaks
+
+    return _independent_peaks(res)
+
+
+def test_stops_size_their_segments_for_the_base_speed_limit():
+    # a base-speed limit far below the flat speed limit: the stops' closed forms take it in
+    # (a straight rest-to-rest segment's base speed is about its planar speed), so the robot
+    # rounds need not find it segment by segment (request #187 ran out of rounds)
+    req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 0.4, "y": 0.3, "yaw": 0.2}, {"x": 0.9, "y": -0.2, "yaw": 0.0},
+                         {"x": 1.2, "y": 0.4, "yaw": -0.3}],
+           "limits": {"speed": 0.5, "yaw_rate": 1.0, "accel": 1.0, "yaw_accel": 2.0, "base_speed": 0.05},
+           "options": {"accel_limit": "guaranteed"}}
+    ctx = _ctx(req)
+    res = _last_rung._plan_stops(ctx, WHY, 0.0, None, ())
+    _check_plan(req, res)
+    assert not any("grown up to" in w for w in res.diagnostics.warnings), res.diagnostics.warnings
+    t = np.linspace(0.0, res.duration, 40001)
+    ms = ctx.model.evaluate(res.trajectory.derivatives(t, 5), t_s=t)  # the full model, not the check grid
+    base = np.hypot(ms.vx_m_s, ms.vy_m_s)
+    assert base.max() <= 0.05
+    assert base.max() >= 0.9 * 0.05  # sized for it, not far slower

@@ -31,14 +31,25 @@ from .._certify import certify
 from .._errors import DeadlineError, FieldError, InfeasibleError, PlanError
 from ..contract._result import PlanResult
 from ..contract._types import AccelLimit, SpeedLimit
-from ..robot._limits import CHECK_COST_MARGIN, broken_limit_errors, check_grid, check_trajectory
+from ..robot._limits import (
+    CHECK_COST_MARGIN,
+    CHECK_MARGIN,
+    broken_limit_errors,
+    check_grid,
+    check_trajectory,
+)
 from ..trajectory import PiecewisePolynomial, Trajectory
 from ..trajectory._unconstrained import (
+    ORDERS,
+    REVERSED,
+    SMOOTHSTEP_VELOCITY_PEAK,
+    StopEnds,
     brake_position,
     closed_form_axes,
     filled_knots,
     nonic_peak_ratios,
     nonic_pieces,
+    prelude_end,
     stop_durations,
     stop_plan,
     unconstrained_durations,
@@ -254,14 +265,14 @@ def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, note
     # the acceleration limit first in either mode: without it a brake from a moving start can
     # take 0.1 ms (no robot could follow); with accel_limit=allocation, velocity alone after
     keeps = keeps_accel
-    brake = launch = 0.0
+    ends = StopEnds()
     if fixed:
         T = np.array(req.options.durations, float)
         keeps = keeps_accel if guaranteed else keeps_velocity
     else:
         for keeps in (keeps_accel,) if guaranteed else (keeps_accel, keeps_velocity):
             try:
-                T, brake, launch = _stop_durations(ctx, keeps, accel=keeps is keeps_accel)
+                T, ends = _stop_durations(ctx, keeps, accel=keeps is keeps_accel)
                 break
             except ValueError as exc:
                 if keeps is keeps_velocity or guaranteed:
@@ -277,7 +288,7 @@ def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, note
         if not (np.all(np.isfinite(T)) and float(T.max()) <= MAX_SEGMENT_S):
             raise why
         with np.errstate(all="ignore"):
-            sp = stop_plan(req, T, brake, launch)
+            sp = stop_plan(req, T, ends)
             cert = certify(sp.axes, req.limits, req.options.speed_limit)
         if not keeps(max(cert.speed_ratio, cert.yaw_rate_ratio), cert.accel_ratio):
             raise why  # a moving end's segment broke a limit once grown for the robot
@@ -291,10 +302,12 @@ def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, note
             at = "the fixed durations" if fixed else "their closed-form durations"
             if round_:
                 at += f", grown up to ×{(T / T0).max():.4g} for the robot"
-            ends = [f"a {d:.4g} s {k}" for k, d in (("brake from the start state", brake),
-                                                     ("launch into the end state", launch)) if d > 0]
+            pieces = [f"a {d:.4g} s {k}" for k, d in (
+                ("fade of the start's acceleration", ends.prelude_s), ("brake from the start state", ends.brake_s),
+                ("launch into the end state", ends.launch_s), ("rise to the end's acceleration", ends.postlude_s))
+                if d > 0]
             what = (f"the plan that stops at every waypoint (rest-to-rest nonics at {at}"
-                    + "".join(f", {e}" for e in ends) + ")")
+                    + "".join(f", {e}" for e in pieces) + ")")
             return _result(ctx, sp.axes, sp.waypoint_times, float((T / T0).max()), float(T0.sum()), cert, chk,
                            limits, why, t_alloc_ms, alloc, notes, what, check_ms)
         if fixed:
@@ -305,16 +318,22 @@ def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, note
         # (a launch from rest) keeps that velocity for a moment only
         stuck = [side for j, side in moving.items() if ratio[j] > 1.0 and last_ratio is not None
                  and ratio[j] >= STOP_STUCK_RATIO * last_ratio[j]
-                 and (brake if side == "start" else launch) == 0.0]
+                 and (ends.brake_s if side == "start" else ends.launch_s) == 0.0]
         last_ratio = ratio
         if stuck:
+            grown = T.copy()
+            for j, side in moving.items():
+                if side in stuck:
+                    grown[j] = 0.0  # the switched segment starts again from its closed form
             try:
-                T, brake, launch = _stop_durations(ctx, keeps, accel=keeps is keeps_accel,
-                                                   brake_sides=(*stuck, *(("start",) if brake > 0 else ()),
-                                                                *(("end",) if launch > 0 else ())))
+                T, ends = _stop_durations(ctx, keeps, accel=keeps is keeps_accel,
+                                          brake_sides=(*stuck, *(("start",) if ends.brake_s > 0 else ()),
+                                                       *(("end",) if ends.launch_s > 0 else ())))
             except ValueError:
                 raise why from None
-            T0, last_ratio = T.copy(), None
+            switched = grown == 0.0
+            T0 = np.where(switched, T, T0)  # the switched segment's closed form is its new start
+            T, last_ratio = np.maximum(T, grown), None  # the robot rounds' growth elsewhere stands
             continue
         # a brake (launch) keeps its duration: it was checked on the robot alone, and a
         # longer one from a moving state need not keep the velocity and acceleration limits
@@ -328,34 +347,41 @@ round's after growing is stuck: the stops brake (launch) there instead."""
 
 
 def _stop_durations(ctx: PlanContext, keeps, accel: bool,
-                    brake_sides: tuple[str, ...] = ()) -> tuple[np.ndarray, float, float]:
-    """(T, brake_s, launch_s) of the stops: closed forms for the rest-to-rest segments, a moving
-    end's segment searched (``_moving_end_duration``), else a brake or launch (``_brake_duration``)
+                    brake_sides: tuple[str, ...] = ()) -> tuple[np.ndarray, StopEnds]:
+    """(T, ends) of the stops: closed forms for the rest-to-rest segments, a moving end's
+    segment searched (``_moving_end_duration``), else a brake or launch (``_brake_duration``)
     and the closed forms again from its free point. ``brake_sides`` ("start", "end") brake or
     launch at once. ValueError when neither keeps the limits."""
     req = ctx.request
     moving = [(j, side) for j, side in ((0, "start"), (req.n_segments - 1, "end"))
               if not (req.start if side == "start" else req.end).is_rest]
-    brake = _brake_duration(ctx, "start", keeps) if "start" in brake_sides and not req.start.is_rest else 0.0
-    launch = _brake_duration(ctx, "end", keeps) if "end" in brake_sides and not req.end.is_rest else 0.0
+    guaranteed = req.options.accel_limit == AccelLimit.GUARANTEED
+    ends = StopEnds()
+    for side in brake_sides:
+        if not (req.start if side == "start" else req.end).is_rest:
+            ends = _brake_duration(ctx, side, keeps, ends)
     for _ in range(3):  # each pass may switch one side to a brake or launch
         # the brake's and launch's free points do not depend on the segments' durations
-        T = stop_durations(req, accel, stop_plan(req, np.ones(req.n_segments), brake, launch).segment_knots())
+        knots = stop_plan(req, np.ones(req.n_segments), ends).segment_knots()
+        T = stop_durations(req, accel, knots)
+        if guaranteed and req.limits.base_speed is not None:
+            # a rest-to-rest segment is straight: its base speed is its planar flat speed,
+            # c_v·|Δxy|/T, but for the lean's share (the robot check's margin and a little more)
+            dxy = np.hypot(*np.diff(knots[:, :2], axis=0).T)
+            T = np.maximum(T, SMOOTHSTEP_VELOCITY_PEAK * dxy * BASE_SPEED_SLACK
+                           / ((1.0 - CHECK_MARGIN) * req.limits.base_speed))
         switched = False
         for j, side in moving:
-            if (brake if side == "start" else launch) > 0:
+            if (ends.brake_s if side == "start" else ends.launch_s) > 0:
                 continue
             try:
-                T[j] = _moving_end_duration(ctx, T, j, keeps, brake, launch)
+                T[j] = _moving_end_duration(ctx, T, j, keeps, ends)
             except ValueError:
-                if side == "start":
-                    brake = _brake_duration(ctx, "start", keeps)
-                else:
-                    launch = _brake_duration(ctx, "end", keeps)
+                ends = _brake_duration(ctx, side, keeps, ends)
                 switched = True
                 break
         if not switched:
-            return T, brake, launch
+            return T, ends
     raise ValueError("no stop durations keep the limits")
 
 
@@ -373,49 +399,102 @@ def _first_keeping(ctx: PlanContext, T: np.ndarray, C: np.ndarray, keeps) -> int
     return int(ok[0])
 
 
-def _moving_end_duration(ctx: PlanContext, T: np.ndarray, j: int, keeps, brake: float = 0.0,
-                         launch: float = 0.0) -> float:
+def _moving_end_duration(ctx: PlanContext, T: np.ndarray, j: int, keeps, ends: StopEnds | None = None) -> float:
     """The shortest duration of ``MOVING_END_GRID`` × ``T[j]`` at which segment j alone (at a
     moving start or end, the other end at rest unless it is the plan's moving end too) keeps
     the limits; raises DeadlineError past the deadline, ValueError when none does."""
-    d = stop_plan(ctx.request, T, brake, launch).knot_derivatives
-    k = j + (1 if brake > 0 else 0)  # segment j's piece
+    ends = StopEnds() if ends is None else ends
+    d = stop_plan(ctx.request, T, ends).knot_derivatives
+    k = j + ends.before  # segment j's piece
     Tg = T[j] * MOVING_END_GRID
     K = len(Tg)
     C = nonic_pieces(Tg, np.repeat(d[k : k + 1], K, axis=0), np.repeat(d[k + 1 : k + 2], K, axis=0))
     return float(Tg[_first_keeping(ctx, Tg, C, keeps)])
 
 
-def _brake_duration(ctx: PlanContext, side: str, keeps) -> float:
-    """The shortest duration of ``BRAKE_GRID_S`` at which the brake from the start state to
-    rest (``side="end"``: the launch from rest into the end state) keeps the limits;
-    DeadlineError past the deadline, ValueError when none does."""
+def _brake_duration(ctx: PlanContext, side: str, keeps, ends: StopEnds) -> StopEnds:
+    """``ends`` with a brake from the start state to rest (``side="end"``: a launch from rest
+    into the end state) at the shortest duration of ``BRAKE_GRID_S`` that keeps the limits
+    (and, with ``accel_limit=guaranteed``, the robot's); where none does, the shortest prelude
+    of ``PRELUDE_GRID_S`` (postlude) that lets one. DeadlineError past the deadline,
+    ValueError when neither keeps them."""
     req = ctx.request
     knots = filled_knots(req)
-    state = (req.start.derivatives() if side == "start"
-             else req.end.derivatives() * np.array([-1.0, 1.0, -1.0, 1.0])[:, None])  # the reversed end
+    # the launch is the reversed brake: its peaks are the same, so one search serves both
+    state = req.start.derivatives() if side == "start" else req.end.derivatives() * REVERSED
     p0 = knots[0] if side == "start" else knots[-1]
+    limits = robot_limits_of(ctx) if req.options.accel_limit == AccelLimit.GUARANTEED else None
+    key_brake, key_prelude = ("brake_s", "prelude_s") if side == "start" else ("launch_s", "postlude_s")
+    try:
+        brake = _shortest_brake(ctx, side, state, p0, keeps, limits)
+        return dataclasses.replace(ends, **{key_brake: brake, key_prelude: 0.0})
+    except ValueError:
+        pass
+    # a start acceleration (or jerk) near its limit: a single brake nonic carries it over its
+    # whole length and overshoots; a short fade to zero acceleration first, then the brake
+    start1 = np.zeros((1, ORDERS, 3))
+    start1[0, 0], start1[0, 1:] = p0, state
+    for tau in PRELUDE_GRID_S:
+        ctx.check_deadline(hard=True)
+        end1 = prelude_end(state, p0, float(tau))
+        C = nonic_pieces(np.array([tau]), start1, end1[None])
+        with np.errstate(all="ignore"):
+            v, a = nonic_peak_ratios(np.array([tau]), C, req.limits.velocity_vector(), req.limits.accel_vector(),
+                                     req.options.speed_limit == SpeedLimit.ISOTROPIC)
+        if not keeps(v, a)[0]:
+            continue
+        try:
+            brake = _shortest_brake(ctx, side, end1[1:], end1[0], keeps, limits, prelude=(float(tau), start1[0], end1))
+        except ValueError:
+            continue
+        return dataclasses.replace(ends, **{key_brake: brake, key_prelude: float(tau)})
+    raise ValueError("no brake keeps the limits")
+
+
+BASE_SPEED_SLACK = 1.02
+"""The stops' rest-to-rest durations are sized for ``limits.base_speed`` with this much room
+for the lean's share of the base's speed (its peak 2.46× the limit on request #187 when only
+the robot rounds saw it; the rounds then ran out)."""
+
+PRELUDE_GRID_S = np.geomspace(1e-3, 1e2, 26)
+"""Prelude (postlude) durations tried, s, where no brake (launch) alone keeps the limits."""
+
+BRAKE_ROBOT_TRIES = 12
+"""Brake durations (the next ones up ``BRAKE_GRID_S``, to ×10) the robot check tries
+beyond the shortest that keeps the velocity and acceleration limits."""
+
+
+def _shortest_brake(ctx: PlanContext, side: str, state: np.ndarray, p0: np.ndarray, keeps, limits,
+                    prelude: tuple[float, np.ndarray, np.ndarray] | None = None) -> float:
+    """The shortest duration of ``BRAKE_GRID_S`` at which the brake from ``state`` (orders
+    1..4, (4, 3); the reversed end state for ``side="end"``) at ``p0`` to rest keeps the
+    limits, and ``limits`` (the robot's, or None) on the brake alone, forward in time (after
+    ``prelude`` (τ, its start data, its end data) when given). ValueError when none does."""
     K = len(BRAKE_GRID_S)
-    start = np.zeros((K, 5, 3))
-    end = np.zeros((K, 5, 3))
+    start = np.zeros((K, ORDERS, 3))
+    end = np.zeros((K, ORDERS, 3))
     start[:, 0], start[:, 1:] = p0, state
     end[:, 0] = [brake_position(state, p0, float(Tb)) for Tb in BRAKE_GRID_S]
-    # the launch is the reversed brake: its peaks are the same, so the brake's pieces serve both
     first = _first_keeping(ctx, BRAKE_GRID_S, nonic_pieces(BRAKE_GRID_S, start, end), keeps)
-    limits = robot_limits_of(ctx) if req.options.accel_limit == AccelLimit.GUARANTEED else None
     if limits is None:
         return float(BRAKE_GRID_S[first])
-    # the robot's limits too, on the brake (launch) alone, forward in time: a brake at the
-    # acceleration limit may lean past the robot's (one short check per candidate)
-    for k in range(first, K):
-        Tb = BRAKE_GRID_S[k : k + 1]
-        a, b = (start[k : k + 1], end[k : k + 1]) if side == "start" else (
-            end[k : k + 1], start[k : k + 1] * np.array([1.0, -1.0, 1.0, -1.0, 1.0])[None, :, None])
-        C = nonic_pieces(Tb, a, b)
-        breaks = np.array([0.0, float(Tb[0])])
-        piece = Trajectory(tuple(PiecewisePolynomial(breaks, C[ax], (9,)) for ax in range(3)), breaks)
-        if check_trajectory(piece, ctx.model, limits, deadline=ctx.ladder_deadline(hard=True))[0].ok:
-            return float(Tb[0])
+    flip = np.array([1.0, -1.0, 1.0, -1.0, 1.0])[:, None]  # orders 0..4 run backwards
+    # a brake at the acceleration limit may lean past the robot's: one short check each
+    for k in range(first, min(first + BRAKE_ROBOT_TRIES, K)):
+        Tb = float(BRAKE_GRID_S[k])
+        pieces = [(Tb, start[k], end[k])]
+        if prelude is not None:
+            pieces.insert(0, prelude)
+        if side == "end":  # forward in time: each piece reversed, in reverse order
+            pieces = [(T, b * flip, a * flip) for T, a, b in reversed(pieces)]
+        dur = np.array([T for T, _, _ in pieces])
+        breaks = np.concatenate([[0.0], np.cumsum(dur)])
+        C = [nonic_pieces(np.array([T]), a[None], b[None]) for T, a, b in pieces]
+        axes = tuple(PiecewisePolynomial(breaks, np.concatenate([c[ax] for c in C]), (9,) * len(C))
+                     for ax in range(3))
+        if check_trajectory(Trajectory(axes, breaks[[0, -1]]), ctx.model, limits,
+                            deadline=ctx.ladder_deadline(hard=True))[0].ok:
+            return Tb
     raise ValueError("no brake duration keeps the robot's limits")
 
 

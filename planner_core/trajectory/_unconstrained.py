@@ -244,6 +244,34 @@ def filled_knots(req: PlanRequest) -> np.ndarray:
     return filled
 
 
+REVERSED = np.array([-1.0, 1.0, -1.0, 1.0])[:, None]
+"""Multiplies derivative orders 1..4 (rows) to run a state backwards in time (odd orders flip)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StopEnds:
+    """The pieces the plan that stops adds at a moving start and end (each 0: none)."""
+
+    brake_s: float = 0.0
+    """The brake to rest at a free point, from the start state (or the prelude's end), s."""
+    launch_s: float = 0.0
+    """The launch from rest at a free point into the end state (or the postlude's start), s."""
+    prelude_s: float = 0.0
+    """Before the brake: the start's acceleration taken to zero along a smoothstep, s."""
+    postlude_s: float = 0.0
+    """After the launch: the end's acceleration brought up from zero (a reversed prelude), s."""
+
+    @property
+    def before(self) -> int:
+        """Pieces before the first rest-to-rest segment."""
+        return int(self.prelude_s > 0) + int(self.brake_s > 0)
+
+    @property
+    def after(self) -> int:
+        """Pieces after the last rest-to-rest segment."""
+        return int(self.postlude_s > 0) + int(self.launch_s > 0)
+
+
 @dataclasses.dataclass(frozen=True)
 class StopPlan:
     """The plan that stops at every waypoint (the last rung's second strategy)."""
@@ -254,18 +282,16 @@ class StopPlan:
     """(n + 1,) time at which each waypoint is passed, s."""
     knot_derivatives: np.ndarray
     """(m + 1, 5, 3) derivative orders 0..4 of the flat outputs at every piece boundary (m, m,
-    rad, per s^k): the start, the brake's free point, the waypoints, the launch's free point,
-    the end."""
-    brake_s: float
-    """The brake's duration from the start state to rest, s (0: none)."""
-    launch_s: float
-    """The launch's duration from rest into the end state, s (0: none)."""
+    rad, per s^k): the start, the prelude's end, the brake's free point, the waypoints, the
+    launch's free point, the postlude's start, the end."""
+    ends: StopEnds
+    """The brake, launch, prelude and postlude in the plan."""
 
     def segment_knots(self) -> np.ndarray:
         """(n + 1, 3) where the rest-to-rest segments begin and end (a brake's free point in
         place of the start, a launch's in place of the end)."""
         k = self.knot_derivatives[:, 0]
-        return k[(1 if self.brake_s > 0 else 0) : len(k) - (1 if self.launch_s > 0 else 0)]
+        return k[self.ends.before : len(k) - self.ends.after]
 
 
 def brake_position(start: np.ndarray, p0: np.ndarray, T: float) -> np.ndarray:
@@ -275,34 +301,101 @@ def brake_position(start: np.ndarray, p0: np.ndarray, T: float) -> np.ndarray:
     return d[1, 0]
 
 
-def stop_plan(req: PlanRequest, T: np.ndarray, brake_s: float = 0.0, launch_s: float = 0.0) -> StopPlan:
+_ACCEL_FADE = np.polynomial.Polynomial([1.0, 0.0, 0.0, 0.0, -35.0, 84.0, -70.0, 20.0])
+"""1 − s(x), s the C³ smoothstep 35x⁴ − 84x⁵ + 70x⁶ − 20x⁷: the prelude's acceleration
+profile, a fraction of the start's, whose first three derivatives vanish at both ends."""
+_FADE_VELOCITY = float(_ACCEL_FADE.integ()(1.0))
+"""∫₀¹ (1 − s): the velocity the fading acceleration adds, per a₀·τ (1/2)."""
+_FADE_POSITION = float(_ACCEL_FADE.integ().integ()(1.0))
+"""∫₀¹∫₀ˣ (1 − s): the position it adds, per a₀·τ²."""
+
+
+def prelude_end(start: np.ndarray, p0: np.ndarray, tau: float) -> np.ndarray:
+    """(5, 3) derivative orders 0..4 where the prelude from ``p0`` with ``start``
+    (derivatives 1..4, (4, 3)) ends after ``tau`` seconds: the start's acceleration faded to
+    zero along 1 − s (jerk and snap zero at the end), position and velocity as that profile
+    gives them. A single brake's nonic carries the start's acceleration (and jerk) over its
+    whole length and overshoots it; from this end the brake starts at zero acceleration."""
+    v0, a0 = start[0], start[1]
+    out = np.zeros((ORDERS, 3))
+    out[0] = p0 + v0 * tau + a0 * tau * tau * _FADE_POSITION
+    out[1] = v0 + a0 * tau * _FADE_VELOCITY
+    return out
+
+
+def stop_plan(req: PlanRequest, T: np.ndarray, ends: StopEnds | None = None) -> StopPlan:
     """The plan that stops at every waypoint: one nonic per segment with derivatives 1..4 zero
     at each interior waypoint, so a rest-to-rest segment is the nonic smoothstep, whose exact
     peaks are closed forms. The start and end states are kept: at the segment's own end, or,
-    with ``brake_s`` (``launch_s``) > 0, by a brake from the start state to rest at the free
+    with ``ends.brake_s`` (``launch_s``) > 0, by a brake from the start state to rest at the free
     point :func:`brake_position` before the first segment (a launch from rest to the end state
-    after the last, its start free), T then timing the segments from and to those points."""
+    after the last, its start free), T then timing the segments from and to those points; a
+    prelude (postlude) before the brake (after the launch) first fades the start's (end's)
+    acceleration (:func:`prelude_end`)."""
+    ends = StopEnds() if ends is None else ends
     _, sd, ed = _boundaries(req)
     knots = filled_knots(req)
     n = len(T)
-    pts = [knots[0]]
-    if brake_s > 0:
-        pts.append(brake_position(sd, knots[0], brake_s))
-    pts.extend(knots[1:-1])
-    if launch_s > 0:  # the brake of the reversed end: from rest at a free point to the end state
-        rev = ed * np.array([-1.0, 1.0, -1.0, 1.0])[:, None]  # d^k/dt^k flips sign with odd k
-        pts.append(brake_position(rev, knots[-1], launch_s))
-    pts.append(knots[-1])
-    dur = np.concatenate([[brake_s] if brake_s > 0 else [], T, [launch_s] if launch_s > 0 else []])
+    zero = np.zeros((ORDERS - 1, 3))
+    head_p, head_d = [knots[0]], [sd]
+    if ends.prelude_s > 0:
+        pe = prelude_end(sd, knots[0], ends.prelude_s)
+        head_p.append(pe[0])
+        head_d.append(pe[1:])
+    if ends.brake_s > 0:
+        head_p.append(brake_position(head_d[-1], head_p[-1], ends.brake_s))
+        head_d.append(zero)
+    # the end side is the start side of the reversed motion: from the end state backwards
+    tail_p, tail_d = [knots[-1]], [ed]
+    state_r, at_r = ed * REVERSED, knots[-1]
+    if ends.postlude_s > 0:
+        pe = prelude_end(state_r, at_r, ends.postlude_s)
+        tail_p.insert(0, pe[0])
+        tail_d.insert(0, pe[1:] * REVERSED)
+        state_r, at_r = pe[1:], pe[0]
+    if ends.launch_s > 0:
+        tail_p.insert(0, brake_position(state_r, at_r, ends.launch_s))
+        tail_d.insert(0, zero)
+    pts = [*head_p, *knots[1:-1], *tail_p]
+    dur = np.concatenate([[x for x in (ends.prelude_s, ends.brake_s) if x > 0], T,
+                          [x for x in (ends.launch_s, ends.postlude_s) if x > 0]])
     d = np.zeros((len(pts), ORDERS, 3))
     d[:, 0] = pts
-    d[0, 1:], d[-1, 1:] = sd, ed
+    for i, di in enumerate(head_d):
+        d[i, 1:] = di
+    for i, di in enumerate(tail_d):
+        d[len(pts) - len(tail_d) + i, 1:] = di
     breaks = np.concatenate([[0.0], np.cumsum(dur)])
-    axes = tuple(PiecewisePolynomial(breaks, coefficients(dur, d, a), (9,) * len(dur)) for a in range(3))
-    first = 1 if brake_s > 0 else 0
+    C = np.stack([coefficients(dur, d, a) for a in range(3)])  # (3, pieces, 10)
+    # a prelude (postlude) lasts milliseconds: its nonic from positions stored absolutely
+    # would lose ε·|p|/τ² of its acceleration (1e-4 relative at 1 m, 0.1 ms); from its own
+    # increment, it meets the boundary state to rounding
+    if ends.prelude_s > 0:
+        inc = prelude_end(sd, np.zeros(3), ends.prelude_s)[0]
+        C[:, 0] = _local_piece(ends.prelude_s, d[0:2], np.zeros(3), inc) + _constant(knots[0])
+    if ends.postlude_s > 0:
+        inc = prelude_end(ed * REVERSED, np.zeros(3), ends.postlude_s)[0]
+        C[:, -1] = _local_piece(ends.postlude_s, d[-2:], inc, np.zeros(3)) + _constant(knots[-1])
+    axes = tuple(PiecewisePolynomial(breaks, C[a], (9,) * len(dur)) for a in range(3))
+    first = ends.before
     wt = np.concatenate([[0.0], breaks[first + 1 : first + n + 1]])
     wt[-1] = breaks[-1]
-    return StopPlan(axes, wt, d, brake_s, launch_s)
+    return StopPlan(axes, wt, d, ends)
+
+
+def _local_piece(tau: float, d2: np.ndarray, p_start: np.ndarray, p_end: np.ndarray) -> np.ndarray:
+    """(3, 10) one nonic per axis over ``tau`` between the end data ``d2`` (2, 5, 3) with their
+    positions replaced by the local ``p_start``, ``p_end`` (3,)."""
+    loc = d2.copy()
+    loc[0, 0], loc[1, 0] = p_start, p_end
+    return np.stack([coefficients(np.array([tau]), loc, a)[0] for a in range(3)])
+
+
+def _constant(p: np.ndarray) -> np.ndarray:
+    """(3, 10) coefficients of the constant polynomials ``p`` (3,)."""
+    out = np.zeros((3, 10))
+    out[:, 0] = p
+    return out
 
 
 def stop_axes(req: PlanRequest, T: np.ndarray) -> list[PiecewisePolynomial]:
