@@ -872,6 +872,26 @@ def test_the_default_lights_cast_no_shadows_unless_asked(tmp_path):
         h.stop()
 
 
+def test_the_ground_grid_is_a_few_screen_pixel_lines_not_a_shader_plane(scene_factory):
+    """Issue 15 (the view's frame rate): viser's grid runs a fragment shader on every pixel
+    its plane covers, the dearest element of a frame in software WebGL (~40 of 115 ms at
+    1280×720, tests/bench/bench_scene_frames.py); the ground is 1 m lines in screen
+    pixels instead, across the same 12 m square (docs/scene.md)."""
+    h = scene_factory(autosave=False)
+    ground = h.server.scene.get_handle_by_name("/ground")
+    assert isinstance(ground, viser.LineSegmentsHandle), type(ground)
+    from server.scene._nodes import GROUND_LINE_SPACING_M, GROUND_SIZE_M
+
+    assert ground.thickness_units == "screen" and ground.thickness <= 1.5, ground.thickness
+    pts = np.asarray(ground.points)
+    assert np.allclose(pts[:, :, 2], 0.0)  # on the ground
+    assert pts[:, :, :2].min() == -GROUND_SIZE_M / 2 and pts[:, :, :2].max() == GROUND_SIZE_M / 2
+    n_per_axis = round(GROUND_SIZE_M / GROUND_LINE_SPACING_M) + 1
+    assert len(pts) == 2 * n_per_axis  # every line spans the square: no 0.25 m cells
+    assert not any(isinstance(hd, viser.GridHandle)
+                   for hd in h.server.scene._handle_from_node_name.values())
+
+
 def test_every_line_is_drawn_in_screen_pixels(scene_factory):
     """Issue 15 (the view's latency): viser draws a world-unit line twice (a core and an
     alpha-blended fringe); in software WebGL that made a frame about a quarter dearer, so

@@ -48,6 +48,16 @@ PREVIEW_PX = 3.3
 VIOLATION_PX = 16.0
 YAW_MARK_PX = 2.6
 GHOST_TRAIL_PX = 2.6
+GROUND_SIZE_M = 12.0
+"""The ground grid's side, metres (centred on the origin, as the old shader grid was)."""
+GROUND_LINE_SPACING_M = 1.0
+"""The ground grid's line spacing, metres: the old grid's 1 m section lines. Its 0.25 m
+cell lines are gone: viser's grid is a fragment shader run on every pixel the 12 m plane
+covers, and in a browser without a GPU (software WebGL) that was the dearest element of a
+frame (about 40 of 115 ms at 1280×720; 26 one-pixel lines cost about 12; docs/scene.md)."""
+GROUND_PX = 1.0
+COLOUR_GROUND = (140, 140, 140)
+"""viser's grid section colour."""
 """Line thicknesses, pixels: at the initial camera's depth (about 3.5 m) the widths the
 lines had in metres (0.02 m path, 0.008 m flat path, 0.01 m arrows, 0.015 m preview,
 0.012 m yaw marks and trail; the violation band a little under its 0.1 m)."""
@@ -56,6 +66,19 @@ lines had in metres (0.02 m path, 0.008 m flat path, 0.01 m arrows, 0.015 m prev
 def wxyz_z(yaw: float) -> tuple[float, float, float, float]:
     """A rotation by ``yaw`` about +z as a quaternion (w, x, y, z)."""
     return (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+
+
+def ground_segments(
+    size_m: float = GROUND_SIZE_M, spacing_m: float = GROUND_LINE_SPACING_M
+) -> np.ndarray:
+    """The ground grid as (N, 2, 3) line segments on z = 0: lines along x and along y every
+    ``spacing_m``, across a square of side ``size_m`` centred on the origin."""
+    h = size_m / 2
+    k = np.arange(-h, h + 1e-9, spacing_m)
+    along_y = np.stack([np.column_stack([k, -np.full_like(k, h), np.zeros_like(k)]),
+                        np.column_stack([k, np.full_like(k, h), np.zeros_like(k)])], axis=1)
+    along_x = along_y[:, :, [1, 0, 2]]
+    return np.concatenate([along_y, along_x])
 
 
 def yaw_mark(w: EditWaypoint) -> tuple[np.ndarray, np.ndarray]:
@@ -94,7 +117,10 @@ class SceneNodes:
         self.wp_handles: list[dict[str, Any]] = []
         s = server.scene
         s.set_up_direction("+z")
-        s.add_grid("/ground", width=12.0, height=12.0, plane="xy", cell_size=0.25, section_size=1.0)
+        s.add_line_segments(
+            "/ground", ground_segments(), np.array(COLOUR_GROUND, dtype=np.uint8),
+            thickness=GROUND_PX, thickness_units=LINE_UNITS,
+        )
         self.robot_root = s.add_frame("/robot", show_axes=False)
         # The simulated (TVLQR) robot: a translucent copy, hidden until asked for.
         self.ghost_root = s.add_frame("/ghost", show_axes=False, visible=False)

@@ -174,7 +174,12 @@ def _run_one(page, h, mode: str, seconds: float, k: int) -> list[float]:
     return [b - a for a, b in zip(t, t[1:])]
 
 
-def measure(mode: str, seconds: float, rounds: int, dprs: tuple[float, ...]) -> dict[str, list[float]]:
+def measure(
+    mode: str, seconds: float, rounds: int, dprs: tuple[float, ...],
+    report: Callable[[dict, dict, int], None] | None = None,
+) -> dict[str, list[float]]:
+    """Candidate → frame intervals, ms; ``report(intervals, renderer info, round)`` after
+    each round (a long drag run shows its figures as it goes)."""
     from playwright.sync_api import sync_playwright
 
     from server.scene import start_scene
@@ -206,9 +211,10 @@ def measure(mode: str, seconds: float, rounds: int, dprs: tuple[float, ...]) -> 
                     out.setdefault(name, []).extend(_run_one(page, h, mode, seconds, r))
                     info[name] = page.evaluate("() => window.__frames.info()")
                     browser.close()
+                if report is not None:
+                    report(out, info, r + 1)
     finally:
         h.stop()
-    out["__info__"] = info  # type: ignore[assignment]
     return out
 
 
@@ -219,10 +225,17 @@ def main() -> int:
     ap.add_argument("--mode", choices=("orbit", "drag"), default="orbit")
     ap.add_argument("--dpr", type=float, nargs="*", default=[0.75, 0.5])
     args = ap.parse_args()
-    res = measure(args.mode, args.seconds, args.rounds, tuple(args.dpr))
-    info = res.pop("__info__")
+
+    def report(res: dict, info: dict, done: int) -> None:
+        _table(args, res, info, done)
+
+    measure(args.mode, args.seconds, args.rounds, tuple(args.dpr), report)
+    return 0
+
+
+def _table(args: argparse.Namespace, res: dict, info: dict, done: int) -> None:
     base = statistics.median(res["nothing hidden"]) if res.get("nothing hidden") else float("nan")
-    print(f"mode {args.mode}, {args.rounds} rounds × {args.seconds:g} s, 1280×720, software WebGL; "
+    print(f"mode {args.mode}, {done} of {args.rounds} rounds × {args.seconds:g} s, 1280×720, software WebGL; "
           f"load {os.getloadavg()[0]:.1f}")
     print(f"{'hidden':40s} {'median ms':>9s} {'p90 ms':>7s} {'fps':>5s} {'Δ ms':>6s} "
           f"{'n':>4s}  draw calls / triangles / lines")
@@ -235,7 +248,7 @@ def main() -> int:
         i = info.get(name, {})
         print(f"{name:40s} {med:9.1f} {np.percentile(a, 90):7.1f} {1000 / med:5.1f} "
               f"{med - base:+6.1f} {len(a):4d}  {i.get('calls')} / {i.get('triangles')} / {i.get('lines')}")
-    return 0
+    sys.stdout.flush()
 
 
 if __name__ == "__main__":
