@@ -28,6 +28,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as the service runs
 
 import argparse
+import itertools
 import pathlib
 import statistics
 import sys
@@ -171,7 +172,7 @@ def _run_one(page, h, mode: str, seconds: float, k: int) -> list[float]:
         t = page.evaluate("() => window.__frames.stop()")
         page.mouse.up()
         s.wait_idle(60)
-    return [b - a for a, b in zip(t, t[1:])]
+    return [b - a for a, b in itertools.pairwise(t)]
 
 
 def measure(
