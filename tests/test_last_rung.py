@@ -261,7 +261,7 @@ def test_stops_fade_a_boundary_acceleration_no_single_brake_absorbs(side):
     state = {"velocity": [-0.0180483, 0.119207, 0.404841], "acceleration": acc.tolist()}
     req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 0.5, "y": 0.2, "yaw": 1.0}, {"x": 1.0, "y": 0.0, "yaw": 2.0}],
            "limits": {"speed": 0.9, "yaw_rate": 1.056, "accel": 0.047, "yaw_accel": 0.01054},
-           "options": {"accel_limit": "allocation"}, side: state}
+           "options": {"accel_limit": "guaranteed"}, side: state}
     ctx = _ctx(req)
     keeps = lambda v, a: (v <= 1 + 1e-6) & (a <= 1 + 1e-6)
     p = ctx.request
@@ -283,6 +283,14 @@ def test_stops_fade_a_boundary_acceleration_no_single_brake_absorbs(side):
     np.testing.assert_allclose(res.at_time(t_b, 2)[0], state["acceleration"], rtol=1e-6, atol=1e-12)
     got = res.at_time(res.waypoint_times)
     np.testing.assert_allclose(got, p.positions(), atol=1e-7)
+    rl = res.diagnostics.robot_limits
+    assert rl is not None and rl.held and rl.ok
+    # with accel_limit=allocation the acceleration is no limit: the stops keep the velocity
+    # alone rather than fade and brake for minutes (wide request #3: 17 s, not 647 s)
+    req["options"]["accel_limit"] = "allocation"
+    loose = _last_rung._plan_stops(_ctx(req), WHY, 0.0, None, ())
+    assert not any("fade" in w or "rise to" in w for w in loose.diagnostics.warnings), loose.diagnostics.warnings
+    assert loose.duration < res.duration
 
 
 def _independent_peaks_of(res):

@@ -272,7 +272,10 @@ def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, note
     else:
         for keeps in (keeps_accel,) if guaranteed else (keeps_accel, keeps_velocity):
             try:
-                T, ends = _stop_durations(ctx, keeps, accel=keeps is keeps_accel)
+                # with accel_limit=allocation a fade is no reason to keep the acceleration,
+                # which is not a limit there: velocity alone first (#3: 17 s, not 647 s)
+                T, ends = _stop_durations(ctx, keeps, accel=keeps is keeps_accel,
+                                          fade=guaranteed or keeps is keeps_velocity)
                 break
             except ValueError as exc:
                 if keeps is keeps_velocity or guaranteed:
@@ -326,7 +329,7 @@ def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, note
                 if side in stuck:
                     grown[j] = 0.0  # the switched segment starts again from its closed form
             try:
-                T, ends = _stop_durations(ctx, keeps, accel=keeps is keeps_accel,
+                T, ends = _stop_durations(ctx, keeps, accel=keeps is keeps_accel, fade=True,
                                           brake_sides=(*stuck, *(("start",) if ends.brake_s > 0 else ()),
                                                        *(("end",) if ends.launch_s > 0 else ())))
             except ValueError:
@@ -346,12 +349,13 @@ STOP_STUCK_RATIO = 0.98
 round's after growing is stuck: the stops brake (launch) there instead."""
 
 
-def _stop_durations(ctx: PlanContext, keeps, accel: bool,
-                    brake_sides: tuple[str, ...] = ()) -> tuple[np.ndarray, StopEnds]:
+def _stop_durations(ctx: PlanContext, keeps, accel: bool, brake_sides: tuple[str, ...] = (),
+                    fade: bool = True) -> tuple[np.ndarray, StopEnds]:
     """(T, ends) of the stops: closed forms for the rest-to-rest segments, a moving end's
     segment searched (``_moving_end_duration``), else a brake or launch (``_brake_duration``)
     and the closed forms again from its free point. ``brake_sides`` ("start", "end") brake or
-    launch at once. ValueError when neither keeps the limits."""
+    launch at once; ``fade``: a brake may start with a fade (``_brake_duration``). ValueError
+    when neither keeps the limits."""
     req = ctx.request
     moving = [(j, side) for j, side in ((0, "start"), (req.n_segments - 1, "end"))
               if not (req.start if side == "start" else req.end).is_rest]
@@ -359,7 +363,7 @@ def _stop_durations(ctx: PlanContext, keeps, accel: bool,
     ends = StopEnds()
     for side in brake_sides:
         if not (req.start if side == "start" else req.end).is_rest:
-            ends = _brake_duration(ctx, side, keeps, ends)
+            ends = _brake_duration(ctx, side, keeps, ends, fade)
     for _ in range(3):  # each pass may switch one side to a brake or launch
         # the brake's and launch's free points do not depend on the segments' durations
         knots = stop_plan(req, np.ones(req.n_segments), ends).segment_knots()
@@ -377,7 +381,7 @@ def _stop_durations(ctx: PlanContext, keeps, accel: bool,
             try:
                 T[j] = _moving_end_duration(ctx, T, j, keeps, ends)
             except ValueError:
-                ends = _brake_duration(ctx, side, keeps, ends)
+                ends = _brake_duration(ctx, side, keeps, ends, fade)
                 switched = True
                 break
         if not switched:
@@ -412,12 +416,12 @@ def _moving_end_duration(ctx: PlanContext, T: np.ndarray, j: int, keeps, ends: S
     return float(Tg[_first_keeping(ctx, Tg, C, keeps)])
 
 
-def _brake_duration(ctx: PlanContext, side: str, keeps, ends: StopEnds) -> StopEnds:
+def _brake_duration(ctx: PlanContext, side: str, keeps, ends: StopEnds, fade: bool = True) -> StopEnds:
     """``ends`` with a brake from the start state to rest (``side="end"``: a launch from rest
     into the end state) at the shortest duration of ``BRAKE_GRID_S`` that keeps the limits
     (and, with ``accel_limit=guaranteed``, the robot's); where none does, the shortest prelude
-    of ``PRELUDE_GRID_S`` (postlude) that lets one. DeadlineError past the deadline,
-    ValueError when neither keeps them."""
+    of ``PRELUDE_GRID_S`` (postlude) that lets one (``fade``). DeadlineError past the
+    deadline, ValueError when neither keeps them."""
     req = ctx.request
     knots = filled_knots(req)
     # the launch is the reversed brake: its peaks are the same, so one search serves both
@@ -429,7 +433,8 @@ def _brake_duration(ctx: PlanContext, side: str, keeps, ends: StopEnds) -> StopE
         brake = _shortest_brake(ctx, side, state, p0, keeps, limits)
         return dataclasses.replace(ends, **{key_brake: brake, key_prelude: 0.0})
     except ValueError:
-        pass
+        if not fade:
+            raise
     # a start acceleration (or jerk) near its limit: a single brake nonic carries it over its
     # whole length and overshoots; a short fade to zero acceleration first, then the brake
     start1 = np.zeros((1, ORDERS, 3))
