@@ -48,6 +48,9 @@ PREVIEW_PX = 3.3
 VIOLATION_PX = 16.0
 YAW_MARK_PX = 2.6
 GHOST_TRAIL_PX = 2.6
+"""Line thicknesses, pixels: at the initial camera's depth (about 3.5 m) the widths the
+lines had in metres (0.02 m path, 0.008 m flat path, 0.01 m arrows, 0.015 m preview,
+0.012 m yaw marks and trail; the violation band a little under its 0.1 m)."""
 GROUND_SIZE_M = 12.0
 """The ground grid's side, metres (centred on the origin, as the old shader grid was)."""
 GROUND_LINE_SPACING_M = 1.0
@@ -56,11 +59,9 @@ cell lines are gone: viser's grid is a fragment shader run on every pixel the 12
 covers, and in a browser without a GPU (software WebGL) that was the dearest element of a
 frame (about 40 of 115 ms at 1280×720; 26 one-pixel lines cost about 12; docs/scene.md)."""
 GROUND_PX = 1.0
+"""The ground lines' thickness, pixels."""
 COLOUR_GROUND = (140, 140, 140)
 """viser's grid section colour."""
-"""Line thicknesses, pixels: at the initial camera's depth (about 3.5 m) the widths the
-lines had in metres (0.02 m path, 0.008 m flat path, 0.01 m arrows, 0.015 m preview,
-0.012 m yaw marks and trail; the violation band a little under its 0.1 m)."""
 
 
 def wxyz_z(yaw: float) -> tuple[float, float, float, float]:
