@@ -121,6 +121,9 @@ def test_robot_check_refuses_to_start_past_its_deadline():
     assert time.perf_counter() - t0 < 0.5  # the pilot alone, not the whole grid
     with pytest.raises(DeadlineError):  # it would fit, but not with 1000 more of its size after it
         check_trajectory(traj, model, limits, deadline=time.perf_counter() + 5.0, checks_after=1000)
+    # ... unless it fits, alone, before or_before (an SOS plan's check within the rungs' deadline)
+    check_trajectory(traj, model, limits, deadline=time.perf_counter() + 5.0, checks_after=1000,
+                     or_before=time.perf_counter() + 5.0)
     free, _ = check_trajectory(traj, model, limits)
     timed, _ = check_trajectory(traj, model, limits, deadline=time.perf_counter() + 60.0)
     assert free.ratio.keys() == timed.ratio.keys()

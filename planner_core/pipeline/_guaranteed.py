@@ -171,17 +171,12 @@ def plan_guaranteed(ctx: PlanContext, alloc: Allocation, t_alloc_ms: float, ws: 
 
     def check(res: PlanResult) -> RobotLimitCheck:
         tc = time.perf_counter()
-        try:
-            out = check_trajectory(res.trajectory, ctx.model, limits, deadline=ctx.ladder_deadline())[0]
-        except DeadlineError:
-            if ctx.deadline is None:
-                raise
-            # a found SOS plan is a better answer than the last rung's: its check may run
-            # into the last rung's reserve if the stops' two checks still fit after it (a
-            # 1281 s plan's 0.3 s check, refused 0.2 s before the rungs' deadline with 5 s
-            # left, gave a 3041 s plan that stops)
-            out = check_trajectory(res.trajectory, ctx.model, limits, deadline=ctx.deadline,
-                                   checks_after=STOPS_CHECKS)[0]
+        # before the SOS rungs' deadline, or later: a found SOS plan is a better answer than
+        # the last rung's, so its check may run into the last rung's reserve if the stops'
+        # two checks still fit after it (a 1281 s plan's 0.3 s check, refused 0.2 s before
+        # the rungs' deadline with 5 s left, gave a 3041 s plan that stops)
+        out = check_trajectory(res.trajectory, ctx.model, limits, deadline=ctx.deadline,
+                               checks_after=STOPS_CHECKS, or_before=ctx.ladder_deadline())[0]
         check_ms[0] += (time.perf_counter() - tc) * 1e3
         return out
 

@@ -324,19 +324,19 @@ def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, note
                  and (ends.brake_s if side == "start" else ends.launch_s) == 0.0]
         last_ratio = ratio
         if stuck:
-            grown = T.copy()
-            for j, side in moving.items():
-                if side in stuck:
-                    grown[j] = 0.0  # the switched segment starts again from its closed form
+            switched = np.zeros(len(T), bool)
+            switched[[j for j, side in moving.items() if side in stuck]] = True
+            grown = T
             try:
                 T, ends = _stop_durations(ctx, keeps, accel=keeps is keeps_accel, fade=True,
                                           brake_sides=(*stuck, *(("start",) if ends.brake_s > 0 else ()),
                                                        *(("end",) if ends.launch_s > 0 else ())))
             except ValueError:
                 raise why from None
-            switched = grown == 0.0
-            T0 = np.where(switched, T, T0)  # the switched segment's closed form is its new start
-            T, last_ratio = np.maximum(T, grown), None  # the robot rounds' growth elsewhere stands
+            # a switched segment starts again from its closed form; elsewhere the robot
+            # rounds' growth stands
+            T0 = np.where(switched, T, T0)
+            T, last_ratio = np.where(switched, T, np.maximum(T, grown)), None
             continue
         # a brake (launch) keeps its duration: it was checked on the robot alone, and a
         # longer one from a moving state need not keep the velocity and acceleration limits
@@ -437,22 +437,24 @@ def _brake_duration(ctx: PlanContext, side: str, keeps, ends: StopEnds, fade: bo
             raise
     # a start acceleration (or jerk) near its limit: a single brake nonic carries it over its
     # whole length and overshoots; a short fade to zero acceleration first, then the brake
-    start1 = np.zeros((1, ORDERS, 3))
-    start1[0, 0], start1[0, 1:] = p0, state
-    for tau in PRELUDE_GRID_S:
+    # every candidate's fade rated in one batch of exact peaks, as the other grid searches
+    K = len(PRELUDE_GRID_S)
+    start1 = np.zeros((K, ORDERS, 3))
+    start1[:, 0], start1[:, 1:] = p0, state
+    end1 = np.stack([prelude_end(state, p0, float(tau)) for tau in PRELUDE_GRID_S])
+    with np.errstate(all="ignore"):
+        v, a = nonic_peak_ratios(PRELUDE_GRID_S, nonic_pieces(PRELUDE_GRID_S, start1, end1),
+                                 req.limits.velocity_vector(), req.limits.accel_vector(),
+                                 req.options.speed_limit == SpeedLimit.ISOTROPIC)
+    for k in np.flatnonzero(keeps(v, a)):
         ctx.check_deadline(hard=True)
-        end1 = prelude_end(state, p0, float(tau))
-        C = nonic_pieces(np.array([tau]), start1, end1[None])
-        with np.errstate(all="ignore"):
-            v, a = nonic_peak_ratios(np.array([tau]), C, req.limits.velocity_vector(), req.limits.accel_vector(),
-                                     req.options.speed_limit == SpeedLimit.ISOTROPIC)
-        if not keeps(v, a)[0]:
-            continue
+        tau = float(PRELUDE_GRID_S[k])
         try:
-            brake = _shortest_brake(ctx, side, end1[1:], end1[0], keeps, limits, prelude=(float(tau), start1[0], end1))
+            brake = _shortest_brake(ctx, side, end1[k, 1:], end1[k, 0], keeps, limits,
+                                    prelude=(tau, start1[k], end1[k]))
         except ValueError:
             continue
-        return dataclasses.replace(ends, **{key_brake: brake, key_prelude: float(tau)})
+        return dataclasses.replace(ends, **{key_brake: brake, key_prelude: tau})
     raise ValueError("no brake keeps the limits")
 
 
@@ -483,7 +485,7 @@ def _shortest_brake(ctx: PlanContext, side: str, state: np.ndarray, p0: np.ndarr
     first = _first_keeping(ctx, BRAKE_GRID_S, nonic_pieces(BRAKE_GRID_S, start, end), keeps)
     if limits is None:
         return float(BRAKE_GRID_S[first])
-    flip = np.array([1.0, -1.0, 1.0, -1.0, 1.0])[:, None]  # orders 0..4 run backwards
+    flip = np.vstack([[1.0], REVERSED])  # orders 0..4 run backwards
     # a brake at the acceleration limit may lean past the robot's: one short check each
     for k in range(first, min(first + BRAKE_ROBOT_TRIES, K)):
         Tb = float(BRAKE_GRID_S[k])

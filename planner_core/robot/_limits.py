@@ -205,13 +205,14 @@ faster per point than a 10⁵-point grid, and the load varies)."""
 
 
 def check_trajectory(trajectory, model, limits: RobotLimits, deadline: float | None = None,
-                     checks_after: float = 0.0) -> tuple[RobotLimitCheck, ModelSamples]:
+                     checks_after: float = 0.0, or_before: float | None = None
+                     ) -> tuple[RobotLimitCheck, ModelSamples]:
     """The full flat map of ``trajectory`` on the check grid, checked: (check, ModelSamples).
 
     ``deadline`` (``time.perf_counter()``): DeadlineError instead of a check that would end
     past it, predicted from a pilot evaluation's rate (the full map solves the lean along the
     whole grid at once, so it cannot stop midway), with room left for ``checks_after`` more
-    checks of its size."""
+    checks of its size; or, with ``or_before``, one that would end by then (no room kept)."""
     t = check_grid(trajectory.duration)
     if deadline is not None:
         t0 = time.perf_counter()
@@ -222,7 +223,8 @@ def check_trajectory(trajectory, model, limits: RobotLimits, deadline: float | N
             predicted = (now - t0) / len(tp) * len(t) * CHECK_COST_MARGIN
         else:
             now, predicted = t0, 0.0
-        if now + predicted * (1.0 + checks_after) > deadline:
+        fits = now + predicted * (1.0 + checks_after) <= deadline
+        if not fits and not (or_before is not None and now + predicted <= or_before):
             raise DeadlineError(f"the robot-limit check of this {trajectory.duration:.4g} s plan "
                                 f"({len(t)} grid points) would end past the deadline")
     ms = model.evaluate(trajectory.derivatives(t, 5), t_s=t)
