@@ -41,7 +41,7 @@ from .contract import (
     contract_schema,
     schema_errors,
 )
-from .pipeline import evaluate, plan, respond
+from .pipeline import duration_lower_bound_s, evaluate, plan, refuse_sample_cap, respond
 from .robot import (
     FlatModelConstants,
     ModelSamples,
@@ -113,8 +113,10 @@ __all__ = [
     "WheelSpec",
     "contract_schema",
     "default_model",
+    "duration_lower_bound_s",
     "evaluate",
     "plan",
+    "refuse_sample_cap",
     "respond",
     "robot_singularity_rad_s",
     "schema_errors",

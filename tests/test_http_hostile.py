@@ -123,6 +123,10 @@ BAD_FIELDS = {
     "bad_enum": (_with("/options/velocity_constraint", "fast"), "/options/velocity_constraint"),
     "sample_rate_cap": (_with("/options/sample_rate", 5000), "/options/sample_rate"),
     "sample_count_cap": (_with("/waypoints/1/x", 5000.0, _with("/options/sample_rate", 1000)), "/options/sample_rate"),
+    # 100 m at 1 mm/s of base speed: at least 9·10⁴ s, refused before a worker plans it
+    "base_speed_sample_count_cap": (_with("/limits/base_speed", 0.001, _with("/waypoints/1/x", 100.0,
+                                          _with("/options/sample_rate", 1.0, _with("/options/velocity_constraint", "box")))),
+                                    "/limits/base_speed"),
     "timeout_too_long": (_with("/options/timeout_ms", 3_600_000), "/options/timeout_ms"),
     "timeout_negative": (_with("/options/timeout_ms", -5), "/options/timeout_ms"),
     "duplicate_waypoint": (_with("/waypoints/1", {"x": 0, "y": 0, "yaw": 0}), "/waypoints/1"),

@@ -18,8 +18,9 @@ from planner_core._settings import DEFAULT_SETTINGS
 from planner_core.pipeline import _last_rung
 from planner_core.pipeline._context import PlanContext
 from planner_core.robot import RobotLimits, default_model
+from planner_core.robot import _limits
 from planner_core.robot._limits import check_trajectory
-from planner_core.trajectory import Trajectory
+from planner_core.trajectory import PiecewisePolynomial, Trajectory
 from planner_core.trajectory._unconstrained import stop_axes, stop_durations
 from tests.test_solver_robustness import REGRESSIONS, _check_plan
 
@@ -319,3 +320,108 @@ def test_stops_size_their_segments_for_the_base_speed_limit():
     base = np.hypot(ms.vx_m_s, ms.vy_m_s)
     assert base.max() <= 0.05
     assert base.max() >= 0.9 * 0.05  # sized for it, not far slower
+
+
+def test_duration_lower_bound_is_below_a_base_speed_limited_plan():
+    # the bound of the sample-cap refusal may never refuse a plan that exists: the same
+    # request's stops plan (its base speed checked on the full model) lasts longer
+    req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 2.0, "y": 1.0, "yaw": 0.2}, {"x": 4.0, "y": -1.0, "yaw": 0.0},
+                         {"x": 4.5, "y": -1.2}],
+           "limits": {"speed": 0.5, "yaw_rate": 1.0, "accel": 1.0, "yaw_accel": 2.0, "base_speed": 0.1},
+           "options": {"accel_limit": "guaranteed"}}
+    ctx = _ctx(req)
+    res = _last_rung._plan_stops(ctx, WHY, 0.0, None, ())
+    _check_plan(req, res)
+    bound = pc.duration_lower_bound_s(ctx.request, ctx.model)
+    assert bound <= res.duration
+    # closed form: the base (S − λθp n) travels each segment's distance less 2λ·lean, at most
+    # 1.05× base_speed; the last segment is shorter than 2λ·lean and keeps its speed bound
+    lam, lean = ctx.model.constants.lambda_m, RobotLimits.from_model(ctx.model).lean_rad
+    d = [np.hypot(2.0, 1.0), np.hypot(2.0, 2.0), np.hypot(0.5, 0.2)]
+    axis = [2.0 / 0.5, 2.0 / 0.5, 0.5 / 0.5]
+    expected = sum(max(a, (x - 2 * lam * lean * 1.05) / (0.1 * 1.05)) for x, a in zip(d, axis, strict=True))
+    assert bound == pytest.approx(expected, rel=1e-9)
+    assert bound > sum(axis) + 5.0  # the base speed, not the flat speed, sets it
+
+
+def test_a_plan_whose_base_speed_alone_overruns_the_sample_cap_is_refused_before_planning():
+    # wide-sweep #548 in small: 100 m at 1 mm/s is at least ~10⁵ s, 10⁵ samples at 1 Hz; it
+    # planned for the whole budget, then timed out (504)
+    req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 100.0, "y": 0.0}],
+           "limits": {"speed": 1.0, "yaw_rate": 1.0, "accel": 1.0, "yaw_accel": 1.0, "base_speed": 0.001},
+           "options": {"sample_rate": 1.0, "timeout_ms": 60000}}
+    with pytest.raises(pc.RequestError) as err:
+        pc.plan(req)
+    pointers = [e.pointer for e in err.value.errors]
+    assert pointers == ["/options/sample_rate", "/limits/base_speed"], err.value
+    # without base_speed the same request is within the cap: the bound, not the schema, refused it
+    del req["limits"]["base_speed"]
+    pc.refuse_sample_cap(pc.PlanRequest.from_dict(req), default_model())
+
+
+def test_check_grid_splits_pieces_shorter_than_its_step():
+    t = _limits.check_grid(1.0, np.array([0.0, 1e-5, 0.3, 1.0]))
+    inside = t[(t > 0) & (t < 1e-5)]
+    assert len(inside) == _limits.CHECK_FINE_POINTS - 1
+    assert t[0] == 0.0 and t[-1] == 1.0 and np.all(np.diff(t) > 0)
+    assert np.array_equal(_limits.check_grid(1.0, np.array([0.0, 0.3, 1.0])), _limits.check_grid(1.0))
+    # on a non-uniform grid the interval bound still covers a parabola's chord sag exactly
+    tt = np.array([0.0, 0.1, 0.15, 0.5, 0.55])
+    f = 1.0 - (tt - 0.3) ** 2 * 4
+    bound = _limits._interval_bound(f, tt)
+    fine = np.linspace(0.0, 0.55, 5501)
+    for k in range(len(tt) - 1):
+        seg = fine[(fine >= tt[k]) & (fine <= tt[k + 1])]
+        assert np.abs(1.0 - (seg - 0.3) ** 2 * 4).max() <= bound[k] + 1e-12
+
+
+END_YAW_KICK = {
+    "waypoints": [{"x": 0.0, "y": 0.0, "yaw": 0.0}, {"x": 0.0003, "y": 0.0047, "yaw": 1.4},
+                  {"x": -0.0021, "y": 0.0022}],
+    "limits": {"speed": 0.2019, "yaw_rate": 0.007901, "accel": 0.01792, "yaw_accel": 26.13},
+    "options": {"velocity_constraint": "box", "sample_rate": 1.0},
+    "end": {"velocity": [0.0627696, 0.0919939, 0.00128064], "acceleration": [-0.0104624, 0.0024356, -17.3454]},
+}
+"""Wide-sweep #836's end state (3 of its 60 waypoints): -17 rad/s² of yaw acceleration under a
+0.0079 rad/s yaw-rate limit. Within the limit's 0.0066 rad/s of room the yaw acceleration
+must rise in under 0.8 ms, and the planar acceleration with it in the shared rise; the snap
+that takes leans the robot at a rate whose torque is 10³–10⁶× the motors'."""
+
+
+def test_a_rise_shorter_than_the_check_step_is_checked_inside_it():
+    # the old 0.01 s grid stepped over a 0.1 ms rise and passed it (its interval bound from the
+    # second differences saw nothing); a dense first-order evaluation of that piece is the reference
+    ctx = _ctx(END_YAW_KICK)
+    req = ctx.request
+    tau = 1e-4
+    state = req.end.derivatives() * _last_rung.REVERSED
+    p0 = _last_rung.filled_knots(req)[-1]
+    start = np.zeros((_last_rung.ORDERS, 3))
+    start[0], start[1:] = p0, state
+    end = _last_rung.prelude_end(state, p0, tau)
+    flip = np.vstack([[1.0], _last_rung.REVERSED])
+    a, b = end * flip, start * flip  # forward in time: from the rise's start into the end state
+    C = _last_rung.nonic_pieces(np.array([tau]), a[None], b[None])
+    axes = tuple(PiecewisePolynomial(np.array([0.0, tau]), C[ax], (9,)) for ax in range(3))
+    traj = Trajectory(axes, np.array([0.0, tau]))
+    limits = RobotLimits.from_model(ctx.model)
+    t = np.linspace(0.0, tau, 2001)
+    first_order = ctx.model.evaluate(traj.derivatives(t, 5))  # pointwise, no grid, no ODE
+    assert np.abs(first_order.torque_Nm).max() > 10 * limits.torque_Nm.max()
+    assert not check_trajectory(traj, ctx.model, limits)[0].ok
+
+
+def test_an_end_state_no_launch_reaches_gets_a_422_naming_it():
+    # every launch into #836's end state, after any rise, breaks the motors' torque: the stops
+    # say so with the boundary and the limit, not the SOS rungs' time-out (a 504 before)
+    ctx = _ctx(END_YAW_KICK)
+    with pytest.raises(pc.InfeasibleError) as err:
+        _last_rung._plan_stops(ctx, DeadlineError("the SDP hit its time budget (test)"), 0.0, None, ())
+    pointers = [e.pointer for e in err.value.errors]
+    assert pointers == ["/end", "/limits/accel"], err.value
+    assert "torque" in str(err.value)
+    # the SOS rungs' own infeasibility stands where they found one
+    why = pc.InfeasibleError("the SOS program is infeasible (test)")
+    with pytest.raises(pc.InfeasibleError) as err:
+        _last_rung._plan_stops(ctx, why, 0.0, None, ())
+    assert err.value is why

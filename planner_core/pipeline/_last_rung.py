@@ -34,6 +34,8 @@ from ..contract._types import AccelLimit, SpeedLimit
 from ..robot._limits import (
     CHECK_COST_MARGIN,
     CHECK_MARGIN,
+    LIMIT_POINTER,
+    RobotLimitKind,
     broken_limit_errors,
     check_grid,
     check_trajectory,
@@ -279,7 +281,7 @@ def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, note
                 break
             except ValueError as exc:
                 if keeps is keeps_velocity or guaranteed:
-                    raise why from exc
+                    raise _unmet_boundary(exc, why) from exc
     T0 = T.copy()
     check_ms = 0.0
     moving = {0: "start", req.n_segments - 1: "end"}
@@ -331,8 +333,8 @@ def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, note
                 T, ends = _stop_durations(ctx, keeps, accel=keeps is keeps_accel, fade=True,
                                           brake_sides=(*stuck, *(("start",) if ends.brake_s > 0 else ()),
                                                        *(("end",) if ends.launch_s > 0 else ())))
-            except ValueError:
-                raise why from None
+            except ValueError as exc:
+                raise _unmet_boundary(exc, why) from None
             # a switched segment starts again from its closed form; elsewhere the robot
             # rounds' growth stands
             T0 = np.where(switched, T, T0)
@@ -342,6 +344,36 @@ def _plan_stops(ctx: PlanContext, why: PlanError, t_alloc_ms: float, alloc, note
         # longer one from a moving state need not keep the velocity and acceleration limits
         T = T * chk.growth(max_growth=4.0, min_growth=1.05)
     raise why
+
+
+class UnmetBoundaryError(ValueError):
+    """No brake to rest from a boundary state (a launch into it), after any fade of
+    ``PRELUDE_GRID_S``, keeps the robot's limits: the brake is a piece of its own, so the
+    boundary state and the limits alone decide this."""
+
+    def __init__(self, side: str, kinds: set[RobotLimitKind]):
+        super().__init__(f"no brake from the {side} state keeps the robot's limits")
+        self.side = side
+        self.kinds = kinds
+
+
+def _unmet_boundary(exc: ValueError, why: PlanError) -> PlanError:
+    """The error of a plan whose stops found no brake: a 422 naming the boundary and the robot
+    limits when it was the robot's (#836: a -17 rad/s² end yaw acceleration under a 0.0079
+    rad/s yaw-rate limit is reached only by a yaw jerk whose lean needs 10⁴× the torque),
+    else the SOS rungs' own error (an InfeasibleError of theirs stands)."""
+    if not isinstance(exc, UnmetBoundaryError) or isinstance(why, InfeasibleError):
+        return why
+    side = exc.side
+    names = ", ".join(sorted(k.value for k in exc.kinds))
+    how = ("every brake to rest from it, after any fade of its acceleration" if side == "start" else
+           "every launch from rest into it, with any rise to its acceleration")
+    msg = (f"no plan found from this {side} state: {how} of {PRELUDE_GRID_S[0]:g}–{PRELUDE_GRID_S[-1]:g} s, "
+           f"breaks the robot's {names} limit")
+    errs = [FieldError(f"/{side}", f"{how} breaks the robot's {names} limit")]
+    errs += [FieldError(LIMIT_POINTER[k], f"broken by every brake from /{side}")
+             for k in sorted(exc.kinds, key=lambda k: k.value)]
+    return InfeasibleError(f"{msg} (the SOS rungs: {why})", errs)
 
 
 STOP_STUCK_RATIO = 0.98
@@ -432,9 +464,10 @@ def _brake_duration(ctx: PlanContext, side: str, keeps, ends: StopEnds, fade: bo
     try:
         brake = _shortest_brake(ctx, side, state, p0, keeps, limits)
         return dataclasses.replace(ends, **{key_brake: brake, key_prelude: 0.0})
-    except ValueError:
+    except ValueError as exc:
         if not fade:
             raise
+        no_fade = exc
     # a start acceleration (or jerk) near its limit: a single brake nonic carries it over its
     # whole length and overshoots; a short fade to zero acceleration first, then the brake
     # every candidate's fade rated in one batch of exact peaks, as the other grid searches
@@ -446,15 +479,23 @@ def _brake_duration(ctx: PlanContext, side: str, keeps, ends: StopEnds, fade: bo
         v, a = nonic_peak_ratios(PRELUDE_GRID_S, nonic_pieces(PRELUDE_GRID_S, start1, end1),
                                  req.limits.velocity_vector(), req.limits.accel_vector(),
                                  req.options.speed_limit == SpeedLimit.ISOTROPIC)
+    robot_kinds: set[RobotLimitKind] = set()
     for k in np.flatnonzero(keeps(v, a)):
         ctx.check_deadline(hard=True)
         tau = float(PRELUDE_GRID_S[k])
         try:
             brake = _shortest_brake(ctx, side, end1[k, 1:], end1[k, 0], keeps, limits,
                                     prelude=(tau, start1[k], end1[k]))
+        except UnmetBoundaryError as exc:
+            robot_kinds |= exc.kinds
+            continue
         except ValueError:
             continue
         return dataclasses.replace(ends, **{key_brake: brake, key_prelude: tau})
+    if isinstance(no_fade, UnmetBoundaryError):
+        robot_kinds |= no_fade.kinds
+    if robot_kinds:
+        raise UnmetBoundaryError(side, robot_kinds)
     raise ValueError("no brake keeps the limits")
 
 
@@ -463,7 +504,7 @@ BASE_SPEED_SLACK = 1.02
 for the lean's share of the base's speed (its peak 2.46× the limit on request #187 when only
 the robot rounds saw it; the rounds then ran out)."""
 
-PRELUDE_GRID_S = np.geomspace(1e-3, 1e2, 26)
+PRELUDE_GRID_S = np.geomspace(1e-5, 1e2, 36)
 """Prelude (postlude) durations tried, s, where no brake (launch) alone keeps the limits."""
 
 BRAKE_ROBOT_TRIES = 12
@@ -487,6 +528,8 @@ def _shortest_brake(ctx: PlanContext, side: str, state: np.ndarray, p0: np.ndarr
         return float(BRAKE_GRID_S[first])
     flip = np.vstack([[1.0], REVERSED])  # orders 0..4 run backwards
     # a brake at the acceleration limit may lean past the robot's: one short check each
+    kinds: set[RobotLimitKind] = set()
+    last = math.inf
     for k in range(first, min(first + BRAKE_ROBOT_TRIES, K)):
         Tb = float(BRAKE_GRID_S[k])
         pieces = [(Tb, start[k], end[k])]
@@ -499,10 +542,17 @@ def _shortest_brake(ctx: PlanContext, side: str, state: np.ndarray, p0: np.ndarr
         C = [nonic_pieces(np.array([T]), a[None], b[None]) for T, a, b in pieces]
         axes = tuple(PiecewisePolynomial(breaks, np.concatenate([c[ax] for c in C]), (9,) * len(C))
                      for ax in range(3))
-        if check_trajectory(Trajectory(axes, breaks[[0, -1]]), ctx.model, limits,
-                            deadline=ctx.ladder_deadline(hard=True))[0].ok:
+        chk = check_trajectory(Trajectory(axes, breaks[[0, -1]]), ctx.model, limits,
+                               deadline=ctx.ladder_deadline(hard=True))[0]
+        if chk.ok:
             return Tb
-    raise ValueError("no brake duration keeps the robot's limits")
+        worst = max(chk.ratio, key=lambda kind: float(np.max(chk.ratio[kind])))
+        kinds.add(worst)
+        ratio = chk.worst_ratio()
+        if ratio >= STOP_STUCK_RATIO * last:
+            break  # a longer brake does not help: the fade (or the state itself) breaks it
+        last = ratio
+    raise UnmetBoundaryError(side, kinds)
 
 
 def _result(ctx: PlanContext, axes, waypoint_times: np.ndarray, growth: float, start_duration_s: float, cert,

@@ -29,6 +29,7 @@ from ..allocation import allocate
 from ..contract._result import PlanResult
 from ..contract._types import AccelLimit, PlanRequest, SpeedLimit, VelocityConstraint, WarmStart
 from ..robot import RobotLimits, RobotModel, default_model, resolve_start_state
+from ._bounds import refuse_sample_cap
 from ._context import PlanContext
 from ._guaranteed import plan_guaranteed, report_robot_limits, unmeetable_robot_limits
 from ._last_rung import plan_last_rung, stops_cost_s
@@ -70,6 +71,7 @@ def plan(
     if req.start_state is not None:
         _refuse_fallen_start(req, model)
         req = resolve_start_state(req, model.constants, model.dynamics)
+    refuse_sample_cap(req, model)
     deadline = None if req.options.timeout_ms is None else t_start + req.options.timeout_ms / 1e3
     reserve = 0.0 if deadline is None else min(
         max(min(max(settings.last_rung_reserve_fraction * req.options.timeout_ms / 1e3,

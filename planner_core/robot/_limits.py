@@ -86,7 +86,7 @@ class RobotLimitCheck:
     """What the check grid found, per waypoint segment."""
 
     step_s: float
-    """The grid's step, s."""
+    """The grid's largest step, s (finer inside pieces shorter than it: :func:`check_grid`)."""
     ratio: dict[RobotLimitKind, np.ndarray]
     """Per limit kind: (n_seg,) largest interval bound / (1 − CHECK_MARGIN) limit in the segment."""
     peak: dict[RobotLimitKind, float]
@@ -143,21 +143,41 @@ CHECK_MAX_POINTS = 100_001
 """Most points of the check grid (a 1000 s plan at ``CHECK_STEP_S``)."""
 
 
-def check_grid(duration_s: float) -> np.ndarray:
-    """The uniform check grid over [0, duration], step ≤ CHECK_STEP_S (at most
-    ``CHECK_MAX_POINTS`` points), both ends included."""
+CHECK_FINE_POINTS = 8
+"""Check intervals inside each piece shorter than ``CHECK_STEP_S`` (the stops' fade or brake
+of 10 µs–10 ms: the uniform grid steps over it, and the second differences across its jump
+bounded a 0.90 torque as 1.02, request #566 of the wide sweep)."""
+
+
+def check_grid(duration_s: float, breaks: np.ndarray | None = None) -> np.ndarray:
+    """The check grid over [0, duration]: uniform, step ≤ CHECK_STEP_S (at most
+    ``CHECK_MAX_POINTS`` points), both ends included; with ``breaks`` (piece breaks, s),
+    each piece shorter than the step also split into ``CHECK_FINE_POINTS`` intervals."""
     n = min(max(int(np.ceil(duration_s / CHECK_STEP_S)), 2) + 1, CHECK_MAX_POINTS)
-    return np.linspace(0.0, duration_s, n)
+    t = np.linspace(0.0, duration_s, n)
+    if breaks is None:
+        return t
+    b = np.asarray(breaks, float)
+    short = np.flatnonzero(np.diff(b) < t[1] - t[0])
+    if short.size == 0:
+        return t
+    fine = b[short, None] + np.diff(b)[short, None] * np.linspace(0.0, 1.0, CHECK_FINE_POINTS + 1)
+    t = np.unique(np.concatenate([t, np.clip(fine.ravel(), 0.0, duration_s)]))
+    # points closer than rounding would make the second differences noise
+    t = t[np.concatenate([[True], np.diff(t) > 1e-12 * max(duration_s, 1.0)])]
+    t[-1] = duration_s
+    return t
 
 
-def _interval_bound(f: np.ndarray, h: float) -> np.ndarray:
-    """(N − 1,) bound of |f| on each grid interval: chord ends plus h²/8 · max|f̈| (f̈ from the
-    second differences at the interval's four nearest points)."""
+def _interval_bound(f: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(N − 1,) bound of |f| on each interval of the grid ``t``: chord ends plus h²/8 · max|f̈|
+    (f̈ from the second divided differences at the interval's four nearest points)."""
     a = np.abs(f)
     ends = np.maximum(a[:-1], a[1:])
     if f.shape[0] < 3:
         return ends
-    d2 = np.abs(f[2:] - 2.0 * f[1:-1] + f[:-2]) / h**2  # at points 1..N-2
+    h = np.diff(t)
+    d2 = 2.0 * np.abs(np.diff(np.diff(f) / h)) / (h[:-1] + h[1:])  # at points 1..N-2
     d2 = np.concatenate([d2[:1], d2, d2[-1:]])  # ends take their neighbour's
     k = np.maximum.reduce([d2[:-1], d2[1:], np.concatenate([d2[:1], d2[:-2]]), np.concatenate([d2[2:], d2[-1:]])])
     return ends + h * h / 8.0 * k
@@ -165,7 +185,7 @@ def _interval_bound(f: np.ndarray, h: float) -> np.ndarray:
 
 def evaluate_limits(samples: ModelSamples, t: np.ndarray, waypoint_times: np.ndarray, limits: RobotLimits) -> RobotLimitCheck:
     """Check ``samples`` (a ModelSamples on the uniform grid ``t``) against ``limits``."""
-    h = float(t[1] - t[0])
+    h = float(np.max(np.diff(t)))
     n_seg = len(waypoint_times) - 1
     # each interval counts for every segment it touches (a waypoint may fall inside it)
     seg_lo = np.clip(np.searchsorted(waypoint_times, t[:-1], side="right") - 1, 0, n_seg - 1)
@@ -184,7 +204,7 @@ def evaluate_limits(samples: ModelSamples, t: np.ndarray, waypoint_times: np.nda
         lim = np.asarray(lim, float)
         if not np.all(np.isfinite(lim)) and not np.any(np.isfinite(lim)):
             continue
-        bounds = np.stack([_interval_bound(vals[:, i], h) for i in range(vals.shape[1])], axis=1)
+        bounds = np.stack([_interval_bound(vals[:, i], t) for i in range(vals.shape[1])], axis=1)
         r_int = np.max(bounds / lim[None, :], axis=1)  # (N − 1,), inf limits give 0
         per_seg = np.zeros(n_seg)
         np.maximum.at(per_seg, seg_lo, r_int)
@@ -213,7 +233,7 @@ def check_trajectory(trajectory, model, limits: RobotLimits, deadline: float | N
     past it, predicted from a pilot evaluation's rate (the full map solves the lean along the
     whole grid at once, so it cannot stop midway), with room left for ``checks_after`` more
     checks of its size; or, with ``or_before``, one that would end by then (no room kept)."""
-    t = check_grid(trajectory.duration)
+    t = check_grid(trajectory.duration, np.unique(np.concatenate([ax.breaks for ax in trajectory.axes])))
     if deadline is not None:
         t0 = time.perf_counter()
         if len(t) > CHECK_PILOT_POINTS:

@@ -7,7 +7,6 @@ import dataclasses
 import gc
 import hmac
 import json
-import math
 import os
 import sys
 import threading
@@ -33,7 +32,7 @@ from ._robots import (
     unknown_robot,
 )
 from ._schema import WEB_ASSETS, OpenApi
-from ._solver_process import MAX_SAMPLES, CheckedRequest
+from ._solver_process import CheckedRequest
 from ._strict_json import JsonError, JsonShapeError, ShapeLimits, loads_strict
 
 FAULT_ENV = "CMD_PLANNER_FAULT_INJECTION"
@@ -424,27 +423,9 @@ class ApiServer:
                    "accepts it only when started with --allow-reference-solver")
             return _problem(req, 400, "invalid_request", f"/options/solver {msg}",
                             [{"pointer": "/options/solver", "message": msg}], plan_status="invalid_request")
-        bound = _duration_lower_bound(parsed)
-        rate = parsed.options.sample_rate
-        if bound * rate + 1 > MAX_SAMPLES:
-            return _problem(
-                req, 400, "invalid_request",
-                f"the plan lasts at least {bound:.3f} s, so {rate:g} Hz gives more than {MAX_SAMPLES} samples",
-                [{"pointer": "/options/sample_rate",
-                  "message": f"must be <= {(MAX_SAMPLES - 1) / max(bound, 1e-9):.3g} Hz for this request"}],
-                plan_status="invalid_request")
+        try:  # the catalog answers for a known robot: an unknown one was refused above
+            planner_core.refuse_sample_cap(parsed, self.robots.get(parsed.robot))
+        except planner_core.RequestError as err:
+            return _problem(req, 400, "invalid_request", err.detail, err.errors, plan_status="invalid_request")
         return None
 
-
-def _duration_lower_bound(r: planner_core.PlanRequest) -> float:
-    """A duration no plan can beat: fixed durations, or distance over speed per segment."""
-    if r.options.durations is not None:
-        return float(sum(r.options.durations))
-    total = 0.0
-    lim = r.limits
-    for a, b in zip(r.waypoints, r.waypoints[1:], strict=False):
-        t = max(abs(b.x - a.x) / lim.speed, abs(b.y - a.y) / lim.speed)
-        if a.yaw is not None and b.yaw is not None:
-            t = max(t, abs(b.yaw - a.yaw) / lim.yaw_rate)
-        total += t
-    return total if math.isfinite(total) else 0.0

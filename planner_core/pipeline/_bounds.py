@@ -1,0 +1,69 @@
+"""A duration no plan of a request can beat, and the sample cap it implies, known before planning."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from .._errors import FieldError, RequestError
+from ..contract._result import MAX_SAMPLES
+from ..contract._types import AccelLimit, PlanRequest, SpeedLimit, VelocityConstraint
+from ..robot import RobotLimits, RobotModel
+
+BASE_SPEED_BOUND_SLACK = 1.05
+"""The base-speed bound assumes a plan this much faster than ``limits.base_speed`` and leaning
+this much past ``limits.lean`` (the robot check's grid bounds them between points only to its
+margin)."""
+
+
+BASE_SPEED_NAMED_ABOVE = 1.5
+"""The sample-cap error names ``limits.base_speed`` too when it lengthens the bound this much."""
+
+
+def duration_lower_bound_s(request: PlanRequest, model: RobotModel) -> float:
+    """A duration no plan of ``request`` on ``model`` can beat, s: fixed durations' sum, else per
+    segment the longest of distance over speed (per axis, or planar with ``speed_limit:
+    "isotropic"``), yaw turn over yaw rate and, where the plan keeps the robot's limits, the
+    base's travel over ``limits.base_speed``: the base is the flat output less λθp n
+    (docs/conventions.md §2), so between waypoints it travels at least the distance less
+    2λ·lean limit."""
+    r = request
+    if r.options.durations is not None:
+        return float(sum(r.options.durations))
+    lim = r.limits
+    isotropic = r.options.speed_limit == SpeedLimit.ISOTROPIC
+    base_speed = None
+    if (lim.base_speed is not None and r.options.accel_limit == AccelLimit.GUARANTEED
+            and r.options.velocity_constraint != VelocityConstraint.NONE):
+        lean = RobotLimits.from_model(model, lean_rad=lim.lean).lean_rad
+        reach_m = 2.0 * model.constants.lambda_m * lean * BASE_SPEED_BOUND_SLACK
+        base_speed = lim.base_speed * BASE_SPEED_BOUND_SLACK
+    total = 0.0
+    for a, b in zip(r.waypoints, r.waypoints[1:], strict=False):
+        dx, dy = abs(b.x - a.x), abs(b.y - a.y)
+        t = math.hypot(dx, dy) / lim.speed if isotropic else max(dx, dy) / lim.speed
+        if a.yaw is not None and b.yaw is not None:
+            t = max(t, abs(b.yaw - a.yaw) / lim.yaw_rate)
+        if base_speed is not None:
+            t = max(t, (math.hypot(dx, dy) - reach_m) / base_speed)
+        total += t
+    return total if math.isfinite(total) else 0.0
+
+
+def refuse_sample_cap(request: PlanRequest, model: RobotModel) -> None:
+    """RequestError (``/options/sample_rate``, and ``/limits/base_speed`` when it sets the
+    bound) when even the shortest possible plan has more than ``MAX_SAMPLES`` samples: refused
+    before planning, not after minutes of it."""
+    bound = duration_lower_bound_s(request, model)
+    rate = request.options.sample_rate
+    if bound * rate + 1 <= MAX_SAMPLES:
+        return
+    errs = [FieldError("/options/sample_rate", f"must be <= {(MAX_SAMPLES - 1) / max(bound, 1e-9):.3g} Hz for this request")]
+    if request.limits.base_speed is not None:
+        plain = duration_lower_bound_s(
+            dataclasses.replace(request, limits=dataclasses.replace(request.limits, base_speed=None)), model)
+        if bound > BASE_SPEED_NAMED_ABOVE * plain:
+            errs.append(FieldError("/limits/base_speed", f"sets the bound: at {request.limits.base_speed:g} m/s "
+                                   f"the plan lasts at least {bound:.4g} s (without it {plain:.4g} s)"))
+    raise RequestError(f"the plan lasts at least {bound:.4g} s, so {rate:g} Hz gives more than {MAX_SAMPLES} samples",
+                       errs)
