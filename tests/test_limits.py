@@ -155,3 +155,20 @@ def test_a_base_speed_limit_lengthens_the_plan_and_holds():
     assert np.max(np.hypot(ms.vx_m_s, ms.vy_m_s)) <= 0.8
     assert res.duration > free.duration
     assert any(s.binding == "base_speed" for s in res.diagnostics.segments)
+
+
+@pytest.mark.parametrize("options", [{"velocity_constraint": "none"}, {"accel_limit": "allocation"}])
+def test_a_robot_limit_the_mode_does_not_hold_is_warned(options):
+    # a client that sends limits.base_speed or limits.lean reads them as held; these modes
+    # only report the robot's limits, so the answer says so (it was silent)
+    req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 1, "y": 0, "yaw": 0}],
+           "limits": {"speed": 1.0, "yaw_rate": 6.0, "accel": 1.1, "yaw_accel": 5.4, "base_speed": 0.3, "lean": 0.2},
+           "options": options}
+    res = pc.plan(req)
+    warned = [w for w in res.diagnostics.warnings if "not held" in w]
+    assert len(warned) == 1 and "limits.lean and limits.base_speed" in warned[0], res.diagnostics.warnings
+    t = np.linspace(0.0, res.duration, 2001)
+    base = np.hypot(*res.trajectory.derivatives(t, 5)[1, :, :2].T)  # flat speed: the base's but for the lean's share
+    assert base.max() > 0.3  # and indeed not held
+    held = pc.plan({**req, "options": {}})
+    assert not any("not held" in w for w in held.diagnostics.warnings)

@@ -84,7 +84,27 @@ def plan(
         result = plan_unconstrained(ctx)
     else:
         result = _plan_constrained(ctx, warm_start)
+    unheld = _unheld_robot_limits(req)
+    if unheld:
+        result = dataclasses.replace(result, diagnostics=dataclasses.replace(
+            result.diagnostics, warnings=(*result.diagnostics.warnings, unheld)))
     return result.with_model(model)
+
+
+def _unheld_robot_limits(req: PlanRequest) -> str | None:
+    """A warning when the request sets a robot limit this mode reports but does not hold
+    (a client that sends ``limits.base_speed`` reads it as held)."""
+    named = [f"limits.{k}" for k in ("lean", "base_speed") if getattr(req.limits, k) is not None]
+    if not named:
+        return None
+    if req.options.velocity_constraint == VelocityConstraint.NONE:
+        why = 'velocity_constraint "none"'
+    elif req.options.accel_limit != AccelLimit.GUARANTEED:
+        why = f'accel_limit "{req.options.accel_limit.value}"'
+    else:
+        return None
+    return (f"{' and '.join(named)} not held with {why} (the robot's limits are only reported: "
+            "diagnostics.robot_limits); the default mode holds them")
 
 
 MODE_FALLBACK = {
