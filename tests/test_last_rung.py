@@ -17,8 +17,7 @@ from planner_core._errors import DeadlineError, SolverError
 from planner_core._settings import DEFAULT_SETTINGS
 from planner_core.pipeline import _last_rung
 from planner_core.pipeline._context import PlanContext
-from planner_core.robot import RobotLimits, default_model
-from planner_core.robot import _limits
+from planner_core.robot import RobotLimits, _limits, default_model
 from planner_core.robot._limits import check_trajectory
 from planner_core.trajectory import PiecewisePolynomial, Trajectory
 from planner_core.trajectory._unconstrained import stop_axes, stop_durations
