@@ -144,21 +144,22 @@ CHECK_MAX_POINTS = 100_001
 
 
 CHECK_FINE_POINTS = 8
-"""Check intervals inside each piece shorter than ``CHECK_STEP_S`` (the stops' fade or brake
-of 10 µs–10 ms: the uniform grid steps over it, and the second differences across its jump
-bounded a 0.90 torque as 1.02, request #566 of the wide sweep)."""
+"""Fewest check intervals in any piece: a piece shorter than this many grid steps is split
+into as many of its own (the stops' fades and brakes of 10 µs–10 ms, which the uniform grid
+stepped over: a 0.1 ms rise into wide request #836's end state passed while its snap needs
+10⁴× the motors' torque; a 1 s piece of a 10⁴ s plan, whose grid step is 0.1 s)."""
 
 
 def check_grid(duration_s: float, breaks: np.ndarray | None = None) -> np.ndarray:
     """The check grid over [0, duration]: uniform, step ≤ CHECK_STEP_S (at most
     ``CHECK_MAX_POINTS`` points), both ends included; with ``breaks`` (piece breaks, s),
-    each piece shorter than the step also split into ``CHECK_FINE_POINTS`` intervals."""
+    each piece shorter than ``CHECK_FINE_POINTS`` steps also split into that many intervals."""
     n = min(max(int(np.ceil(duration_s / CHECK_STEP_S)), 2) + 1, CHECK_MAX_POINTS)
     t = np.linspace(0.0, duration_s, n)
     if breaks is None:
         return t
     b = np.asarray(breaks, float)
-    short = np.flatnonzero(np.diff(b) < t[1] - t[0])
+    short = np.flatnonzero(np.diff(b) < CHECK_FINE_POINTS * (t[1] - t[0]))
     if short.size == 0:
         return t
     fine = b[short, None] + np.diff(b)[short, None] * np.linspace(0.0, 1.0, CHECK_FINE_POINTS + 1)
