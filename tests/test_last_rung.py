@@ -6,6 +6,7 @@ grid plus their critical points, and the smoothstep's peaks from its derivative'
 
 from __future__ import annotations
 
+import itertools
 import json
 import time
 
@@ -288,6 +289,13 @@ def test_stops_fade_a_boundary_acceleration_no_single_brake_absorbs(side):
     np.testing.assert_allclose(got, p.positions(), atol=1e-7)
     rl = res.diagnostics.robot_limits
     assert rl is not None and rl.held and rl.ok
+    # the motors' torque through the fade (rise) and its brake, on a grid far finer than the
+    # check's, with the pointwise first-order map (the old 1 ms fade needed 36× the torque)
+    b = np.unique(np.concatenate([ax.breaks for ax in res.trajectory.axes]))
+    edge = b[:3] if side == "start" else b[-3:]
+    t = np.unique(np.concatenate([np.linspace(lo, hi, 4001) for lo, hi in itertools.pairwise(edge)]))
+    torque = ctx.model.evaluate(res.trajectory.derivatives(t, 5)).torque_Nm
+    assert np.max(np.abs(torque) / RobotLimits.from_model(ctx.model).torque_Nm) <= 1.0
     # with accel_limit=allocation the acceleration is no limit: the stops keep the velocity
     # alone rather than fade and brake for minutes (wide request #3: 17 s, not 647 s)
     req["options"]["accel_limit"] = "allocation"
@@ -364,6 +372,23 @@ def test_check_grid_splits_pieces_shorter_than_its_step():
     assert len(inside) == _limits.CHECK_FINE_POINTS - 1
     assert t[0] == 0.0 and t[-1] == 1.0 and np.all(np.diff(t) > 0)
     assert np.array_equal(_limits.check_grid(1.0, np.array([0.0, 0.3, 1.0])), _limits.check_grid(1.0))
+    # graded out of it: no interval more than 3.5× its neighbour (a coarse interval beside the
+    # piece's steep inside took its curvature and bounded #262's 0.89 torque as 1.19); seeded
+    # random plans of 0.1–10⁴ s with pieces of 1 µs–1 s, clustered or apart
+    rng = np.random.default_rng(7)
+    for _ in range(500):
+        dur = 10 ** rng.uniform(-1, 4)
+        breaks = np.sort(np.concatenate([[0.0, dur], rng.uniform(0, dur, rng.integers(1, 6))]))
+        for j in rng.integers(0, len(breaks) - 1, 3):
+            breaks = np.sort(np.append(breaks, breaks[j] + 10 ** rng.uniform(-6, 0)))
+        breaks = breaks[breaks <= dur]
+        t = _limits.check_grid(dur, breaks)
+        h = np.diff(t)
+        assert t[0] == 0.0 and t[-1] == dur and np.all(h > 0)
+        assert np.max(np.maximum(h[1:] / h[:-1], h[:-1] / h[1:])) <= 3.5, breaks
+        for lo, hi in itertools.pairwise(breaks):
+            if hi - lo > 1e-9 * dur:
+                assert np.count_nonzero((t > lo) & (t < hi)) >= _limits.CHECK_FINE_POINTS - 1, (breaks, lo, hi)
     # on a non-uniform grid the interval bound still covers a parabola's chord sag exactly
     tt = np.array([0.0, 0.1, 0.15, 0.5, 0.55])
     f = 1.0 - (tt - 0.3) ** 2 * 4

@@ -18,6 +18,7 @@ checked on a dense grid instead:
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import enum
 import time
@@ -150,22 +151,76 @@ stepped over: a 0.1 ms rise into wide request #836's end state passed while its 
 10⁴× the motors' torque; a 1 s piece of a 10⁴ s plan, whose grid step is 0.1 s)."""
 
 
+CHECK_GRADING = 0.5
+"""Near a short piece the check grid's spacing is its piece's eighth plus this times the
+distance to it, up to the step (neighbouring intervals then differ by 1.5× or so, at most
+3.5× on the tests' seeded random plans, where a uniform grid put a 10 µs interval beside
+10 ms ones)."""
+
+
 def check_grid(duration_s: float, breaks: np.ndarray | None = None) -> np.ndarray:
     """The check grid over [0, duration]: uniform, step ≤ CHECK_STEP_S (at most
     ``CHECK_MAX_POINTS`` points), both ends included; with ``breaks`` (piece breaks, s),
-    each piece shorter than ``CHECK_FINE_POINTS`` steps also split into that many intervals."""
+    each piece shorter than ``CHECK_FINE_POINTS`` steps also split into that many intervals,
+    graded out to the uniform step on both sides (``CHECK_GRADING``: an interval's curvature
+    then comes from intervals of its own size, not the piece's steep inside; a coarse
+    interval beside a 6 ms fade bounded wide request #262's 0.89 torque as 1.19)."""
     n = min(max(int(np.ceil(duration_s / CHECK_STEP_S)), 2) + 1, CHECK_MAX_POINTS)
     t = np.linspace(0.0, duration_s, n)
     if breaks is None:
         return t
     b = np.asarray(breaks, float)
-    short = np.flatnonzero(np.diff(b) < CHECK_FINE_POINTS * (t[1] - t[0]))
+    step = t[1] - t[0]
+    tiny = 1e-12 * max(duration_s, 1.0)  # closer than rounding: no piece
+    short = np.flatnonzero((np.diff(b) < CHECK_FINE_POINTS * step) & (np.diff(b) > CHECK_FINE_POINTS * tiny))
     if short.size == 0:
         return t
-    fine = b[short, None] + np.diff(b)[short, None] * np.linspace(0.0, 1.0, CHECK_FINE_POINTS + 1)
-    t = np.unique(np.concatenate([t, np.clip(fine.ravel(), 0.0, duration_s)]))
-    # points closer than rounding would make the second differences noise
-    t = t[np.concatenate([[True], np.diff(t) > 1e-12 * max(duration_s, 1.0)])]
+    lo, hi = b[short], b[short + 1]
+    delta = (hi - lo) / CHECK_FINE_POINTS
+    reach = (step - delta) / CHECK_GRADING  # how far out the spacing reaches the step
+    # zones: each piece and its graded sides, snapped out to uniform points, merged
+    zs = np.clip(np.floor((lo - reach) / step) * step, 0.0, duration_s)
+    ze = np.clip(np.ceil((hi + reach) / step) * step, 0.0, duration_s)
+    zones: list[list] = []
+    for k in np.argsort(zs, kind="stable"):
+        piece = (float(lo[k]), float(hi[k]), float(delta[k]))
+        if zones and zs[k] <= zones[-1][1]:
+            zones[-1][1] = max(zones[-1][1], float(ze[k]))
+            zones[-1][2].append(piece)
+        else:
+            zones.append([float(zs[k]), float(ze[k]), [piece]])
+    keep = np.ones(n, bool)
+    extra = []
+    g = CHECK_GRADING
+    for a, e, pieces in zones:
+        keep[(t > a) & (t < e)] = False
+        marks = sorted({m for p_lo, p_hi, _ in pieces for m in (p_lo, p_hi)})
+        los = [p[0] for p in pieces]
+        his = [p[1] for p in pieces]
+        far = step * (1.0 + g) / g  # a piece farther than this asks for no less than the step
+
+        def spacing(x: float, pieces=pieces, los=los, his=his, far=far) -> float:
+            """The next interval from x: δ + G·distance, at its far end for a piece ahead,
+            at x for one behind; δ inside (only the pieces within reach: sorted, disjoint)."""
+            h = step
+            for p_lo, p_hi, d in pieces[bisect.bisect_left(his, x - far):bisect.bisect_right(los, x + far)]:
+                h = min(h, (d + g * (p_lo - x)) / (1.0 + g) if x < p_lo else d + g * (x - p_hi) if x > p_hi else d)
+            return h
+
+        x, pts = a, []
+        while x < e:
+            h = max(spacing(x), tiny)  # progress, whatever rounding does
+            nxt = x + h
+            m = bisect.bisect_right(marks, x + 0.5 * h)
+            if m < len(marks) and marks[m] < nxt + 0.5 * h:
+                nxt = marks[m]  # a piece's break, not a sliver beside it
+            if e - nxt < 0.5 * spacing(min(nxt, e)):
+                nxt = e
+            pts.append(nxt)
+            x = nxt
+        extra.append(pts)
+    t = np.unique(np.concatenate([t[keep], *[np.asarray(p) for p in extra]]))
+    t = t[np.concatenate([[True], np.diff(t) > tiny])]
     t[-1] = duration_s
     return t
 
