@@ -366,12 +366,14 @@ def _unmet_boundary(exc: ValueError, why: PlanError) -> PlanError:
         return why
     side = exc.side
     names = ", ".join(sorted(k.value for k in exc.kinds))
-    how = ("every brake to rest from it, after any fade of its acceleration" if side == "start" else
-           "every launch from rest into it, with any rise to its acceleration")
-    msg = (f"no plan found from this {side} state: {how} of {PRELUDE_GRID_S[0]:g}–{PRELUDE_GRID_S[-1]:g} s, "
-           f"breaks the robot's {names} limit")
-    errs = [FieldError(f"/{side}", f"{how} breaks the robot's {names} limit")]
-    errs += [FieldError(LIMIT_POINTER[k], f"broken by every brake from /{side}")
+    how = ("the brakes to rest from it, after a fade of its acceleration" if side == "start" else
+           "the launches from rest into it, with a rise to its acceleration")
+    grid = f"{PRELUDE_GRID_S[0]:g}–{PRELUDE_GRID_S[-1]:g} s"
+    msg = (f"no plan found from this {side} state: {how} of {grid}, that keep the speed and acceleration "
+           f"limits break the robot's {names} limit")
+    errs = [FieldError(f"/{side}", f"{how} ({grid}) within the speed and acceleration limits break the "
+                                   f"robot's {names} limit")]
+    errs += [FieldError(LIMIT_POINTER[k], f"broken by every brake from /{side} that keeps the speed and acceleration limits")
              for k in sorted(exc.kinds, key=lambda k: k.value)]
     return InfeasibleError(f"{msg} (the SOS rungs: {why})", errs)
 
