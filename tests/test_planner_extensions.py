@@ -433,8 +433,8 @@ def test_a_plan_the_robot_cannot_follow_says_so():
     [
         ({"limits": {**LIMITS, "accel": 1e-9}}, "/limits/accel"),
         ({"limits": {**LIMITS, "yaw_accel": 1e-9}}, "/limits/yaw_accel"),
-        ({"options": {"durations": [0.5]}}, "/options/durations"),
-        ({"options": {"durations": [0.5], "speed_limit": "isotropic"}}, "/options/durations"),
+        ({"options": {"durations": [0.5]}}, ["/options/durations/0", "/limits/speed"]),
+        ({"options": {"durations": [0.5], "speed_limit": "isotropic"}}, ["/options/durations/0", "/limits/speed"]),
     ],
     ids=["accel far too small", "yaw_accel far too small", "fixed duration too short",
          "fixed duration too short, isotropic"],
@@ -446,5 +446,5 @@ def test_infeasible_requests_name_the_field(change, pointer):
     req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 2, "y": 0, "yaw": 1.0}], "limits": LIMITS, **change}
     with pytest.raises(pc.InfeasibleError) as exc:
         pc.plan(req)
-    assert [e.pointer for e in exc.value.errors] == [pointer]
+    assert [e.pointer for e in exc.value.errors] == (pointer if isinstance(pointer, list) else [pointer])
     assert exc.value.status == pc.PlanStatus.INFEASIBLE

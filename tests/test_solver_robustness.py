@@ -216,7 +216,7 @@ def test_wide_request_168_with_fixed_durations_is_a_plan_or_a_422_naming_duratio
     try:
         res = pc.plan(req)
     except pc.InfeasibleError as exc:
-        assert exc.errors[0].pointer == "/options/durations", exc
+        assert exc.errors[0].pointer.startswith("/options/durations"), exc
         return
     _check_plan(req, res)
     np.testing.assert_allclose(np.diff(res.waypoint_times), req["options"]["durations"], rtol=1e-12)
@@ -285,7 +285,8 @@ def test_last_rung_answers_with_a_plan_that_keeps_every_limit(accel_limit):
 
 def test_last_rung_with_fixed_durations_too_short_is_422_naming_durations():
     req = {"waypoints": [{"x": 0, "y": 0, "yaw": 0}, {"x": 2.0, "y": 0.0, "yaw": 0.0}],
-           "limits": {"speed": 1.0}, "options": {"durations": [1.0]}}  # 2 m in 1 s at 1 m/s: impossible
+           "limits": {"speed": 1.0}, "options": {"durations": [2.2]}}  # 2 m in 2.2 s from rest to rest at 1 m/s:
+    # impossible (its mean 0.91 m/s is within the limit, so only a plan, not the bound, can tell)
     with pytest.raises(pc.InfeasibleError) as exc:
         pc.plan(req, settings=LAST_RUNG_ONLY)
     assert exc.value.errors[0].pointer == "/options/durations"

@@ -5,7 +5,9 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from .._errors import FieldError, RequestError
+import numpy as np
+
+from .._errors import FieldError, InfeasibleError, RequestError
 from ..contract._result import MAX_SAMPLES
 from ..contract._types import AccelLimit, PlanRequest, SpeedLimit, VelocityConstraint
 from ..robot import RobotLimits, RobotModel
@@ -67,3 +69,44 @@ def refuse_sample_cap(request: PlanRequest, model: RobotModel) -> None:
                                    f"the plan lasts at least {bound:.4g} s (without it {plain:.4g} s)"))
     raise RequestError(f"the plan lasts at least {bound:.4g} s, so {rate:g} Hz gives more than {MAX_SAMPLES} samples",
                        errs)
+
+
+MAX_DURATION_ERRORS = 8
+"""Most segments a too-short-durations error names (the rest are counted)."""
+
+
+def refuse_short_durations(request: PlanRequest, tol: float) -> None:
+    """InfeasibleError naming ``/options/durations/j`` where a fixed duration is shorter than its
+    segment's distance over the certified speed (per axis, planar with ``speed_limit:
+    "isotropic"``) or its yaw turn over the yaw rate: |Δ| = |∫ velocity| ≤ limit · T, so no
+    plan exists, and the SOS program need not spend its budget to find that out (171 of
+    the wide sweep's first 201 fixed-duration requests; #1381's 55 segments timed out)."""
+    r = request
+    if r.options.durations is None or r.options.velocity_constraint == VelocityConstraint.NONE:
+        return
+    T = np.asarray(r.options.durations, float)
+    d = np.abs(np.diff(r.positions(), axis=0))  # NaN where a yaw is free
+    lim = r.limits
+    if r.options.speed_limit == SpeedLimit.ISOTROPIC:
+        need = np.stack([np.hypot(d[:, 0], d[:, 1]) / lim.speed, d[:, 2] / lim.yaw_rate], axis=1)
+        names = ("limits.speed (planar)", "limits.yaw_rate")
+        pointers = ("/limits/speed", "/limits/yaw_rate")
+    else:
+        need = d / np.array([lim.speed, lim.speed, lim.yaw_rate])
+        names = ("limits.speed", "limits.speed", "limits.yaw_rate")
+        pointers = ("/limits/speed", "/limits/speed", "/limits/yaw_rate")
+    with np.errstate(invalid="ignore"):
+        short = np.nan_to_num(need) > T[:, None] * (1.0 + tol)
+    bad = np.flatnonzero(short.any(axis=1))
+    if bad.size == 0:
+        return
+    errs = []
+    for j in bad[:MAX_DURATION_ERRORS]:
+        a = int(np.argmax(np.where(short[j], np.nan_to_num(need[j]), -np.inf)))
+        errs.append(FieldError(f"/options/durations/{j}", f"{T[j]:g} s is shorter than the {need[j, a]:.4g} s "
+                                                          f"{names[a]} needs for this segment"))
+    for pointer in dict.fromkeys(pointers[a] for a in np.flatnonzero(short.any(axis=0))):
+        errs.append(FieldError(pointer, "too low for the fixed durations named"))
+    more = f" (and {bad.size - MAX_DURATION_ERRORS} more)" if bad.size > MAX_DURATION_ERRORS else ""
+    raise InfeasibleError(f"{bad.size} fixed durations are shorter than their segment's distance over the speed "
+                          f"limit or its turn over the yaw-rate limit{more}, so no trajectory keeps them", errs)

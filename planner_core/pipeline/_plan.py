@@ -29,7 +29,7 @@ from ..allocation import allocate
 from ..contract._result import PlanResult
 from ..contract._types import AccelLimit, PlanRequest, SpeedLimit, VelocityConstraint, WarmStart
 from ..robot import RobotLimits, RobotModel, default_model, resolve_start_state
-from ._bounds import refuse_sample_cap
+from ._bounds import refuse_sample_cap, refuse_short_durations
 from ._context import PlanContext
 from ._guaranteed import plan_guaranteed, report_robot_limits, unmeetable_robot_limits
 from ._last_rung import plan_last_rung, stops_cost_s
@@ -72,6 +72,7 @@ def plan(
         _refuse_fallen_start(req, model)
         req = resolve_start_state(req, model.constants, model.dynamics)
     refuse_sample_cap(req, model)
+    refuse_short_durations(req, settings.certify_tol)
     deadline = None if req.options.timeout_ms is None else t_start + req.options.timeout_ms / 1e3
     reserve = 0.0 if deadline is None else min(
         max(min(max(settings.last_rung_reserve_fraction * req.options.timeout_ms / 1e3,
