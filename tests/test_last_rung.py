@@ -449,3 +449,20 @@ def test_an_end_state_no_launch_reaches_gets_a_422_naming_it():
     with pytest.raises(pc.InfeasibleError) as err:
         _last_rung._plan_stops(ctx, why, 0.0, None, ())
     assert err.value is why
+
+
+def test_brake_position_closed_form_is_the_free_end_of_the_minimum_crackle_solve():
+    # the brake's free end by the numerical KKT solve (solve_axes, end position NaN = free)
+    # against the closed form p0 + Σ BRAKE_REACH[k]·T^(k+1)·start[k], 1e-4 to 1e4 s
+    from planner_core.trajectory._unconstrained import brake_position, solve_axes
+
+    rng = np.random.default_rng(3)
+    Ts = np.geomspace(1e-4, 1e4, 17)
+    for T in Ts:
+        state, p0 = rng.normal(size=(4, 3)), rng.normal(size=3)
+        d, _ = solve_axes(np.array([T]), np.vstack([p0, np.full(3, np.nan)]), state, np.zeros((4, 3)))
+        scale = np.abs(p0) + np.abs(T ** np.arange(1, 5)[:, None] * state).sum(axis=0)
+        assert np.all(np.abs(brake_position(state, p0, T) - d[1, 0]) <= 1e-12 * scale)
+    batch = brake_position(state, p0, Ts)
+    assert batch.shape == (len(Ts), 3)
+    np.testing.assert_allclose(batch[-1], brake_position(state, p0, Ts[-1]), rtol=1e-14)

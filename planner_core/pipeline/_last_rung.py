@@ -524,7 +524,7 @@ def _shortest_brake(ctx: PlanContext, side: str, state: np.ndarray, p0: np.ndarr
     start = np.zeros((K, ORDERS, 3))
     end = np.zeros((K, ORDERS, 3))
     start[:, 0], start[:, 1:] = p0, state
-    end[:, 0] = [brake_position(state, p0, float(Tb)) for Tb in BRAKE_GRID_S]
+    end[:, 0] = brake_position(state, p0, BRAKE_GRID_S)
     first = _first_keeping(ctx, BRAKE_GRID_S, nonic_pieces(BRAKE_GRID_S, start, end), keeps)
     if limits is None:
         return float(BRAKE_GRID_S[first])

@@ -294,11 +294,20 @@ class StopPlan:
         return k[self.ends.before : len(k) - self.ends.after]
 
 
-def brake_position(start: np.ndarray, p0: np.ndarray, T: float) -> np.ndarray:
+BRAKE_REACH = np.array([1 / 2, 3 / 28, 1 / 84, 1 / 1680])
+"""Where the unit brake comes to rest: the minimum-crackle nonic over T = 1 from a unit
+velocity, acceleration, jerk or snap alone ends this far on (the free end's optimality
+condition; tests/test_last_rung.py solves it numerically). The brake is linear in its start
+and scales with T, so it ends at p0 + Σ_k BRAKE_REACH[k]·T^(k+1)·start[k]."""
+
+
+def brake_position(start: np.ndarray, p0: np.ndarray, T: float | np.ndarray) -> np.ndarray:
     """(3,) where the minimum-crackle nonic from ``p0`` with ``start`` (derivatives 1..4, (4, 3))
-    comes to rest after T seconds, its end position free: the brake before the first stop."""
-    d, _ = solve_axes(np.array([T]), np.vstack([p0, np.full(3, np.nan)]), start, np.zeros((4, 3)))
-    return d[1, 0]
+    comes to rest after T seconds, its end position free: the brake before the first stop.
+    ``T`` (K,): (K, 3), one per duration (closed form, no solve: the stops search 97 of them)."""
+    T = np.asarray(T, float)
+    powers = T[..., None] ** np.arange(1, 5)  # (..., 4)
+    return p0 + (powers * BRAKE_REACH) @ np.asarray(start, float)
 
 
 _ACCEL_FADE = np.polynomial.Polynomial([1.0, 0.0, 0.0, 0.0, -35.0, 84.0, -70.0, 20.0])
