@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -18,8 +17,32 @@ this much past ``limits.lean`` (the robot check's grid bounds them between point
 margin)."""
 
 
-BASE_SPEED_NAMED_ABOVE = 1.5
-"""The sample-cap error names ``limits.base_speed`` too when it lengthens the bound this much."""
+LIMIT_NAMED_ABOVE = 1.5
+"""The sample-cap error names a limit (speed, yaw rate, base speed) too when it lengthens the
+bound this much."""
+
+
+def _segment_bounds_s(request: PlanRequest, model: RobotModel) -> dict[str, np.ndarray]:
+    """Per limit that bounds it, (n_seg,) durations no plan can beat, s (0 where it does not)."""
+    r = request
+    lim = r.limits
+    d = np.diff(r.positions(), axis=0)  # NaN where a yaw is free
+    planar = np.hypot(d[:, 0], d[:, 1])
+    out = {"speed": (planar if r.options.speed_limit == SpeedLimit.ISOTROPIC
+                     else np.maximum(np.abs(d[:, 0]), np.abs(d[:, 1]))) / lim.speed,
+           "yaw_rate": np.nan_to_num(np.abs(d[:, 2])) / lim.yaw_rate}
+    if (lim.base_speed is not None and r.options.accel_limit == AccelLimit.GUARANTEED
+            and r.options.velocity_constraint != VelocityConstraint.NONE):
+        lean = RobotLimits.from_model(model, lean_rad=lim.lean).lean_rad
+        reach_m = 2.0 * model.constants.lambda_m * lean * BASE_SPEED_BOUND_SLACK
+        out["base_speed"] = np.maximum(planar - reach_m, 0.0) / (lim.base_speed * BASE_SPEED_BOUND_SLACK)
+    return out
+
+
+def _total_s(terms: dict[str, np.ndarray], without: str | None = None) -> float:
+    rest = [v for k, v in terms.items() if k != without]
+    total = float(np.sum(np.max(np.stack(rest), axis=0))) if rest else 0.0
+    return total if math.isfinite(total) else 0.0
 
 
 def duration_lower_bound_s(request: PlanRequest, model: RobotModel) -> float:
@@ -29,44 +52,29 @@ def duration_lower_bound_s(request: PlanRequest, model: RobotModel) -> float:
     base's travel over ``limits.base_speed``: the base is the flat output less λθp n
     (docs/conventions.md §2), so between waypoints it travels at least the distance less
     2λ·lean limit."""
-    r = request
-    if r.options.durations is not None:
-        return float(sum(r.options.durations))
-    lim = r.limits
-    isotropic = r.options.speed_limit == SpeedLimit.ISOTROPIC
-    base_speed = None
-    if (lim.base_speed is not None and r.options.accel_limit == AccelLimit.GUARANTEED
-            and r.options.velocity_constraint != VelocityConstraint.NONE):
-        lean = RobotLimits.from_model(model, lean_rad=lim.lean).lean_rad
-        reach_m = 2.0 * model.constants.lambda_m * lean * BASE_SPEED_BOUND_SLACK
-        base_speed = lim.base_speed * BASE_SPEED_BOUND_SLACK
-    total = 0.0
-    for a, b in zip(r.waypoints, r.waypoints[1:], strict=False):
-        dx, dy = abs(b.x - a.x), abs(b.y - a.y)
-        t = math.hypot(dx, dy) / lim.speed if isotropic else max(dx, dy) / lim.speed
-        if a.yaw is not None and b.yaw is not None:
-            t = max(t, abs(b.yaw - a.yaw) / lim.yaw_rate)
-        if base_speed is not None:
-            t = max(t, (math.hypot(dx, dy) - reach_m) / base_speed)
-        total += t
-    return total if math.isfinite(total) else 0.0
+    if request.options.durations is not None:
+        return float(sum(request.options.durations))
+    return _total_s(_segment_bounds_s(request, model))
 
 
 def refuse_sample_cap(request: PlanRequest, model: RobotModel) -> None:
-    """RequestError (``/options/sample_rate``, and ``/limits/base_speed`` when it sets the
-    bound) when even the shortest possible plan has more than ``MAX_SAMPLES`` samples: refused
-    before planning, not after minutes of it."""
+    """RequestError (``/options/sample_rate``, and the limits that set the bound) when even the
+    shortest possible plan has more than ``MAX_SAMPLES`` samples: refused before planning, not
+    after minutes of it."""
     bound = duration_lower_bound_s(request, model)
     rate = request.options.sample_rate
     if bound * rate + 1 <= MAX_SAMPLES:
         return
     errs = [FieldError("/options/sample_rate", f"must be <= {(MAX_SAMPLES - 1) / max(bound, 1e-9):.3g} Hz for this request")]
-    if request.limits.base_speed is not None:
-        plain = duration_lower_bound_s(
-            dataclasses.replace(request, limits=dataclasses.replace(request.limits, base_speed=None)), model)
-        if bound > BASE_SPEED_NAMED_ABOVE * plain:
-            errs.append(FieldError("/limits/base_speed", f"sets the bound: at {request.limits.base_speed:g} m/s "
-                                   f"the plan lasts at least {bound:.4g} s (without it {plain:.4g} s)"))
+    if request.options.durations is None:
+        # the limits that set the bound, named too (an operator who lowered the speed to 1e-6
+        # m/s is told so, not only about the sample rate)
+        terms = _segment_bounds_s(request, model)
+        for name in terms:
+            plain = _total_s(terms, without=name)
+            if bound > LIMIT_NAMED_ABOVE * plain:
+                errs.append(FieldError(f"/limits/{name}", f"sets the bound: at {getattr(request.limits, name):g} the "
+                                                          f"plan lasts at least {bound:.4g} s (without it {plain:.4g} s)"))
     raise RequestError(f"the plan lasts at least {bound:.4g} s, so {rate:g} Hz gives more than {MAX_SAMPLES} samples",
                        errs)
 
