@@ -22,8 +22,9 @@ LIMIT_NAMED_ABOVE = 1.5
 bound this much."""
 
 
-def _segment_bounds_s(request: PlanRequest, model: RobotModel) -> dict[str, np.ndarray]:
-    """Per limit that bounds it, (n_seg,) durations no plan can beat, s (0 where it does not)."""
+def _segment_bounds_s(request: PlanRequest, model: RobotModel | None) -> dict[str, np.ndarray]:
+    """Per limit that bounds it, (n_seg,) durations no plan can beat, s (0 where it does not;
+    ``model`` None: the flat limits only)."""
     r = request
     lim = r.limits
     d = np.diff(r.positions(), axis=0)  # NaN where a yaw is free
@@ -31,7 +32,7 @@ def _segment_bounds_s(request: PlanRequest, model: RobotModel) -> dict[str, np.n
     out = {"speed": (planar if r.options.speed_limit == SpeedLimit.ISOTROPIC
                      else np.maximum(np.abs(d[:, 0]), np.abs(d[:, 1]))) / lim.speed,
            "yaw_rate": np.nan_to_num(np.abs(d[:, 2])) / lim.yaw_rate}
-    if (lim.base_speed is not None and r.options.accel_limit == AccelLimit.GUARANTEED
+    if (model is not None and lim.base_speed is not None and r.options.accel_limit == AccelLimit.GUARANTEED
             and r.options.velocity_constraint != VelocityConstraint.NONE):
         lean = RobotLimits.from_model(model, lean_rad=lim.lean).lean_rad
         reach_m = 2.0 * model.constants.lambda_m * lean * BASE_SPEED_BOUND_SLACK
@@ -93,28 +94,20 @@ def refuse_short_durations(request: PlanRequest, tol: float) -> None:
     if r.options.durations is None or r.options.velocity_constraint == VelocityConstraint.NONE:
         return
     T = np.asarray(r.options.durations, float)
-    d = np.abs(np.diff(r.positions(), axis=0))  # NaN where a yaw is free
-    lim = r.limits
-    if r.options.speed_limit == SpeedLimit.ISOTROPIC:
-        need = np.stack([np.hypot(d[:, 0], d[:, 1]) / lim.speed, d[:, 2] / lim.yaw_rate], axis=1)
-        names = ("limits.speed (planar)", "limits.yaw_rate")
-        pointers = ("/limits/speed", "/limits/yaw_rate")
-    else:
-        need = d / np.array([lim.speed, lim.speed, lim.yaw_rate])
-        names = ("limits.speed", "limits.speed", "limits.yaw_rate")
-        pointers = ("/limits/speed", "/limits/speed", "/limits/yaw_rate")
-    with np.errstate(invalid="ignore"):
-        short = np.nan_to_num(need) > T[:, None] * (1.0 + tol)
+    terms = _segment_bounds_s(r, None)  # the base-speed term needs the robot and carries slack
+    names = list(terms)
+    need = np.stack([terms[k] for k in names], axis=1)
+    short = need > T[:, None] * (1.0 + tol)
     bad = np.flatnonzero(short.any(axis=1))
     if bad.size == 0:
         return
     errs = []
     for j in bad[:MAX_DURATION_ERRORS]:
-        a = int(np.argmax(np.where(short[j], np.nan_to_num(need[j]), -np.inf)))
+        a = int(np.argmax(np.where(short[j], need[j], -np.inf)))
         errs.append(FieldError(f"/options/durations/{j}", f"{T[j]:g} s is shorter than the {need[j, a]:.4g} s "
-                                                          f"{names[a]} needs for this segment"))
-    for pointer in dict.fromkeys(pointers[a] for a in np.flatnonzero(short.any(axis=0))):
-        errs.append(FieldError(pointer, "too low for the fixed durations named"))
+                                                          f"limits.{names[a]} needs for this segment"))
+    for a in np.flatnonzero(short.any(axis=0)):
+        errs.append(FieldError(f"/limits/{names[a]}", "too low for the fixed durations named"))
     more = f" (and {bad.size - MAX_DURATION_ERRORS} more)" if bad.size > MAX_DURATION_ERRORS else ""
     raise InfeasibleError(f"{bad.size} fixed durations are shorter than their segment's distance over the speed "
                           f"limit or its turn over the yaw-rate limit{more}, so no trajectory keeps them", errs)
