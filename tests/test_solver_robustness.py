@@ -294,3 +294,13 @@ def test_last_rung_with_fixed_durations_too_short_is_422_naming_durations():
     res = pc.plan(req, settings=LAST_RUNG_ONLY)
     _check_plan(req, res)
     np.testing.assert_allclose(res.duration, 6.0)
+
+
+def test_wide_request_6081_whose_cost_matrix_rounds_indefinite_is_planned():
+    # pieces whose durations span decades: the crackle Gram matrix, PSD in exact arithmetic,
+    # rounded to an eigenvalue below the factor's ridge and its Cholesky raised LinAlgError
+    # (an uncaught crash, a 500 over HTTP); the ridge is now lifted past that eigenvalue
+    req = wide_request(np.random.default_rng([14, 6081]), max_waypoints=64)
+    res = pc.plan(req)
+    _check_plan(req, res)
+    assert res.diagnostics.certified

@@ -200,7 +200,14 @@ def _factor(P: np.ndarray, norm: float) -> np.ndarray:
         norm = 1.0
     Pr = P / norm
     lam = max(float(np.max(np.diag(Pr))) if nv else 1.0, 1e-300)
-    R = np.linalg.cholesky(Pr + (RIDGE + 1e-12 * lam) * np.eye(nv)).T
+    shift = RIDGE + 1e-12 * lam
+    try:
+        R = np.linalg.cholesky(Pr + shift * np.eye(nv)).T
+    except np.linalg.LinAlgError:
+        # rounding left P (PSD in exact arithmetic) an eigenvalue below −shift (pieces whose
+        # durations span decades, wide request #6081): lift it by twice that much
+        low = float(np.linalg.eigvalsh(Pr)[0])
+        R = np.linalg.cholesky(Pr + (shift + 2.0 * max(-low, 0.0)) * np.eye(nv)).T
     R[np.abs(R) < 1e-14 * np.sqrt(lam)] = 0.0
     return R
 
